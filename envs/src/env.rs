@@ -1,0 +1,57 @@
+//! The [`Env`] trait every environment implements, and its error and step types.
+//!
+//! Semantics follow Gymnasium: `terminated` means the MDP reached a terminal state (no
+//! bootstrapping), `truncated` means the episode was cut by the time limit (bootstrap through).
+
+/// Static description of an environment: what a learner needs to size its networks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EnvSpec {
+    /// Registry name, e.g. `inverted_pendulum_swingup`.
+    pub name: &'static str,
+    /// Length of the observation vector.
+    pub obs_dim: usize,
+    /// Length of the action vector; every action component lies in [-1, 1].
+    pub act_dim: usize,
+    /// Steps after which an episode is truncated (1000 for every PyBullet env of the paper).
+    pub max_episode_steps: usize,
+}
+
+/// What one step produced besides the next observation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepOutcome {
+    pub reward: f32,
+    /// The episode reached a terminal state: do not bootstrap.
+    pub terminated: bool,
+    /// The time limit cut the episode: bootstrap through it.
+    pub truncated: bool,
+}
+
+/// Errors an environment reports instead of corrupting its state.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum EnvError {
+    #[error("unknown environment '{name}'; valid names: {valid}")]
+    UnknownEnv { name: String, valid: String },
+    #[error("{env}: action has {got} components, expected {expected}")]
+    ActionSize { env: &'static str, got: usize, expected: usize },
+    #[error("{env}: non-finite action component {index} = {value} at step {step}")]
+    NonFiniteAction { env: &'static str, index: usize, value: f32, step: usize },
+    #[error("{env}: observation buffer has {got} slots, expected {expected}")]
+    ObsSize { env: &'static str, got: usize, expected: usize },
+    #[error("{env}: step called after the episode ended; call reset first")]
+    EpisodeOver { env: &'static str },
+}
+
+/// A Gymnasium-style environment that writes observations into caller-owned buffers, so the
+/// actor's step loop allocates nothing.
+pub trait Env: Send {
+    /// Dimensions and time limit.
+    fn spec(&self) -> EnvSpec;
+
+    /// Starts a new episode; the same seed always gives the same initial state.
+    /// Writes the first observation into `obs` (length `spec().obs_dim`).
+    fn reset(&mut self, seed: u64, obs: &mut [f32]) -> Result<(), EnvError>;
+
+    /// Applies `action` (components clipped to [-1, 1]; NaN or infinite is an error), advances
+    /// the simulation one env step and writes the next observation into `obs`.
+    fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError>;
+}

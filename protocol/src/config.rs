@@ -1,0 +1,353 @@
+//! The run configuration: one serde struct per process role, every field documented with its
+//! default (the paper's value where the paper gives one, see `../shared/PAPER.md`).
+//!
+//! A config file is TOML with the sections `[run]`, `[learner]` and `[actor]`; unknown
+//! fields, wrong types and out-of-range values are refused with the field named.
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+
+/// Why a configuration was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    #[error("config field `{field}` = {value} is not allowed; allowed: {allowed}")]
+    Invalid { field: &'static str, value: String, allowed: &'static str },
+    #[error("config file {path}: {message}")]
+    Parse { path: String, message: String },
+}
+
+/// The training algorithm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algo {
+    /// Deep deterministic policy gradient (Lillicrap et al.), the paper's baseline.
+    Ddpg,
+}
+
+impl Algo {
+    pub const ALLOWED: &'static str = "ddpg";
+
+    pub fn parse(name: &str) -> Result<Self, ConfigError> {
+        match name {
+            "ddpg" => Ok(Self::Ddpg),
+            other => Err(ConfigError::Invalid { field: "run.algo", value: format!("'{other}'"), allowed: Self::ALLOWED }),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Ddpg => "ddpg",
+        }
+    }
+}
+
+impl fmt::Display for Algo {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Exploration noise added to the actor's action during training.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum NoiseKind {
+    /// Independent N(0, sigma) per action dimension.
+    Gaussian,
+    /// Ornstein-Uhlenbeck process (theta, sigma), reset at every episode start.
+    Ou,
+}
+
+/// How many actor processes to start: a number, or `auto` (cores - 1, at least 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ActorCount {
+    Auto,
+    Fixed(usize),
+}
+
+impl ActorCount {
+    pub fn parse(text: &str) -> Result<Self, ConfigError> {
+        if text == "auto" {
+            return Ok(Self::Auto);
+        }
+        text.parse::<usize>().map(Self::Fixed).map_err(|_| ConfigError::Invalid {
+            field: "run.actors",
+            value: format!("'{text}'"),
+            allowed: ACTORS_ALLOWED,
+        })
+    }
+
+    /// The number of actors on a machine with `cores` cores.
+    pub fn resolve(self, cores: usize) -> usize {
+        match self {
+            Self::Auto => cores.saturating_sub(1).clamp(1, crate::MAX_ACTORS),
+            Self::Fixed(n) => n,
+        }
+    }
+}
+
+const ACTORS_ALLOWED: &str = "'auto' or an integer in 1..=32";
+
+impl Serialize for ActorCount {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Self::Auto => s.serialize_str("auto"),
+            Self::Fixed(n) => s.serialize_u64(*n as u64),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for ActorCount {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl serde::de::Visitor<'_> for Visitor {
+            type Value = ActorCount;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str(ACTORS_ALLOWED)
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<ActorCount, E> {
+                usize::try_from(v).map(ActorCount::Fixed).map_err(|_| E::custom(format!("actors = {v}: expected {ACTORS_ALLOWED}")))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<ActorCount, E> {
+                Ok(ActorCount::Fixed(v as usize))
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<ActorCount, E> {
+                ActorCount::parse(v).map_err(E::custom)
+            }
+        }
+        d.deserialize_any(Visitor)
+    }
+}
+
+/// What to run: environment, algorithm, budget and evaluation cadence.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunSection {
+    /// Environment name (see `deploy/env.sh list`). Default `inverted_pendulum_swingup`.
+    pub env: String,
+    /// Algorithm. Default `ddpg`.
+    pub algo: Algo,
+    /// Seed of the whole run; actor i uses a stream derived from it. Default 0.
+    pub seed: u64,
+    /// Total env steps of the run (the paper: 2e6).
+    pub steps: u64,
+    /// Actor processes: a number or `auto` (cores - 1, at least 1). Default `auto`.
+    pub actors: ActorCount,
+    /// Env steps of uniform random actions before the first update. Default 1e4.
+    pub warmup: u64,
+    /// Env steps between evaluations (the paper: 1e4).
+    pub eval_every: u64,
+    /// Deterministic test episodes per evaluation (the paper: 10).
+    pub eval_episodes: u32,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            env: "inverted_pendulum_swingup".into(),
+            algo: Algo::Ddpg,
+            seed: 0,
+            steps: 2_000_000,
+            actors: ActorCount::Auto,
+            warmup: 10_000,
+            eval_every: 10_000,
+            eval_episodes: 10,
+        }
+    }
+}
+
+/// The learner: networks, optimisation, replay, and how often it talks.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LearnerSection {
+    /// Units of both hidden layers of actor and critic (the paper: 256).
+    pub hidden: usize,
+    /// Minibatch size (the paper: 128).
+    pub batch_size: usize,
+    /// Discount factor (the paper: 0.95).
+    pub gamma: f64,
+    /// Soft target update rate (the paper: 0.005).
+    pub tau: f64,
+    /// Adam learning rate of the actor (the paper: 3e-4).
+    pub actor_lr: f64,
+    /// Adam learning rate of the critic (the paper: 3e-4).
+    pub critic_lr: f64,
+    /// Replay buffer capacity in transitions, uniform sampling (the paper: 5e4).
+    pub replay_capacity: usize,
+    /// Learner updates per env step, enforced by backpressure (Algorithm 1: 1).
+    pub updates_per_step: f64,
+    /// Broadcast the actor's weights every this many updates. Default 1.
+    pub broadcast_every: u64,
+    /// Env steps between rows of train.csv. Default 1000.
+    pub log_every: u64,
+    /// libtorch intra-op threads. Default 1 (the other cores step environments).
+    pub threads: usize,
+}
+
+impl Default for LearnerSection {
+    fn default() -> Self {
+        Self {
+            hidden: 256,
+            batch_size: 128,
+            gamma: 0.95,
+            tau: 0.005,
+            actor_lr: 3e-4,
+            critic_lr: 3e-4,
+            replay_capacity: 50_000,
+            updates_per_step: 1.0,
+            broadcast_every: 1,
+            log_every: 1_000,
+            threads: 1,
+        }
+    }
+}
+
+/// The actors: exploration and batching.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ActorSection {
+    /// Exploration noise: `gaussian` (default) or `ou`.
+    pub noise: NoiseKind,
+    /// Standard deviation of the Gaussian noise. Default 0.1.
+    pub noise_sigma: f64,
+    /// Ornstein-Uhlenbeck mean reversion. Default 0.15.
+    pub ou_theta: f64,
+    /// Ornstein-Uhlenbeck volatility. Default 0.2.
+    pub ou_sigma: f64,
+    /// Transitions per published batch. Default 16.
+    pub batch_rows: usize,
+}
+
+impl Default for ActorSection {
+    fn default() -> Self {
+        Self { noise: NoiseKind::Gaussian, noise_sigma: 0.1, ou_theta: 0.15, ou_sigma: 0.2, batch_rows: 16 }
+    }
+}
+
+/// The whole run configuration, as written to `config.toml` in the run dir.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunConfig {
+    pub run: RunSection,
+    pub learner: LearnerSection,
+    pub actor: ActorSection,
+}
+
+impl RunConfig {
+    /// Parses TOML text; `origin` names the file in error messages.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Parse { path: origin.to_string(), message: e.to_string() })
+    }
+
+    /// Reads and parses a TOML file.
+    pub fn from_file(path: &std::path::Path) -> Result<Self, ConfigError> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ConfigError::Parse { path: origin.clone(), message: e.to_string() })?;
+        Self::from_toml(&text, &origin)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("a RunConfig always serializes")
+    }
+
+    /// Checks every value's range. Environment names are checked by whoever knows the
+    /// registry (the launcher), since this crate does not depend on the environments.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let r = &self.run;
+        let l = &self.learner;
+        let a = &self.actor;
+        if let ActorCount::Fixed(n) = r.actors {
+            check("run.actors", n as f64, (1..=crate::MAX_ACTORS).contains(&n), ACTORS_ALLOWED)?;
+        }
+        check("run.steps", r.steps as f64, r.steps > 0, "an integer > 0")?;
+        check("run.eval_every", r.eval_every as f64, r.eval_every > 0, "an integer > 0")?;
+        check("run.eval_episodes", r.eval_episodes as f64, r.eval_episodes > 0, "an integer > 0")?;
+        check("learner.hidden", l.hidden as f64, (1..=4096).contains(&l.hidden), "an integer in 1..=4096")?;
+        check("learner.batch_size", l.batch_size as f64, l.batch_size > 0 && l.batch_size <= l.replay_capacity, "an integer in 1..=learner.replay_capacity")?;
+        check("learner.gamma", l.gamma, (0.0..=1.0).contains(&l.gamma), "a number in [0, 1]")?;
+        check("learner.tau", l.tau, l.tau > 0.0 && l.tau <= 1.0, "a number in (0, 1]")?;
+        check("learner.actor_lr", l.actor_lr, l.actor_lr > 0.0 && l.actor_lr.is_finite(), "a finite number > 0")?;
+        check("learner.critic_lr", l.critic_lr, l.critic_lr > 0.0 && l.critic_lr.is_finite(), "a finite number > 0")?;
+        check("learner.replay_capacity", l.replay_capacity as f64, l.replay_capacity > 0, "an integer > 0")?;
+        check("learner.updates_per_step", l.updates_per_step, l.updates_per_step > 0.0 && l.updates_per_step <= 100.0, "a number in (0, 100]")?;
+        check("learner.broadcast_every", l.broadcast_every as f64, l.broadcast_every > 0, "an integer > 0")?;
+        check("learner.log_every", l.log_every as f64, l.log_every > 0, "an integer > 0")?;
+        check("learner.threads", l.threads as f64, (1..=256).contains(&l.threads), "an integer in 1..=256")?;
+        check("actor.noise_sigma", a.noise_sigma, a.noise_sigma >= 0.0 && a.noise_sigma.is_finite(), "a finite number >= 0")?;
+        check("actor.ou_theta", a.ou_theta, a.ou_theta >= 0.0 && a.ou_theta <= 1.0, "a number in [0, 1]")?;
+        check("actor.ou_sigma", a.ou_sigma, a.ou_sigma >= 0.0 && a.ou_sigma.is_finite(), "a finite number >= 0")?;
+        check("actor.batch_rows", a.batch_rows as f64, (1..=4096).contains(&a.batch_rows), "an integer in 1..=4096")?;
+        Ok(())
+    }
+}
+
+fn check(field: &'static str, value: f64, ok: bool, allowed: &'static str) -> Result<(), ConfigError> {
+    if ok { Ok(()) } else { Err(ConfigError::Invalid { field, value: value.to_string(), allowed }) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_the_papers_and_valid() {
+        let c = RunConfig::default();
+        c.validate().unwrap();
+        assert_eq!(c.learner.batch_size, 128);
+        assert_eq!(c.learner.gamma, 0.95);
+        assert_eq!(c.learner.tau, 0.005);
+        assert_eq!(c.learner.replay_capacity, 50_000);
+        assert_eq!(c.run.eval_every, 10_000);
+        assert_eq!(c.run.eval_episodes, 10);
+    }
+
+    #[test]
+    fn toml_round_trip() {
+        let mut c = RunConfig::default();
+        c.run.actors = ActorCount::Fixed(3);
+        c.run.seed = 7;
+        c.actor.noise = NoiseKind::Ou;
+        let back = RunConfig::from_toml(&c.to_toml(), "x").unwrap();
+        assert_eq!(back, c);
+        let auto = RunConfig::from_toml("[run]\nactors = \"auto\"\n", "x").unwrap();
+        assert_eq!(auto.run.actors, ActorCount::Auto);
+    }
+
+    #[test]
+    fn out_of_range_values_name_the_field() {
+        let mut c = RunConfig::default();
+        c.learner.actor_lr = -1e-3;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("learner.actor_lr") && e.contains("> 0"), "{e}");
+        let mut c = RunConfig::default();
+        c.run.actors = ActorCount::Fixed(0);
+        assert!(c.validate().unwrap_err().to_string().contains("run.actors"));
+        let mut c = RunConfig::default();
+        c.learner.gamma = 1.5;
+        assert!(c.validate().unwrap_err().to_string().contains("learner.gamma"));
+        let mut c = RunConfig::default();
+        c.learner.batch_size = 60_000;
+        assert!(c.validate().unwrap_err().to_string().contains("learner.batch_size"));
+    }
+
+    #[test]
+    fn unknown_fields_and_wrong_types_are_refused_with_the_field_named() {
+        let e = RunConfig::from_toml("[learner]\nlearning_rate = 0.1\n", "cfg.toml").unwrap_err().to_string();
+        assert!(e.contains("learning_rate") && e.contains("cfg.toml"), "{e}");
+        let e = RunConfig::from_toml("[learner]\ngamma = \"high\"\n", "cfg.toml").unwrap_err().to_string();
+        assert!(e.contains("gamma"), "{e}");
+        let e = RunConfig::from_toml("[run]\nalgo = \"ppo9\"\n", "cfg.toml").unwrap_err().to_string();
+        assert!(e.contains("ddpg"), "{e}");
+        let e = RunConfig::from_toml("[run]\nactors = \"many\"\n", "cfg.toml").unwrap_err().to_string();
+        assert!(e.contains("auto"), "{e}");
+    }
+
+    #[test]
+    fn actor_count_resolves_to_cores_minus_one() {
+        assert_eq!(ActorCount::Auto.resolve(2), 1);
+        assert_eq!(ActorCount::Auto.resolve(1), 1);
+        assert_eq!(ActorCount::Auto.resolve(8), 7);
+        assert_eq!(ActorCount::Fixed(3).resolve(2), 3);
+        assert!(ActorCount::parse("x").is_err());
+    }
+}

@@ -1,0 +1,246 @@
+//! Message layouts that cross shared memory, and their validation.
+//!
+//! Transitions and weights travel as a `#[repr(C)]` header plus an `[f32]` slice, so one
+//! sample carries many rows and nothing is serialized on the hot path. Every header is
+//! validated against the receiver's expectations before its payload is read: a malformed
+//! message from a buggy or foreign process is rejected, never trusted.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Why a received message was rejected.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MessageError {
+    #[error("transition batch from actor {actor_id} has obs/action sizes {obs_dim}/{act_dim}, expected {expected_obs}/{expected_act}")]
+    Dimensions { actor_id: u32, obs_dim: u32, act_dim: u32, expected_obs: usize, expected_act: usize },
+    #[error("transition batch from actor {actor_id} announces {rows} rows of {width} floats but carries {len} floats")]
+    RowCount { actor_id: u32, rows: u32, width: usize, len: usize },
+    #[error("transition row {row} from actor {actor_id} holds a non-finite value")]
+    NonFinite { actor_id: u32, row: usize },
+    #[error("weights with layout hash {got:#x} do not fit this policy (layout hash {expected:#x})")]
+    Layout { got: u64, expected: u64 },
+    #[error("weights announce {announced} parameters but carry {len}, expected {expected}")]
+    ParamCount { announced: u32, len: usize, expected: usize },
+}
+
+/// Header of one batch of transitions; the payload is `rows` rows of
+/// [`TransitionRow::width`] floats each.
+#[repr(C)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct TransitionHeader {
+    /// Policy version (learner update count of its weights) that chose these actions; 0 =
+    /// uniform random warm-up actions.
+    pub policy_version: u64,
+    /// Learner epoch of those weights (0 before any weights arrived).
+    pub learner_epoch: u32,
+    pub actor_id: u32,
+    pub rows: u32,
+    pub obs_dim: u32,
+    pub act_dim: u32,
+    pub _reserved: u32,
+}
+
+impl TransitionHeader {
+    /// Checks the header against the run's sizes and the payload's length, and every value
+    /// for finiteness. Returns the number of rows on success.
+    pub fn validate(&self, payload: &[f32], obs_dim: usize, act_dim: usize) -> Result<usize, MessageError> {
+        if self.obs_dim as usize != obs_dim || self.act_dim as usize != act_dim {
+            return Err(MessageError::Dimensions {
+                actor_id: self.actor_id,
+                obs_dim: self.obs_dim,
+                act_dim: self.act_dim,
+                expected_obs: obs_dim,
+                expected_act: act_dim,
+            });
+        }
+        let width = TransitionRow::width(obs_dim, act_dim);
+        let rows = self.rows as usize;
+        if rows == 0 || rows.checked_mul(width) != Some(payload.len()) {
+            return Err(MessageError::RowCount { actor_id: self.actor_id, rows: self.rows, width, len: payload.len() });
+        }
+        if let Some(i) = payload.iter().position(|v| !v.is_finite()) {
+            return Err(MessageError::NonFinite { actor_id: self.actor_id, row: i / width });
+        }
+        Ok(rows)
+    }
+}
+
+/// One transition (s, a, r, s', terminated) as a view into a row of floats:
+/// `[obs (obs_dim), action (act_dim), reward, next_obs (obs_dim), terminated (0 or 1)]`.
+/// Truncation is not stored: a time-limit cut is bootstrapped like any other step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TransitionRow<'a> {
+    pub obs: &'a [f32],
+    pub action: &'a [f32],
+    pub reward: f32,
+    pub next_obs: &'a [f32],
+    pub terminated: bool,
+}
+
+impl<'a> TransitionRow<'a> {
+    /// Floats per row.
+    pub const fn width(obs_dim: usize, act_dim: usize) -> usize {
+        2 * obs_dim + act_dim + 2
+    }
+
+    /// Reads a row of exactly [`Self::width`] floats.
+    pub fn parse(row: &'a [f32], obs_dim: usize, act_dim: usize) -> Self {
+        debug_assert_eq!(row.len(), Self::width(obs_dim, act_dim));
+        let (obs, rest) = row.split_at(obs_dim);
+        let (action, rest) = rest.split_at(act_dim);
+        let (reward, rest) = rest.split_at(1);
+        let (next_obs, terminated) = rest.split_at(obs_dim);
+        Self { obs, action, reward: reward[0], next_obs, terminated: terminated[0] != 0.0 }
+    }
+
+    /// Appends this transition's floats to `out`.
+    pub fn append_to(&self, out: &mut Vec<f32>) {
+        out.extend_from_slice(self.obs);
+        out.extend_from_slice(self.action);
+        out.push(self.reward);
+        out.extend_from_slice(self.next_obs);
+        out.push(if self.terminated { 1.0 } else { 0.0 });
+    }
+}
+
+/// Summary of one finished episode, published by the actor that ran it.
+#[repr(C)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct EpisodeSummary {
+    /// Undiscounted sum of rewards.
+    pub episode_return: f64,
+    /// max over t of the discounted return-to-go R_t = sum_{i>=t} gamma^(i-t) r_i (training gamma).
+    pub max_discounted_return: f64,
+    pub policy_version: u64,
+    pub actor_id: u32,
+    pub length: u32,
+    /// 1 if the episode ended in a terminal state.
+    pub terminated: u8,
+    /// 1 if the time limit cut it.
+    pub truncated: u8,
+    pub _reserved: [u8; 6],
+}
+
+/// Header of the actor weights; the payload is the flat parameter vector.
+#[repr(C)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct WeightsHeader {
+    /// Number of learner updates these weights have seen (starts again at a learner restart,
+    /// which is why the epoch travels with it).
+    pub version: u64,
+    /// Hash of the network layout (layer sizes and parameter order).
+    pub layout_hash: u64,
+    pub learner_epoch: u32,
+    pub param_count: u32,
+}
+
+impl WeightsHeader {
+    /// Checks that the weights fit a policy of `layout_hash` with `param_count` parameters.
+    pub fn validate(&self, payload: &[f32], layout_hash: u64, param_count: usize) -> Result<(), MessageError> {
+        if self.layout_hash != layout_hash {
+            return Err(MessageError::Layout { got: self.layout_hash, expected: layout_hash });
+        }
+        if self.param_count as usize != param_count || payload.len() != param_count {
+            return Err(MessageError::ParamCount { announced: self.param_count, len: payload.len(), expected: param_count });
+        }
+        Ok(())
+    }
+}
+
+/// A request to the evaluator: run `episodes` deterministic test episodes with the weights
+/// in the payload (a snapshot of the actor at `env_steps`).
+#[repr(C)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct EvalRequestHeader {
+    pub request_id: u64,
+    pub env_steps: u64,
+    pub updates: u64,
+    pub weights: WeightsHeader,
+    pub episodes: u32,
+    pub _reserved: u32,
+}
+
+/// The evaluator's answer; the payload holds `[return, length]` per episode.
+#[repr(C)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct EvalResultHeader {
+    pub request_id: u64,
+    pub env_steps: u64,
+    pub updates: u64,
+    pub mean_return: f64,
+    pub std_return: f64,
+    pub mean_length: f64,
+    pub learner_epoch: u32,
+    pub episodes: u32,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn batch(obs_dim: usize, act_dim: usize, rows: usize) -> Vec<f32> {
+        let mut out = Vec::new();
+        for r in 0..rows {
+            let obs: Vec<f32> = (0..obs_dim).map(|i| (r * 10 + i) as f32).collect();
+            let next: Vec<f32> = obs.iter().map(|v| v + 0.5).collect();
+            let action: Vec<f32> = (0..act_dim).map(|i| -(i as f32) / 10.0).collect();
+            TransitionRow { obs: &obs, action: &action, reward: r as f32, next_obs: &next, terminated: r % 2 == 1 }
+                .append_to(&mut out);
+        }
+        out
+    }
+
+    #[test]
+    fn row_round_trip() {
+        let (o, a) = (5, 2);
+        let data = batch(o, a, 3);
+        let width = TransitionRow::width(o, a);
+        assert_eq!(width, 14);
+        assert_eq!(data.len(), 3 * width);
+        let row = TransitionRow::parse(&data[width..2 * width], o, a);
+        assert_eq!(row.obs, &[10.0, 11.0, 12.0, 13.0, 14.0]);
+        assert_eq!(row.action, &[-0.0, -0.1]);
+        assert_eq!(row.reward, 1.0);
+        assert_eq!(row.next_obs, &[10.5, 11.5, 12.5, 13.5, 14.5]);
+        assert!(row.terminated);
+        assert!(!TransitionRow::parse(&data[..width], o, a).terminated);
+    }
+
+    #[test]
+    fn transition_header_validation() {
+        let (o, a) = (5, 1);
+        let mut data = batch(o, a, 4);
+        let header = TransitionHeader { rows: 4, obs_dim: 5, act_dim: 1, actor_id: 3, ..Default::default() };
+        assert_eq!(header.validate(&data, o, a), Ok(4));
+        assert!(matches!(header.validate(&data, 6, a), Err(MessageError::Dimensions { .. })));
+        let short = TransitionHeader { rows: 5, ..header };
+        assert!(matches!(short.validate(&data, o, a), Err(MessageError::RowCount { .. })));
+        let empty = TransitionHeader { rows: 0, ..header };
+        assert!(matches!(empty.validate(&[], o, a), Err(MessageError::RowCount { .. })));
+        let huge = TransitionHeader { rows: u32::MAX, ..header };
+        assert!(matches!(huge.validate(&data, o, a), Err(MessageError::RowCount { .. })));
+        data[2 * TransitionRow::width(o, a) + 3] = f32::NAN;
+        assert_eq!(header.validate(&data, o, a), Err(MessageError::NonFinite { actor_id: 3, row: 2 }));
+        data[2 * TransitionRow::width(o, a) + 3] = f32::INFINITY;
+        assert!(header.validate(&data, o, a).is_err());
+    }
+
+    #[test]
+    fn weights_header_validation() {
+        let w = vec![0.0f32; 10];
+        let h = WeightsHeader { version: 7, layout_hash: 42, learner_epoch: 1, param_count: 10 };
+        assert!(h.validate(&w, 42, 10).is_ok());
+        assert!(matches!(h.validate(&w, 43, 10), Err(MessageError::Layout { .. })));
+        assert!(matches!(h.validate(&w[..9], 42, 10), Err(MessageError::ParamCount { .. })));
+        assert!(matches!(h.validate(&w, 42, 11), Err(MessageError::ParamCount { .. })));
+    }
+
+    #[test]
+    fn headers_have_no_implicit_padding() {
+        // repr(C) layouts: sizes equal the sum of the fields, so both sides read the same bytes.
+        assert_eq!(std::mem::size_of::<TransitionHeader>(), 8 + 5 * 4 + 4);
+        assert_eq!(std::mem::size_of::<EpisodeSummary>(), 3 * 8 + 2 * 4 + 8);
+        assert_eq!(std::mem::size_of::<WeightsHeader>(), 2 * 8 + 2 * 4);
+        assert_eq!(std::mem::size_of::<EvalRequestHeader>(), 3 * 8 + 24 + 8);
+        assert_eq!(std::mem::size_of::<EvalResultHeader>(), 6 * 8 + 2 * 4);
+    }
+}

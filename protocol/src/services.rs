@@ -1,0 +1,287 @@
+//! The single definition of every service of a run and of its ports' settings.
+//!
+//! Every process opens its services through these functions, so the settings (capacities,
+//! buffers, overflow behaviour) always agree, and every service carries the protocol version
+//! as an attribute: a process built from another protocol version is refused at open time
+//! with a message that says so.
+
+use crate::messages::{EpisodeSummary, EvalRequestHeader, EvalResultHeader, TransitionHeader, WeightsHeader};
+use crate::{MAX_ACTORS, PROTOCOL_VERSION, RunNamespace};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
+use iceoryx2::prelude::*;
+use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
+use iceoryx2::service::builder::event::EventOpenError;
+use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+use std::time::Duration;
+
+/// The iceoryx2 service flavour of every cocrit service: inter-process shared memory.
+pub type Ipc = ipc::Service;
+/// Factory of a publish-subscribe service carrying `[f32]` rows behind a header `H`.
+pub type SliceService<H> = publish_subscribe::PortFactory<Ipc, [f32], H>;
+pub type SlicePublisher<H> = Publisher<Ipc, [f32], H>;
+pub type SliceSubscriber<H> = Subscriber<Ipc, [f32], H>;
+pub type EpisodeService = publish_subscribe::PortFactory<Ipc, EpisodeSummary, ()>;
+pub type EventService = event::PortFactory<Ipc>;
+
+/// Transition batches an actor may have queued at the learner before it has to wait: the
+/// backpressure that enforces the replay ratio without dropping data.
+pub const TRANSITION_QUEUE_DEPTH: usize = 2;
+/// Episode summaries queued per actor before it waits.
+const EPISODE_QUEUE_DEPTH: usize = 16;
+/// Evaluation requests the evaluator can be behind by; also kept as history so that a
+/// (re)started evaluator receives the requests it missed.
+const EVAL_QUEUE_DEPTH: usize = 4;
+/// Publishers per service: every actor, the evaluator, and one spare for tests and tools.
+const MAX_PUBLISHERS: usize = MAX_ACTORS + 2;
+/// Nodes per service: every process of a run plus tools, with room for restarts.
+const MAX_NODES: usize = 2 * MAX_ACTORS + 8;
+/// How long a blocked publisher retries before its `send` returns, so that it can look at
+/// signals and the learner's liveness and then try again with the same data.
+pub const SEND_RETRY_WINDOW: Duration = Duration::from_millis(250);
+
+/// Why a service or port could not be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    #[error(
+        "service {service} speaks another protocol (this process speaks cocrit protocol version {PROTOCOL_VERSION}); \
+         stop the other run or rebuild both sides from the same source"
+    )]
+    ProtocolMismatch { service: String },
+    #[error("cannot open service {service}: {cause}")]
+    Open { service: String, cause: String },
+    #[error("cannot create a {port} port on {service}: {cause}")]
+    Port { service: String, port: &'static str, cause: String },
+    #[error("cannot create the iceoryx2 node '{name}': {cause} (is /dev/shm full or not writable?)")]
+    Node { name: String, cause: String },
+}
+
+/// The services of one run, opened from one node.
+pub struct RunServices {
+    pub node: Node<Ipc>,
+    pub namespace: RunNamespace,
+}
+
+impl RunServices {
+    /// Creates this process's node (`role` names it in iceoryx2's node list).
+    pub fn new(namespace: RunNamespace, role: &str) -> Result<Self, ServiceError> {
+        let name = format!("{}-{role}", namespace.as_str().replace('/', "-"));
+        let node_name = NodeName::new(&name).map_err(|e| ServiceError::Node { name: name.clone(), cause: format!("{e:?}") })?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<Ipc>()
+            .map_err(|e| ServiceError::Node { name, cause: format!("{e:?}") })?;
+        Ok(Self { node, namespace })
+    }
+
+    /// True once SIGTERM or SIGINT reached this process.
+    pub fn termination_requested(&self) -> bool {
+        self.node.wait(Duration::ZERO).is_err()
+    }
+
+    fn name(&self, service: &str) -> Result<ServiceName, ServiceError> {
+        let full = self.namespace.service(service);
+        ServiceName::new(&full).map_err(|e| ServiceError::Open { service: full, cause: format!("{e:?}") })
+    }
+
+    /// Transition batches, actors to learner, with backpressure (no overflow, no loss).
+    pub fn transitions(&self) -> Result<SliceService<TransitionHeader>, ServiceError> {
+        let name = self.name("transitions")?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<[f32]>()
+            .user_header::<TransitionHeader>()
+            .max_publishers(MAX_PUBLISHERS)
+            .max_subscribers(2)
+            .max_nodes(MAX_NODES)
+            .history_size(0)
+            .subscriber_max_buffer_size(TRANSITION_QUEUE_DEPTH)
+            .subscriber_max_borrowed_samples(1)
+            .enable_safe_overflow(false)
+            .open_or_create_with_attributes(&verifier())
+            .map_err(|e| pubsub_error(&name, e))
+    }
+
+    /// Episode summaries, actors to learner, with backpressure.
+    pub fn episodes(&self) -> Result<EpisodeService, ServiceError> {
+        let name = self.name("episodes")?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<EpisodeSummary>()
+            .max_publishers(MAX_PUBLISHERS)
+            .max_subscribers(2)
+            .max_nodes(MAX_NODES)
+            .history_size(0)
+            .subscriber_max_buffer_size(EPISODE_QUEUE_DEPTH)
+            .subscriber_max_borrowed_samples(1)
+            .enable_safe_overflow(false)
+            .open_or_create_with_attributes(&verifier())
+            .map_err(|e| pubsub_error(&name, e))
+    }
+
+    /// The actor's weights, learner to actors: latest value only (history 1, buffer 1,
+    /// overflow replaces the older sample).
+    pub fn weights(&self) -> Result<SliceService<WeightsHeader>, ServiceError> {
+        let name = self.name("weights")?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<[f32]>()
+            .user_header::<WeightsHeader>()
+            .max_publishers(2)
+            .max_subscribers(MAX_PUBLISHERS)
+            .max_nodes(MAX_NODES)
+            .history_size(1)
+            .subscriber_max_buffer_size(1)
+            .subscriber_max_borrowed_samples(1)
+            .enable_safe_overflow(true)
+            .open_or_create_with_attributes(&verifier())
+            .map_err(|e| pubsub_error(&name, e))
+    }
+
+    /// Evaluation requests (a weights snapshot each), learner to evaluator.
+    pub fn eval_requests(&self) -> Result<SliceService<EvalRequestHeader>, ServiceError> {
+        let name = self.name("eval_requests")?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<[f32]>()
+            .user_header::<EvalRequestHeader>()
+            .max_publishers(2)
+            .max_subscribers(4)
+            .max_nodes(MAX_NODES)
+            .history_size(EVAL_QUEUE_DEPTH)
+            .subscriber_max_buffer_size(EVAL_QUEUE_DEPTH)
+            .subscriber_max_borrowed_samples(1)
+            .enable_safe_overflow(true)
+            .open_or_create_with_attributes(&verifier())
+            .map_err(|e| pubsub_error(&name, e))
+    }
+
+    /// Evaluation results, evaluator to learner.
+    pub fn eval_results(&self) -> Result<SliceService<EvalResultHeader>, ServiceError> {
+        let name = self.name("eval_results")?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<[f32]>()
+            .user_header::<EvalResultHeader>()
+            .max_publishers(4)
+            .max_subscribers(2)
+            .max_nodes(MAX_NODES)
+            .history_size(0)
+            .subscriber_max_buffer_size(2 * EVAL_QUEUE_DEPTH)
+            .subscriber_max_borrowed_samples(1)
+            .enable_safe_overflow(true)
+            .open_or_create_with_attributes(&verifier())
+            .map_err(|e| pubsub_error(&name, e))
+    }
+
+    /// Wake-up events for the learner: an actor notifies after every batch and summary, so an
+    /// idle learner sleeps instead of spinning.
+    pub fn learner_wakeup(&self) -> Result<EventService, ServiceError> {
+        self.event("learner_wakeup")
+    }
+
+    /// Wake-up events for the evaluator, notified with every request.
+    pub fn evaluator_wakeup(&self) -> Result<EventService, ServiceError> {
+        self.event("evaluator_wakeup")
+    }
+
+    fn event(&self, service: &str) -> Result<EventService, ServiceError> {
+        let name = self.name(service)?;
+        self.node
+            .service_builder(&name)
+            .event()
+            .max_notifiers(MAX_PUBLISHERS)
+            .max_listeners(2)
+            .max_nodes(MAX_NODES)
+            .open_or_create_with_attributes(&verifier())
+            .map_err(|e| {
+                let service = name.to_string();
+                match e {
+                    iceoryx2::service::builder::event::EventOpenOrCreateError::EventOpenError(
+                        EventOpenError::IncompatibleAttributes,
+                    ) => ServiceError::ProtocolMismatch { service },
+                    other => ServiceError::Open { service, cause: format!("{other:?}") },
+                }
+            })
+    }
+}
+
+/// A publisher of `[f32]` slices of at most `max_len` floats that blocks while the receiver's
+/// queue is full, for at most [`SEND_RETRY_WINDOW`] per `send` (then `send` fails and the
+/// caller keeps its data and retries).
+pub fn blocking_slice_publisher<H: std::fmt::Debug + ZeroCopySend + Default>(
+    service: &SliceService<H>,
+    max_len: usize,
+) -> Result<SlicePublisher<H>, ServiceError> {
+    service
+        .publisher_builder()
+        .initial_max_slice_len(max_len)
+        .max_loaned_samples(1)
+        .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+        .set_backpressure_handler(give_up_after_window)
+        .create()
+        .map_err(|e| port_error(service.name(), "publisher", e))
+}
+
+/// A publisher of `[f32]` slices of at most `max_len` floats that never blocks (latest-value
+/// services: weights, eval requests and results).
+pub fn latest_slice_publisher<H: std::fmt::Debug + ZeroCopySend + Default>(
+    service: &SliceService<H>,
+    max_len: usize,
+) -> Result<SlicePublisher<H>, ServiceError> {
+    service
+        .publisher_builder()
+        .initial_max_slice_len(max_len)
+        .max_loaned_samples(1)
+        .create()
+        .map_err(|e| port_error(service.name(), "publisher", e))
+}
+
+/// A subscriber of any slice service.
+pub fn slice_subscriber<H: std::fmt::Debug + ZeroCopySend + Default>(
+    service: &SliceService<H>,
+) -> Result<SliceSubscriber<H>, ServiceError> {
+    service.subscriber_builder().create().map_err(|e| port_error(service.name(), "subscriber", e))
+}
+
+/// The episode-summary publisher: blocking like the transitions.
+pub fn episode_publisher(service: &EpisodeService) -> Result<Publisher<Ipc, EpisodeSummary, ()>, ServiceError> {
+    service
+        .publisher_builder()
+        .max_loaned_samples(1)
+        .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+        .set_backpressure_handler(give_up_after_window)
+        .create()
+        .map_err(|e| port_error(service.name(), "publisher", e))
+}
+
+fn give_up_after_window(info: &BackpressureInfo) -> BackpressureAction {
+    if info.elapsed_time < SEND_RETRY_WINDOW {
+        BackpressureAction::Retry
+    } else {
+        BackpressureAction::DiscardDataAndFail
+    }
+}
+
+fn verifier() -> AttributeVerifier {
+    let key = AttributeKey::new(b"cocrit.protocol_version").expect("a valid attribute key");
+    let value = AttributeValue::new(PROTOCOL_VERSION.to_string().as_bytes()).expect("a valid attribute value");
+    AttributeVerifier::new().require(&key, &value).expect("one attribute fits")
+}
+
+fn pubsub_error(name: &ServiceName, e: iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError) -> ServiceError {
+    use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError as E;
+    let service = name.to_string();
+    match e {
+        E::PublishSubscribeOpenError(PublishSubscribeOpenError::IncompatibleAttributes)
+        | E::PublishSubscribeOpenError(PublishSubscribeOpenError::IncompatibleTypes) => ServiceError::ProtocolMismatch { service },
+        other => ServiceError::Open { service, cause: format!("{other:?}") },
+    }
+}
+
+fn port_error(name: &ServiceName, port: &'static str, e: impl std::fmt::Debug) -> ServiceError {
+    ServiceError::Port { service: name.to_string(), port, cause: format!("{e:?}") }
+}
