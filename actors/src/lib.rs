@@ -1,1 +1,14 @@
+//! The actor side of cocrit: everything that acts in an environment.
+//!
+//! An actor process owns one environment, acts with the newest weights it has (uniform random
+//! actions until the first weights arrive: the warm-up), adds exploration noise, and
+//! publishes transitions in batches and episode summaries. The evaluator mode runs
+//! deterministic test episodes on request, on seeds disjoint from training. No libtorch here:
+//! the policy's forward pass is plain Rust from the flat weight vector.
 
+pub mod evaluator;
+pub mod noise;
+pub mod policy;
+pub mod returns;
+pub mod seeds;
+pub mod training;

@@ -20,6 +20,8 @@ pub enum MessageError {
     Layout { got: u64, expected: u64 },
     #[error("weights announce {announced} parameters but carry {len}, expected {expected}")]
     ParamCount { announced: u32, len: usize, expected: usize },
+    #[error("weights parameter {index} is not finite")]
+    NonFiniteWeights { index: usize },
 }
 
 /// Header of one batch of transitions; the payload is `rows` rows of
@@ -142,6 +144,9 @@ impl WeightsHeader {
         if self.param_count as usize != param_count || payload.len() != param_count {
             return Err(MessageError::ParamCount { announced: self.param_count, len: payload.len(), expected: param_count });
         }
+        if let Some(index) = payload.iter().position(|v| !v.is_finite()) {
+            return Err(MessageError::NonFiniteWeights { index });
+        }
         Ok(())
     }
 }
@@ -232,6 +237,9 @@ mod tests {
         assert!(matches!(h.validate(&w, 43, 10), Err(MessageError::Layout { .. })));
         assert!(matches!(h.validate(&w[..9], 42, 10), Err(MessageError::ParamCount { .. })));
         assert!(matches!(h.validate(&w, 42, 11), Err(MessageError::ParamCount { .. })));
+        let mut nan = w.clone();
+        nan[4] = f32::NAN;
+        assert_eq!(h.validate(&nan, 42, 10), Err(MessageError::NonFiniteWeights { index: 4 }));
     }
 
     #[test]

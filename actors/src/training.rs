@@ -1,0 +1,203 @@
+//! The training actor's loop: step the environment, act, publish transitions and episode
+//! summaries, and pick up the newest weights without blocking.
+//!
+//! Until the first weights arrive the actor takes uniform random actions: that is the
+//! warm-up, since the learner sends no weights before its first update. A full transition
+//! queue at the learner makes `send` wait (the replay ratio's backpressure); the actor keeps
+//! its batch until it is delivered, so nothing is dropped while the learner is busy or absent.
+
+use crate::noise::Noise;
+use crate::policy::Policy;
+use crate::returns::EpisodeRewards;
+use crate::seeds::{actor_rng_seed, training_episode_seed};
+use anyhow::{Context, Result};
+use cocrit_protocol::messages::{EpisodeSummary, TransitionHeader, TransitionRow};
+use cocrit_protocol::services::{self, Ipc, RunServices, SlicePublisher};
+use cocrit_protocol::{ActorLayout, RunConfig, RunNamespace};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::SendError;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::time::Duration;
+
+/// Identity of one actor process.
+#[derive(Debug, Clone, Copy)]
+pub struct ActorIdentity {
+    pub actor_id: u32,
+    /// How many times the launcher has started this actor before (0 at first start).
+    pub incarnation: u32,
+}
+
+/// What an actor did before it was asked to stop.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct ActorReport {
+    pub env_steps: u64,
+    pub episodes: u64,
+    pub batches_sent: u64,
+    pub weights_loaded: u64,
+    pub weights_rejected: u64,
+}
+
+/// How long to wait before retrying a send that reached no learner.
+const NO_LEARNER_RETRY: Duration = Duration::from_millis(10);
+
+/// Runs the training actor until SIGTERM/SIGINT.
+pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Result<ActorReport> {
+    let spec = cocrit_envs::spec(&config.run.env)?;
+    let (obs_dim, act_dim) = (spec.obs_dim, spec.act_dim);
+    let layout = ActorLayout { obs_dim, hidden: config.learner.hidden, act_dim };
+    let rows_per_batch = config.actor.batch_rows;
+    let width = TransitionRow::width(obs_dim, act_dim);
+
+    let services = RunServices::new(namespace, &format!("actor-{}", id.actor_id))?;
+    let transitions = services.transitions()?;
+    let tx = services::blocking_slice_publisher(&transitions, rows_per_batch * width)?;
+    let episodes = services.episodes()?;
+    let episode_tx = services::episode_publisher(&episodes)?;
+    let weights = services.weights()?;
+    let weights_rx = services::slice_subscriber(&weights)?;
+    let wakeup = services.learner_wakeup()?;
+    let notifier = wakeup.notifier_builder().create().map_err(|e| anyhow::anyhow!("learner wake-up notifier: {e:?}"))?;
+
+    let mut env = cocrit_envs::make(&config.run.env)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(actor_rng_seed(config.run.seed, id.actor_id, id.incarnation));
+    let mut noise = Noise::new(&config.actor, act_dim);
+    let mut policy = Policy::new(layout);
+    let mut have_weights = false;
+    let mut report = ActorReport::default();
+
+    let mut obs = vec![0.0f32; obs_dim];
+    let mut next_obs = vec![0.0f32; obs_dim];
+    let mut action = vec![0.0f32; act_dim];
+    let mut batch: Vec<f32> = Vec::with_capacity(rows_per_batch * width);
+    let mut batch_version = u64::MAX;
+    let mut batch_epoch = 0u32;
+    let mut rewards = EpisodeRewards::default();
+
+    let mut episode_index = 0u64;
+    env.reset(training_episode_seed(config.run.seed, id.actor_id, id.incarnation, episode_index), &mut obs)?;
+    noise.reset();
+    tracing::info!(env = spec.name, obs_dim, act_dim, "actor started");
+
+    loop {
+        while let Some(sample) = weights_rx.receive().context("receiving weights")? {
+            match policy.load(sample.user_header(), sample.payload()) {
+                Ok(()) => {
+                    have_weights = true;
+                    report.weights_loaded += 1;
+                }
+                Err(e) => {
+                    report.weights_rejected += 1;
+                    tracing::warn!(error = %e, "rejected weights");
+                }
+            }
+        }
+
+        if have_weights {
+            policy.act(&obs, &mut action);
+            noise.perturb(&mut action, &mut rng);
+        } else {
+            action.iter_mut().for_each(|a| *a = rng.random_range(-1.0..=1.0));
+        }
+        let step = env.step(&action, &mut next_obs)?;
+        report.env_steps += 1;
+        rewards.push(step.reward);
+
+        TransitionRow { obs: &obs, action: &action, reward: step.reward, next_obs: &next_obs, terminated: step.terminated }
+            .append_to(&mut batch);
+        let version = if have_weights { policy.version } else { 0 };
+        if version < batch_version {
+            batch_version = version;
+            batch_epoch = if have_weights { policy.epoch } else { 0 };
+        }
+        std::mem::swap(&mut obs, &mut next_obs);
+
+        if batch.len() == rows_per_batch * width {
+            let header = TransitionHeader {
+                policy_version: batch_version,
+                learner_epoch: batch_epoch,
+                actor_id: id.actor_id,
+                rows: rows_per_batch as u32,
+                obs_dim: obs_dim as u32,
+                act_dim: act_dim as u32,
+                _reserved: 0,
+            };
+            if !send_batch(&tx, &header, &batch, &services)? {
+                break;
+            }
+            let _ = notifier.notify();
+            report.batches_sent += 1;
+            batch.clear();
+            batch_version = u64::MAX;
+        }
+
+        if step.terminated || step.truncated {
+            let summary = EpisodeSummary {
+                episode_return: rewards.total(),
+                max_discounted_return: rewards.max_return_to_go(config.learner.gamma),
+                policy_version: version,
+                actor_id: id.actor_id,
+                length: rewards.len() as u32,
+                terminated: u8::from(step.terminated),
+                truncated: u8::from(step.truncated),
+                _reserved: [0; 6],
+            };
+            if !send_summary(&episode_tx, summary, &services)? {
+                break;
+            }
+            let _ = notifier.notify();
+            report.episodes += 1;
+            rewards.clear();
+            episode_index += 1;
+            env.reset(training_episode_seed(config.run.seed, id.actor_id, id.incarnation, episode_index), &mut obs)?;
+            noise.reset();
+        }
+
+        if report.env_steps % 64 == 0 && services.termination_requested() {
+            break;
+        }
+    }
+    tracing::info!(?report, "actor stopping");
+    Ok(report)
+}
+
+/// Sends one batch, retrying while the learner's queue is full or no learner is connected.
+/// Returns false if termination was requested before it was delivered.
+fn send_batch(tx: &SlicePublisher<TransitionHeader>, header: &TransitionHeader, rows: &[f32], services: &RunServices) -> Result<bool> {
+    loop {
+        if services.termination_requested() {
+            return Ok(false);
+        }
+        let mut sample = tx.loan_slice_uninit(rows.len()).context("loaning a transition sample")?;
+        *sample.user_header_mut() = *header;
+        let sample = sample.write_from_slice(rows);
+        if delivered(sample.send())? {
+            return Ok(true);
+        }
+    }
+}
+
+/// Sends one episode summary with the same retry rules as [`send_batch`].
+fn send_summary(tx: &Publisher<Ipc, EpisodeSummary, ()>, summary: EpisodeSummary, services: &RunServices) -> Result<bool> {
+    loop {
+        if services.termination_requested() {
+            return Ok(false);
+        }
+        if delivered(tx.send_copy(summary))? {
+            return Ok(true);
+        }
+    }
+}
+
+/// True if a send reached the learner; false if it must be retried with the same data.
+fn delivered(result: Result<usize, SendError>) -> Result<bool> {
+    match result {
+        Ok(0) => {
+            std::thread::sleep(NO_LEARNER_RETRY);
+            Ok(false)
+        }
+        Ok(_) => Ok(true),
+        Err(SendError::UnableToDeliver) => Ok(false),
+        Err(e) => Err(anyhow::anyhow!("sending to the learner failed: {e:?}")),
+    }
+}

@@ -1,0 +1,109 @@
+//! Evaluation bookkeeping on the learner's side: when to ask, which requests are pending,
+//! and what the answers add up to (best and final mean test return).
+
+use crate::metrics::EvalRow;
+use cocrit_protocol::messages::EvalResultHeader;
+use std::collections::BTreeMap;
+
+/// A request sent and not yet answered.
+#[derive(Debug, Clone, Copy)]
+struct Pending {
+    env_steps: u64,
+    updates: u64,
+    wall_s: f64,
+}
+
+/// Evaluation cadence, pending requests and the history of answers.
+#[derive(Debug)]
+pub struct Evaluations {
+    every: u64,
+    next_at: u64,
+    next_id: u64,
+    pending: BTreeMap<u64, Pending>,
+    last_requested_env_steps: Option<u64>,
+    pub rows: Vec<EvalRow>,
+}
+
+impl Evaluations {
+    pub fn new(every: u64) -> Self {
+        Self { every, next_at: every, next_id: 1, pending: BTreeMap::new(), last_requested_env_steps: None, rows: Vec::new() }
+    }
+
+    /// True when `env_steps` has reached the next evaluation point.
+    pub fn due(&self, env_steps: u64) -> bool {
+        env_steps >= self.next_at
+    }
+
+    /// True if the weights at `env_steps` were already sent for evaluation.
+    pub fn requested_at(&self, env_steps: u64) -> bool {
+        self.last_requested_env_steps == Some(env_steps)
+    }
+
+    /// Registers a request for the weights at `env_steps`; returns its id.
+    pub fn request(&mut self, env_steps: u64, updates: u64, wall_s: f64) -> u64 {
+        let id = self.next_id;
+        self.next_id += 1;
+        self.pending.insert(id, Pending { env_steps, updates, wall_s });
+        self.last_requested_env_steps = Some(env_steps);
+        self.next_at = (env_steps / self.every + 1) * self.every;
+        id
+    }
+
+    /// Records an answer; returns its row, or None for an unknown or repeated request id.
+    pub fn answer(&mut self, result: &EvalResultHeader) -> Option<EvalRow> {
+        let pending = self.pending.remove(&result.request_id)?;
+        let row = EvalRow {
+            env_steps: pending.env_steps,
+            updates: pending.updates,
+            wall_s: pending.wall_s,
+            mean_return: result.mean_return,
+            std_return: result.std_return,
+            episodes: result.episodes,
+        };
+        self.rows.push(row.clone());
+        Some(row)
+    }
+
+    pub fn pending(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// Highest mean test return so far (what Table I reports).
+    pub fn best(&self) -> Option<f64> {
+        self.rows.iter().map(|r| r.mean_return).reduce(f64::max)
+    }
+
+    /// Mean test return of the latest evaluation by env steps.
+    pub fn last(&self) -> Option<f64> {
+        self.rows.iter().max_by_key(|r| r.env_steps).map(|r| r.mean_return)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn result(id: u64, mean: f64) -> EvalResultHeader {
+        EvalResultHeader { request_id: id, mean_return: mean, episodes: 10, ..Default::default() }
+    }
+
+    #[test]
+    fn cadence_pending_and_duplicates() {
+        let mut e = Evaluations::new(100);
+        assert!(!e.due(99));
+        assert!(e.due(100));
+        let a = e.request(112, 50, 1.0);
+        assert!(!e.due(199) && e.due(200));
+        let b = e.request(230, 120, 2.0);
+        assert_eq!(e.pending(), 2);
+        assert!(e.answer(&result(a, 5.0)).is_some());
+        assert!(e.answer(&result(a, 5.0)).is_none(), "a repeated answer is ignored");
+        assert!(e.answer(&result(99, 1.0)).is_none(), "an unknown answer is ignored");
+        let row = e.answer(&result(b, 3.0)).unwrap();
+        assert_eq!((row.env_steps, row.updates), (230, 120));
+        assert_eq!(e.best(), Some(5.0));
+        assert_eq!(e.last(), Some(3.0));
+        assert!(e.requested_at(230));
+        assert_eq!(e.pending(), 0);
+    }
+}

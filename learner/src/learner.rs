@@ -1,0 +1,297 @@
+//! The learner process's loop: ingest transition batches into the replay buffer, run DDPG
+//! updates at the configured replay ratio, broadcast the actor's weights, ask the evaluator
+//! for test episodes, and write the run's metrics.
+//!
+//! The replay ratio is enforced by backpressure: the learner takes a batch off the transition
+//! queue only when it has done the updates the steps so far are owed. While it is busy the
+//! queue fills and the actors wait in `send`, so no data is dropped.
+
+use crate::ddpg::{Ddpg, UpdateStats};
+use crate::evaluation::Evaluations;
+use crate::metrics::{self, RunLog, Summary, SupervisorCounts, TrainRow};
+use crate::replay::ReplayBuffer;
+use anyhow::{Context, Result};
+use cocrit_protocol::messages::{EvalRequestHeader, TransitionHeader, TransitionRow, WeightsHeader};
+use cocrit_protocol::services::{self, RunServices, SlicePublisher};
+use iceoryx2::port::update_connections::UpdateConnections;
+use cocrit_protocol::{ActorLayout, RunConfig, RunNamespace};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::path::Path;
+use std::time::{Duration, Instant};
+use tch::Device;
+
+/// How long the learner waits at the end for the final evaluation before giving up on it.
+const FINAL_EVAL_TIMEOUT: Duration = Duration::from_secs(600);
+/// How long an idle learner sleeps before looking at its queues again, at most.
+const IDLE_WAIT: Duration = Duration::from_millis(2);
+
+/// Sums over one logging period.
+#[derive(Debug, Default)]
+struct Period {
+    start: Option<Instant>,
+    env_steps: u64,
+    updates: u64,
+    lag_sum: f64,
+    lag_batches: u64,
+    stats: UpdateStats,
+    episode_return_sum: f64,
+    episodes: u64,
+}
+
+impl Period {
+    fn add_update(&mut self, s: UpdateStats) {
+        self.updates += 1;
+        self.stats.critic_loss += s.critic_loss;
+        self.stats.actor_loss += s.actor_loss;
+        self.stats.mean_q += s.mean_q;
+    }
+}
+
+/// Everything the learner counts over the whole run.
+#[derive(Debug, Default)]
+struct Totals {
+    env_steps: u64,
+    updates: u64,
+    episodes: u64,
+    rejected_transitions: u64,
+    lag_sum: f64,
+    lag_batches: u64,
+    update_time: Duration,
+    broadcast_time: Duration,
+    broadcasts: u64,
+}
+
+/// Runs the learner of the run in `run_dir` to completion; returns its summary.
+pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
+    let started = Instant::now();
+    let spec = cocrit_envs::spec(&config.run.env)?;
+    let (obs_dim, act_dim) = (spec.obs_dim, spec.act_dim);
+    let lc = &config.learner;
+    let layout = ActorLayout { obs_dim, hidden: lc.hidden, act_dim };
+    let param_count = layout.param_count();
+    let actors = config.run.actors.resolve(std::thread::available_parallelism().map_or(1, |n| n.get()));
+
+    tch::set_num_threads(lc.threads as i32);
+    tch::manual_seed(config.run.seed as i64);
+    let mut rng = ChaCha8Rng::seed_from_u64(config.run.seed ^ 0x6c65_6172_6e65_72);
+    let mut ddpg = Ddpg::new(Device::Cpu, layout, lc)?;
+    let mut replay = ReplayBuffer::new(lc.replay_capacity, obs_dim, act_dim);
+
+    let namespace = RunNamespace::for_run_dir(run_dir)?;
+    let services = RunServices::new(namespace, "learner")?;
+    let transitions = services.transitions()?;
+    let transitions_rx = services::slice_subscriber(&transitions)?;
+    let episodes = services.episodes()?;
+    let episodes_rx = episodes.subscriber_builder().create().map_err(|e| anyhow::anyhow!("episode subscriber: {e:?}"))?;
+    let weights = services.weights()?;
+    let weights_tx = services::latest_slice_publisher(&weights, param_count)?;
+    let requests = services.eval_requests()?;
+    let requests_tx = services::latest_slice_publisher(&requests, param_count)?;
+    let results = services.eval_results()?;
+    let results_rx = services::slice_subscriber(&results)?;
+    let wakeup = services.learner_wakeup()?;
+    let listener = wakeup.listener_builder().create().map_err(|e| anyhow::anyhow!("wake-up listener: {e:?}"))?;
+
+    let mut log = RunLog::create(run_dir, config.run.steps)?;
+    let mut evals = Evaluations::new(config.run.eval_every);
+    let mut totals = Totals::default();
+    let mut period = Period { start: Some(Instant::now()), ..Default::default() };
+    let mut next_log_at = lc.log_every;
+    let mut flat = vec![0.0f32; param_count];
+    let width = TransitionRow::width(obs_dim, act_dim);
+    let weights_header = |version: u64| WeightsHeader { version, layout_hash: layout.layout_hash(), learner_epoch: epoch, param_count: param_count as u32 };
+    let updates_due = |env_steps: u64, stored: usize| -> u64 {
+        if stored < lc.batch_size { 0 } else { (env_steps.saturating_sub(config.run.warmup) as f64 * lc.updates_per_step).floor() as u64 }
+    };
+    let mut interrupted = false;
+    tracing::info!(env = spec.name, algo = %config.run.algo, actors, steps = config.run.steps, "learner started");
+
+    loop {
+        if services.termination_requested() {
+            interrupted = true;
+            break;
+        }
+        while let Some(summary) = episodes_rx.receive().context("receiving episode summaries")? {
+            totals.episodes += 1;
+            period.episodes += 1;
+            period.episode_return_sum += summary.payload().episode_return;
+        }
+        while let Some(result) = results_rx.receive().context("receiving evaluation results")? {
+            if let Some(row) = evals.answer(result.user_header()) {
+                log.eval(&row)?;
+            }
+        }
+
+        if totals.updates < updates_due(totals.env_steps, replay.len()) {
+            let t0 = Instant::now();
+            let batch = replay.sample(lc.batch_size, &mut rng);
+            let stats = ddpg.update(&batch);
+            totals.update_time += t0.elapsed();
+            totals.updates += 1;
+            period.add_update(stats);
+            if totals.updates % lc.broadcast_every == 0 {
+                let t1 = Instant::now();
+                ddpg.actor.flatten_into(&mut flat);
+                publish(&weights_tx, weights_header(totals.updates), &flat)?;
+                totals.broadcast_time += t1.elapsed();
+                totals.broadcasts += 1;
+            }
+            continue;
+        }
+        if totals.env_steps >= config.run.steps {
+            break;
+        }
+
+        let Some(sample) = transitions_rx.receive().context("receiving transitions")? else {
+            listener.timed_wait(|_| {}, IDLE_WAIT).map_err(|e| anyhow::anyhow!("waiting for actors: {e:?}"))?;
+            continue;
+        };
+        let header: TransitionHeader = *sample.user_header();
+        match header.validate(sample.payload(), obs_dim, act_dim) {
+            Ok(rows) => {
+                replay.push_rows(sample.payload());
+                totals.env_steps += rows as u64;
+                period.env_steps += rows as u64;
+                if header.policy_version > 0 && header.learner_epoch == epoch {
+                    let lag = totals.updates.saturating_sub(header.policy_version) as f64;
+                    totals.lag_sum += lag;
+                    totals.lag_batches += 1;
+                    period.lag_sum += lag;
+                    period.lag_batches += 1;
+                }
+            }
+            Err(e) => {
+                let rows = (sample.payload().len() / width).max(1) as u64;
+                totals.rejected_transitions += rows;
+                if totals.rejected_transitions <= 10 * rows {
+                    tracing::warn!(error = %e, rows, "rejected a transition batch");
+                }
+            }
+        }
+        drop(sample);
+
+        if evals.due(totals.env_steps) {
+            request_eval(&requests_tx, &mut evals, &ddpg, &mut flat, weights_header(totals.updates), &totals, started, config)?;
+        }
+        if totals.env_steps >= next_log_at {
+            next_log_at = (totals.env_steps / lc.log_every + 1) * lc.log_every;
+            log.train(&train_row(&mut period, &totals, replay.len(), started), evals.last())?;
+            let _ = weights_tx.update_connections();
+            let _ = requests_tx.update_connections();
+        }
+    }
+
+    if !interrupted {
+        if !evals.requested_at(totals.env_steps) {
+            request_eval(&requests_tx, &mut evals, &ddpg, &mut flat, weights_header(totals.updates), &totals, started, config)?;
+        }
+        let deadline = Instant::now() + FINAL_EVAL_TIMEOUT;
+        while evals.pending() > 0 && Instant::now() < deadline && !services.termination_requested() {
+            while let Some(result) = results_rx.receive().context("receiving evaluation results")? {
+                if let Some(row) = evals.answer(result.user_header()) {
+                    log.eval(&row)?;
+                }
+            }
+            let _ = requests_tx.update_connections();
+            listener.timed_wait(|_| {}, Duration::from_millis(20)).map_err(|e| anyhow::anyhow!("waiting for the evaluator: {e:?}"))?;
+        }
+        if evals.pending() > 0 {
+            tracing::warn!(pending = evals.pending(), "evaluations left unanswered at the end of the run");
+        }
+    }
+    log.finish();
+
+    let wall_s = started.elapsed().as_secs_f64();
+    let counts = SupervisorCounts::read(run_dir);
+    let summary = Summary {
+        env: spec.name.to_string(),
+        algo: config.run.algo.to_string(),
+        seed: config.run.seed,
+        obs_dim,
+        act_dim,
+        actors,
+        env_steps: totals.env_steps,
+        updates: totals.updates,
+        episodes: totals.episodes,
+        wall_s,
+        best_mean_test_return: evals.best().unwrap_or(f64::NAN),
+        final_mean_test_return: evals.last().unwrap_or(f64::NAN),
+        evaluations: evals.rows.len(),
+        env_steps_per_s: totals.env_steps as f64 / wall_s,
+        updates_per_s: totals.updates as f64 / wall_s,
+        updates_per_update_s: totals.updates as f64 / totals.update_time.as_secs_f64().max(1e-9),
+        mean_policy_lag: if totals.lag_batches > 0 { totals.lag_sum / totals.lag_batches as f64 } else { 0.0 },
+        rejected_transitions: totals.rejected_transitions,
+        actor_restarts: counts.actor_restarts,
+        evaluator_restarts: counts.evaluator_restarts,
+        mean_broadcast_us: if totals.broadcasts > 0 { totals.broadcast_time.as_secs_f64() * 1e6 / totals.broadcasts as f64 } else { 0.0 },
+        broadcasts: totals.broadcasts,
+        completed: !interrupted,
+    };
+    metrics::write_summary(run_dir, &summary)?;
+    tracing::info!(
+        env_steps = summary.env_steps,
+        updates = summary.updates,
+        best = summary.best_mean_test_return,
+        wall_s = format!("{wall_s:.1}"),
+        "learner finished"
+    );
+    Ok(summary)
+}
+
+/// Publishes `params` behind `header` on a latest-value slice service.
+fn publish<H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Default>(tx: &SlicePublisher<H>, header: H, params: &[f32]) -> Result<()> {
+    let mut sample = tx.loan_slice_uninit(params.len()).map_err(|e| anyhow::anyhow!("loaning a sample: {e:?}"))?;
+    *sample.user_header_mut() = header;
+    sample.write_from_slice(params).send().map_err(|e| anyhow::anyhow!("sending: {e:?}"))?;
+    Ok(())
+}
+
+/// Sends a snapshot of the current actor to the evaluator.
+#[allow(clippy::too_many_arguments)]
+fn request_eval(
+    tx: &SlicePublisher<EvalRequestHeader>,
+    evals: &mut Evaluations,
+    ddpg: &Ddpg,
+    flat: &mut [f32],
+    weights: WeightsHeader,
+    totals: &Totals,
+    started: Instant,
+    config: &RunConfig,
+) -> Result<()> {
+    let request_id = evals.request(totals.env_steps, totals.updates, started.elapsed().as_secs_f64());
+    ddpg.actor.flatten_into(flat);
+    let header = EvalRequestHeader {
+        request_id,
+        env_steps: totals.env_steps,
+        updates: totals.updates,
+        weights,
+        episodes: config.run.eval_episodes,
+        _reserved: 0,
+    };
+    publish(tx, header, flat)
+}
+
+/// Closes a logging period into a train.csv row.
+fn train_row(period: &mut Period, totals: &Totals, replay_size: usize, started: Instant) -> TrainRow {
+    let dt = period.start.map_or(0.0, |s| s.elapsed().as_secs_f64()).max(1e-9);
+    let n = period.updates.max(1) as f64;
+    let row = TrainRow {
+        env_steps: totals.env_steps,
+        updates: totals.updates,
+        wall_s: started.elapsed().as_secs_f64(),
+        env_steps_per_s: period.env_steps as f64 / dt,
+        updates_per_s: period.updates as f64 / dt,
+        policy_lag: if period.lag_batches > 0 { period.lag_sum / period.lag_batches as f64 } else { 0.0 },
+        critic_loss: period.stats.critic_loss / n,
+        actor_loss: period.stats.actor_loss / n,
+        mean_q: period.stats.mean_q / n,
+        replay_size,
+        episodes: totals.episodes,
+        train_return: if period.episodes > 0 { period.episode_return_sum / period.episodes as f64 } else { f64::NAN },
+        rejected_transitions: totals.rejected_transitions,
+    };
+    *period = Period { start: Some(Instant::now()), ..Default::default() };
+    row
+}

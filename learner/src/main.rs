@@ -1,0 +1,31 @@
+//! `cocrit-learner`: the learner process of the run in `--run-dir` (started by the launcher,
+//! which has written the resolved `config.toml` there).
+
+use anyhow::Result;
+use clap::Parser;
+use cocrit_protocol::RunConfig;
+use std::path::PathBuf;
+
+#[derive(Parser, Debug)]
+#[command(about = "The cocrit learner process")]
+struct Args {
+    /// Run directory holding the resolved config.toml; metrics are written there.
+    #[arg(long)]
+    run_dir: PathBuf,
+    /// Learner epoch: 1 at the first start, one more at every restart.
+    #[arg(long, default_value_t = 1)]
+    epoch: u32,
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    let _span = tracing::info_span!("learner").entered();
+    let config = RunConfig::from_file(&args.run_dir.join("config.toml"))?;
+    config.validate()?;
+    cocrit_learner::learner::run(&args.run_dir, &config, args.epoch)?;
+    Ok(())
+}

@@ -1,0 +1,165 @@
+//! What a run leaves in its run dir besides its config: `evals.csv` (one row per evaluation),
+//! `train.csv` (one row per logging period) and `summary.json`, plus the terminal progress
+//! bar or, when stderr is not a terminal, plain tracing lines.
+
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+use std::fs::File;
+use std::io::IsTerminal;
+use std::path::Path;
+
+/// One row of evals.csv.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalRow {
+    pub env_steps: u64,
+    pub updates: u64,
+    /// Seconds since the learner started, when the evaluated weights were taken.
+    pub wall_s: f64,
+    pub mean_return: f64,
+    pub std_return: f64,
+    pub episodes: u32,
+}
+
+/// One row of train.csv: averages over the logging period that ends at `env_steps`.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct TrainRow {
+    pub env_steps: u64,
+    pub updates: u64,
+    pub wall_s: f64,
+    pub env_steps_per_s: f64,
+    pub updates_per_s: f64,
+    /// Mean over ingested batches of (learner version - batch policy version), in updates.
+    pub policy_lag: f64,
+    pub critic_loss: f64,
+    pub actor_loss: f64,
+    pub mean_q: f64,
+    pub replay_size: usize,
+    pub episodes: u64,
+    /// Mean return of the training episodes that ended in the period (noisy actions).
+    pub train_return: f64,
+    pub rejected_transitions: u64,
+}
+
+/// `summary.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub env: String,
+    pub algo: String,
+    pub seed: u64,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub actors: usize,
+    pub env_steps: u64,
+    pub updates: u64,
+    pub episodes: u64,
+    pub wall_s: f64,
+    pub best_mean_test_return: f64,
+    pub final_mean_test_return: f64,
+    pub evaluations: usize,
+    pub env_steps_per_s: f64,
+    pub updates_per_s: f64,
+    /// updates/s counting only the time spent in updates (the learner's own ceiling).
+    pub updates_per_update_s: f64,
+    pub mean_policy_lag: f64,
+    pub rejected_transitions: u64,
+    pub actor_restarts: u64,
+    pub evaluator_restarts: u64,
+    /// Mean time to flatten and publish the actor's weights once, in microseconds.
+    pub mean_broadcast_us: f64,
+    pub broadcasts: u64,
+    /// False when the run was stopped (SIGINT/SIGTERM) before its step budget.
+    pub completed: bool,
+}
+
+/// The CSV files of a run and its terminal output.
+pub struct RunLog {
+    evals: csv::Writer<File>,
+    train: csv::Writer<File>,
+    progress: Option<ProgressBar>,
+}
+
+impl RunLog {
+    pub fn create(run_dir: &Path, total_steps: u64) -> Result<Self> {
+        let open = |name: &str| -> Result<csv::Writer<File>> {
+            let path = run_dir.join(name);
+            let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+            Ok(csv::Writer::from_writer(file))
+        };
+        let progress = std::io::stderr().is_terminal().then(|| {
+            let bar = ProgressBar::new(total_steps);
+            bar.set_style(
+                ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps {msg}")
+                    .expect("a valid template")
+                    .progress_chars("=> "),
+            );
+            bar
+        });
+        Ok(Self { evals: open("evals.csv")?, train: open("train.csv")?, progress })
+    }
+
+    pub fn eval(&mut self, row: &EvalRow) -> Result<()> {
+        self.evals.serialize(row)?;
+        self.evals.flush()?;
+        match &self.progress {
+            Some(bar) => bar.println(format!("eval at {} steps: mean test return {:.1} +- {:.1}", row.env_steps, row.mean_return, row.std_return)),
+            None => tracing::info!(env_steps = row.env_steps, mean_return = row.mean_return, std_return = row.std_return, "evaluation"),
+        }
+        Ok(())
+    }
+
+    pub fn train(&mut self, row: &TrainRow, last_test_return: Option<f64>) -> Result<()> {
+        self.train.serialize(row)?;
+        self.train.flush()?;
+        let last = last_test_return.map_or("-".to_string(), |r| format!("{r:.1}"));
+        match &self.progress {
+            Some(bar) => {
+                bar.set_position(row.env_steps);
+                bar.set_message(format!("{:.0} steps/s {:.0} upd/s lag {:.0} test {last}", row.env_steps_per_s, row.updates_per_s, row.policy_lag));
+            }
+            None => tracing::info!(
+                env_steps = row.env_steps,
+                updates = row.updates,
+                env_steps_per_s = format!("{:.0}", row.env_steps_per_s),
+                updates_per_s = format!("{:.0}", row.updates_per_s),
+                policy_lag = format!("{:.1}", row.policy_lag),
+                critic_loss = format!("{:.4}", row.critic_loss),
+                last_test_return = last,
+                "training"
+            ),
+        }
+        Ok(())
+    }
+
+    pub fn finish(&mut self) {
+        if let Some(bar) = self.progress.take() {
+            bar.finish_and_clear();
+        }
+    }
+}
+
+/// Writes `summary.json` atomically (temp file, then rename).
+pub fn write_summary(run_dir: &Path, summary: &Summary) -> Result<()> {
+    let tmp = run_dir.join("summary.json.tmp");
+    std::fs::write(&tmp, serde_json::to_string_pretty(summary)? + "\n").with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, run_dir.join("summary.json")).context("renaming summary.json")?;
+    Ok(())
+}
+
+/// Restart counts the launcher keeps in `supervisor.json` (absent: none).
+#[derive(Debug, Default, Clone, Copy, serde::Deserialize)]
+pub struct SupervisorCounts {
+    #[serde(default)]
+    pub actor_restarts: u64,
+    #[serde(default)]
+    pub evaluator_restarts: u64,
+}
+
+impl SupervisorCounts {
+    pub fn read(run_dir: &Path) -> Self {
+        std::fs::read_to_string(run_dir.join("supervisor.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or_default()
+    }
+}

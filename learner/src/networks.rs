@@ -1,0 +1,162 @@
+//! The paper's networks in tch (Section V): the actor mu(s) and the critic Q(s, a), each with
+//! its own VarStore so that optimizers, target copies and soft updates address one network.
+//!
+//! Actor: Linear(obs, h) ReLU, Linear(h, h) Tanh, Linear(h, act) Tanh.
+//! Critic: Linear(obs + act, h) ReLU, Linear(h, h) Tanh, Linear(h, 1).
+
+use cocrit_protocol::ActorLayout;
+use tch::nn::{self, Module};
+use tch::{Device, Tensor};
+
+/// Three linear layers and the variables they live in.
+#[derive(Debug)]
+pub struct Mlp {
+    pub vs: nn::VarStore,
+    layers: [nn::Linear; 3],
+}
+
+impl Mlp {
+    fn new(device: Device, sizes: [i64; 4]) -> Self {
+        let vs = nn::VarStore::new(device);
+        let root = vs.root();
+        let layers = [
+            nn::linear(&root / "l1", sizes[0], sizes[1], Default::default()),
+            nn::linear(&root / "l2", sizes[1], sizes[2], Default::default()),
+            nn::linear(&root / "l3", sizes[2], sizes[3], Default::default()),
+        ];
+        Self { vs, layers }
+    }
+
+    /// Parameters in the flat order of the protocol's layout: per layer weight, then bias.
+    pub fn parameters(&self) -> Vec<&Tensor> {
+        self.layers.iter().flat_map(|l| [&l.ws, l.bs.as_ref().expect("linear layers have biases")]).collect()
+    }
+
+    /// A network of the same shape with the same values (a target network).
+    pub fn duplicate(&self, sizes: [i64; 4]) -> Self {
+        let mut copy = Self::new(self.vs.device(), sizes);
+        copy.vs.copy(&self.vs).expect("same shapes by construction");
+        copy
+    }
+
+    /// theta_target <- tau theta + (1 - tau) theta_target, for every parameter.
+    pub fn soft_update_from(&self, source: &Mlp, tau: f64) {
+        tch::no_grad(|| {
+            for (t, s) in self.parameters().into_iter().zip(source.parameters()) {
+                let mut t = t.shallow_clone();
+                let _ = t.lerp_(s, tau);
+            }
+        });
+    }
+}
+
+/// The deterministic policy mu(s).
+#[derive(Debug)]
+pub struct ActorNet {
+    pub mlp: Mlp,
+    pub layout: ActorLayout,
+}
+
+impl ActorNet {
+    pub fn new(device: Device, layout: ActorLayout) -> Self {
+        Self { mlp: Mlp::new(device, Self::sizes(layout)), layout }
+    }
+
+    fn sizes(l: ActorLayout) -> [i64; 4] {
+        [l.obs_dim as i64, l.hidden as i64, l.hidden as i64, l.act_dim as i64]
+    }
+
+    pub fn forward(&self, obs: &Tensor) -> Tensor {
+        let [l1, l2, l3] = &self.mlp.layers;
+        l3.forward(&l2.forward(&l1.forward(obs).relu()).tanh()).tanh()
+    }
+
+    pub fn duplicate(&self) -> Self {
+        Self { mlp: self.mlp.duplicate(Self::sizes(self.layout)), layout: self.layout }
+    }
+
+    /// Writes every parameter, in the protocol's flat order, into `out`
+    /// (length `layout.param_count()`).
+    pub fn flatten_into(&self, out: &mut [f32]) {
+        let mut offset = 0;
+        for p in self.mlp.parameters() {
+            let n = p.numel();
+            let host = p.to_device(Device::Cpu).contiguous();
+            host.copy_data(&mut out[offset..offset + n], n);
+            offset += n;
+        }
+        assert_eq!(offset, out.len(), "flat buffer does not match the actor layout");
+    }
+
+    pub fn flatten(&self) -> Vec<f32> {
+        let mut out = vec![0.0; self.layout.param_count()];
+        self.flatten_into(&mut out);
+        out
+    }
+}
+
+/// The action-value function Q(s, a).
+#[derive(Debug)]
+pub struct CriticNet {
+    pub mlp: Mlp,
+    sizes: [i64; 4],
+}
+
+impl CriticNet {
+    pub fn new(device: Device, obs_dim: usize, act_dim: usize, hidden: usize) -> Self {
+        let sizes = [(obs_dim + act_dim) as i64, hidden as i64, hidden as i64, 1];
+        Self { mlp: Mlp::new(device, sizes), sizes }
+    }
+
+    pub fn forward(&self, obs: &Tensor, action: &Tensor) -> Tensor {
+        let [l1, l2, l3] = &self.mlp.layers;
+        let x = Tensor::cat(&[obs, action], 1);
+        l3.forward(&l2.forward(&l1.forward(&x).relu()).tanh())
+    }
+
+    pub fn duplicate(&self) -> Self {
+        Self { mlp: self.mlp.duplicate(self.sizes), sizes: self.sizes }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cocrit_actors::policy::Policy;
+
+    #[test]
+    fn rust_forward_equals_tch_forward_on_random_inputs() {
+        tch::manual_seed(3);
+        for layout in [ActorLayout { obs_dim: 5, hidden: 256, act_dim: 1 }, ActorLayout { obs_dim: 28, hidden: 64, act_dim: 8 }] {
+            let net = ActorNet::new(Device::Cpu, layout);
+            let mut policy = Policy::new(layout);
+            policy.load_params(&net.flatten());
+            let obs = Tensor::randn([64, layout.obs_dim as i64], (tch::Kind::Float, Device::Cpu)) * 2.0;
+            let expected = Vec::<f32>::try_from(net.forward(&obs).flatten(0, -1)).unwrap();
+            let inputs = Vec::<f32>::try_from(obs.flatten(0, -1)).unwrap();
+            let mut action = vec![0.0; layout.act_dim];
+            for (i, x) in inputs.chunks_exact(layout.obs_dim).enumerate() {
+                policy.act(x, &mut action);
+                for (k, (&a, &e)) in action.iter().zip(&expected[i * layout.act_dim..]).enumerate() {
+                    assert!((a - e).abs() < 1e-5, "sample {i} dim {k}: rust {a} vs tch {e}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn soft_update_is_the_convex_combination() {
+        tch::manual_seed(0);
+        let layout = ActorLayout { obs_dim: 3, hidden: 4, act_dim: 2 };
+        let online = ActorNet::new(Device::Cpu, layout);
+        let target = ActorNet::new(Device::Cpu, layout);
+        let (a, b) = (online.flatten(), target.flatten());
+        target.mlp.soft_update_from(&online.mlp, 0.1);
+        let after = target.flatten();
+        for ((x, y), z) in a.iter().zip(&b).zip(&after) {
+            assert!((z - (0.1 * x + 0.9 * y)).abs() < 1e-6);
+        }
+        let copy = online.duplicate();
+        assert_eq!(copy.flatten(), a);
+    }
+}

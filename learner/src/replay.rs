@@ -1,0 +1,165 @@
+//! The replay buffer: a ring of transition rows (the protocol's row layout), sampled
+//! uniformly into minibatch tensors.
+
+use cocrit_protocol::messages::TransitionRow;
+use rand::Rng;
+use tch::Tensor;
+
+/// Fixed-capacity FIFO of transitions with uniform sampling.
+#[derive(Debug)]
+pub struct ReplayBuffer {
+    obs_dim: usize,
+    act_dim: usize,
+    width: usize,
+    capacity: usize,
+    rows: Vec<f32>,
+    next: usize,
+    len: usize,
+}
+
+/// A minibatch as tensors: obs [B, obs], action [B, act], reward [B, 1], next_obs [B, obs],
+/// terminated [B, 1] (1.0 for terminal).
+#[derive(Debug)]
+pub struct Batch {
+    pub obs: Tensor,
+    pub action: Tensor,
+    pub reward: Tensor,
+    pub next_obs: Tensor,
+    pub terminated: Tensor,
+}
+
+impl ReplayBuffer {
+    pub fn new(capacity: usize, obs_dim: usize, act_dim: usize) -> Self {
+        let width = TransitionRow::width(obs_dim, act_dim);
+        Self { obs_dim, act_dim, width, capacity, rows: vec![0.0; capacity * width], next: 0, len: 0 }
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Stores one row (already validated), replacing the oldest when full.
+    pub fn push_row(&mut self, row: &[f32]) {
+        debug_assert_eq!(row.len(), self.width);
+        let start = self.next * self.width;
+        self.rows[start..start + self.width].copy_from_slice(row);
+        self.next = (self.next + 1) % self.capacity;
+        self.len = (self.len + 1).min(self.capacity);
+    }
+
+    /// Stores every row of a validated batch payload.
+    pub fn push_rows(&mut self, payload: &[f32]) {
+        for row in payload.chunks_exact(self.width) {
+            self.push_row(row);
+        }
+    }
+
+    /// The `i`-th stored transition (0 = oldest still stored).
+    pub fn get(&self, i: usize) -> TransitionRow<'_> {
+        assert!(i < self.len, "replay index {i} out of range {}", self.len);
+        let slot = (self.next + self.capacity - self.len + i) % self.capacity;
+        TransitionRow::parse(&self.rows[slot * self.width..(slot + 1) * self.width], self.obs_dim, self.act_dim)
+    }
+
+    /// A minibatch of `size` transitions drawn uniformly with replacement.
+    pub fn sample<R: Rng>(&self, size: usize, rng: &mut R) -> Batch {
+        assert!(self.len > 0, "sampling an empty replay buffer");
+        let indices: Vec<usize> = (0..size).map(|_| rng.random_range(0..self.len)).collect();
+        self.gather(&indices)
+    }
+
+    /// The transitions at `indices` (positions as in [`Self::get`]) as a batch.
+    pub fn gather(&self, indices: &[usize]) -> Batch {
+        let (o, a, b) = (self.obs_dim, self.act_dim, indices.len());
+        let mut obs = Vec::with_capacity(b * o);
+        let mut action = Vec::with_capacity(b * a);
+        let mut reward = Vec::with_capacity(b);
+        let mut next_obs = Vec::with_capacity(b * o);
+        let mut terminated = Vec::with_capacity(b);
+        for &i in indices {
+            let row = self.get(i);
+            obs.extend_from_slice(row.obs);
+            action.extend_from_slice(row.action);
+            reward.push(row.reward);
+            next_obs.extend_from_slice(row.next_obs);
+            terminated.push(if row.terminated { 1.0 } else { 0.0 });
+        }
+        let (b, o, a) = (b as i64, o as i64, a as i64);
+        Batch {
+            obs: Tensor::from_slice(&obs).view([b, o]),
+            action: Tensor::from_slice(&action).view([b, a]),
+            reward: Tensor::from_slice(&reward).view([b, 1]),
+            next_obs: Tensor::from_slice(&next_obs).view([b, o]),
+            terminated: Tensor::from_slice(&terminated).view([b, 1]),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn row(k: f32) -> Vec<f32> {
+        let mut out = Vec::new();
+        TransitionRow { obs: &[k, k + 0.1], action: &[-k], reward: k * 10.0, next_obs: &[k + 1.0, k + 1.1], terminated: k as i32 % 3 == 0 }
+            .append_to(&mut out);
+        out
+    }
+
+    #[test]
+    fn ring_keeps_the_newest_capacity_rows_in_order() {
+        let mut buf = ReplayBuffer::new(4, 2, 1);
+        for k in 0..6 {
+            buf.push_row(&row(k as f32));
+        }
+        assert_eq!(buf.len(), 4);
+        let rewards: Vec<f32> = (0..4).map(|i| buf.get(i).reward).collect();
+        assert_eq!(rewards, vec![20.0, 30.0, 40.0, 50.0]);
+        assert_eq!(buf.get(1).obs, &[3.0, 3.1]);
+        assert!(buf.get(1).terminated);
+    }
+
+    #[test]
+    fn gather_builds_aligned_tensors() {
+        let mut buf = ReplayBuffer::new(10, 2, 1);
+        let mut payload = Vec::new();
+        for k in 0..5 {
+            payload.extend(row(k as f32));
+        }
+        buf.push_rows(&payload);
+        let batch = buf.gather(&[4, 0, 3]);
+        assert_eq!(batch.obs.size(), vec![3, 2]);
+        assert_eq!(Vec::<f32>::try_from(batch.reward.flatten(0, -1)).unwrap(), vec![40.0, 0.0, 30.0]);
+        assert_eq!(Vec::<f32>::try_from(batch.action.flatten(0, -1)).unwrap(), vec![-4.0, 0.0, -3.0]);
+        assert_eq!(Vec::<f32>::try_from(batch.next_obs.flatten(0, -1)).unwrap(), vec![5.0, 5.1, 1.0, 1.1, 4.0, 4.1]);
+        assert_eq!(Vec::<f32>::try_from(batch.terminated.flatten(0, -1)).unwrap(), vec![0.0, 1.0, 1.0]);
+    }
+
+    #[test]
+    fn sampling_is_uniform_over_stored_rows() {
+        let mut buf = ReplayBuffer::new(8, 2, 1);
+        for k in 0..8 {
+            buf.push_row(&row(k as f32));
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let mut counts = [0usize; 8];
+        for _ in 0..200 {
+            let batch = buf.sample(64, &mut rng);
+            for r in Vec::<f32>::try_from(batch.reward.flatten(0, -1)).unwrap() {
+                counts[(r / 10.0) as usize] += 1;
+            }
+        }
+        // 12800 draws, 1600 expected per row; 5 sigma is about 190.
+        assert!(counts.iter().all(|&c| (1400..1800).contains(&c)), "{counts:?}");
+    }
+}
