@@ -16,6 +16,15 @@ const GRAVITY: f32 = 9.8;
 const FORCE_PER_ACTION: f32 = 100.0;
 const SLIDER_RANGE: [f32; 2] = [-1.0, 1.0];
 
+/// Bullet's joint limit (`btMultiBodyJointLimitConstraint`) acts once the slider is past it: it
+/// stops the outward velocity and, while the violation is under the split-impulse threshold
+/// 0.04 m, adds ERP 0.2 of it per step as an inward velocity (a small bounce). Deeper violations
+/// get no correction at all: pushed at full force, PyBullet's cart rests at x = 1.05 [M].
+const LIMIT_ERP: f32 = 0.2;
+const LIMIT_SPLIT_DEPTH: f32 = 0.04;
+/// Rapier's limit softness with this damping ratio has ERP as set and a negligible CFM (8e-7).
+const LIMIT_DAMPING_RATIO: f32 = 1000.0;
+
 /// Cart capsule r 0.1, half-length 0.1 along x. Its inertia never matters: the cart only slides.
 const CART_MASS: f32 = 10.472;
 const CART_INERTIA: [f32; 3] = [0.06981, 0.17453, 0.17453];
@@ -32,6 +41,7 @@ const POLE_INERTIA: [f32; 3] = [0.26639, 0.26654, 0.02665];
 const DRAG: f32 = 0.04;
 
 /// Reset angle: hanging down (θ = 0 is upright), plus U(−0.1, 0.1).
+#[allow(clippy::approx_constant)] // PyBullet's literal, not π
 const RESET_ANGLE: f32 = 3.1415;
 const RESET_ANGLE_NOISE: f32 = 0.1;
 
@@ -72,21 +82,26 @@ impl PendulumState {
 }
 
 impl InvertedPendulumSwingup {
-    pub const SPEC: EnvSpec = EnvSpec {
-        name: "inverted_pendulum_swingup",
-        obs_dim: 5,
-        act_dim: 1,
-        max_episode_steps: 1000,
-    };
+    pub const SPEC: EnvSpec =
+        EnvSpec { name: "inverted_pendulum_swingup", obs_dim: 5, act_dim: 1, max_episode_steps: 1000 };
 
     /// Builds the cart-pole. Call [`Env::reset`] before the first step.
     pub fn new() -> Self {
-        let mut world = PhysicsWorld::default();
-        world.gravity = Vector::new(0.0, 0.0, -GRAVITY);
-        world.integration_parameters.dt = TIMESTEP;
-        // [M] One TGS substep with one velocity iteration; PyBullet runs 5 PGS iterations, which
-        // only the slider limit (the sole constraint) sees.
-        world.integration_parameters.num_solver_iterations = 1;
+        let integration_parameters = IntegrationParameters {
+            dt: TIMESTEP,
+            // One substep, one velocity iteration; PyBullet runs 5 PGS iterations. The slider
+            // limit is the only constraint, a single row that either solver solves exactly.
+            num_solver_iterations: 1,
+            // No unbiased pass, so the limit's position correction stays in the velocity, as in
+            // Bullet, instead of being removed at the end of the step.
+            num_internal_stabilization_iterations: 0,
+            ..IntegrationParameters::default()
+        };
+        let mut world = PhysicsWorld {
+            gravity: Vector::new(0.0, 0.0, -GRAVITY),
+            integration_parameters,
+            ..PhysicsWorld::default()
+        };
 
         // No colliders: nothing in this env touches anything (PyBullet: contype 0).
         let rail = world.insert_body(RigidBodyBuilder::fixed());
@@ -115,19 +130,16 @@ impl InvertedPendulumSwingup {
         // Reduced coordinates, as PyBullet's Featherstone multibody: rail (fixed root) → slider
         // along x → cart → unlimited hinge about y at the cart origin → pole.
         let slider = world
-            .insert_multibody_joint(rail, cart, {
-                let mut j = PrismaticJointBuilder::new(Vector::X).limits(SLIDER_RANGE);
-                if let Ok(v) = std::env::var("TMP_SOFT") { let v: Vec<f32> = v.split(',').map(|x| x.parse().unwrap()).collect(); j = j.softness(SpringCoefficients::new(v[0], v[1])); }
-                j
-            })
+            .insert_multibody_joint(
+                rail,
+                cart,
+                PrismaticJointBuilder::new(Vector::X).limits(SLIDER_RANGE),
+            )
             .expect("the rail and the cart are fresh bodies, so the slider closes no loop");
         let hinge = world
             .insert_multibody_joint(cart, pole, RevoluteJointBuilder::new(Vector::Y))
             .expect("the pole is a fresh body, so the hinge closes no loop");
-        let (multibody, _) = world
-            .multibody_joints
-            .get_mut(hinge)
-            .expect("the hinge was just inserted");
+        let (multibody, _) = world.multibody_joints.get_mut(hinge).expect("the hinge was just inserted");
         // Collapse the fixed root's placeholder free DoFs, so the multibody has exactly 2 DoFs.
         multibody.forward_kinematics(&world.bodies, true);
         // PyBullet ignores the MJCF joint damping; rapier gives revolute DoFs 0.1 by default.
@@ -141,11 +153,8 @@ impl InvertedPendulumSwingup {
         let slider_dof = self.dof_index(self.slider);
         let hinge_dof = self.dof_index(self.hinge);
         let current = self.state();
-        let (multibody, _) = self
-            .world
-            .multibody_joints
-            .get_mut(self.hinge)
-            .expect("the hinge lives as long as the env");
+        let (multibody, _) =
+            self.world.multibody_joints.get_mut(self.hinge).expect("the hinge lives as long as the env");
         // Two displacements, to 0 and then to the target, land on the target bit-exactly
         // whatever the previous episode left, so a seed fixes the whole trajectory.
         let mut displacement = [0.0; 2];
@@ -162,8 +171,7 @@ impl InvertedPendulumSwingup {
 
     /// Sets this step's forces, replacing the last step's (rapier keeps user forces until reset):
     /// the slider force, and the drag, explicit at the current velocities as in Bullet.
-    fn apply_forces(&mut self, slider_force: f32) {
-        let state = self.state();
+    fn apply_forces(&mut self, state: &PendulumState, slider_force: f32) {
         // TORQUE_CONTROL on the slider is a force on the cart along the rail; its reaction would
         // act on the rail, the fixed root, which nothing moves.
         let cart_drag = -CART_MASS * state.x_dot * (DRAG + DRAG * state.x_dot.abs());
@@ -176,7 +184,8 @@ impl InvertedPendulumSwingup {
         let (sin, cos) = state.theta.sin_cos();
         let arm_x = POLE_COM[0] * cos + POLE_COM[2] * sin;
         let arm_z = -POLE_COM[0] * sin + POLE_COM[2] * cos;
-        let pole_velocity = Vector::new(state.x_dot + state.theta_dot * arm_z, 0.0, -state.theta_dot * arm_x);
+        let pole_velocity =
+            Vector::new(state.x_dot + state.theta_dot * arm_z, 0.0, -state.theta_dot * arm_x);
         let pole_drag = -POLE_MASS * pole_velocity * (DRAG + DRAG * pole_velocity.length());
         let pole_drag_torque =
             -POLE_INERTIA[1] * state.theta_dot * (DRAG + DRAG * state.theta_dot.abs());
@@ -185,6 +194,26 @@ impl InvertedPendulumSwingup {
         pole.reset_torques(false);
         pole.add_force(pole_drag, true);
         pole.add_torque(Vector::new(0.0, pole_drag_torque, 0.0), true);
+    }
+
+    /// Bullet's limit correction for the violation at slider position `x` (see [`LIMIT_ERP`]).
+    fn set_limit_correction(&mut self, x: f32) {
+        let violation = (x - SLIDER_RANGE[1]).max(SLIDER_RANGE[0] - x);
+        let softness = if violation < LIMIT_SPLIT_DEPTH {
+            // erp = dt·ω / (dt·ω + 2ζ), solved for the natural frequency ω / 2π.
+            let angular_frequency =
+                2.0 * LIMIT_DAMPING_RATIO * LIMIT_ERP / ((1.0 - LIMIT_ERP) * TIMESTEP);
+            SpringCoefficients::new(angular_frequency / std::f32::consts::TAU, LIMIT_DAMPING_RATIO)
+        } else {
+            SpringCoefficients::new(0.0, LIMIT_DAMPING_RATIO)
+        };
+        let (multibody, cart_link) = self
+            .world
+            .multibody_joints
+            .get_mut(self.slider)
+            .expect("the slider lives as long as the env");
+        let cart = multibody.link_mut(cart_link).expect("a joint's link belongs to its multibody");
+        cart.joint.data.softness = softness;
     }
 
     /// Index of `joint`'s single DoF in the multibody's generalized coordinates.
@@ -205,6 +234,11 @@ impl InvertedPendulumSwingup {
             .expect("the pendulum's joints live as long as the env");
         let link = multibody.link(link_id).expect("a joint's link belongs to its multibody");
         (link.joint().coords()[coord], multibody.joint_velocity(link)[0])
+    }
+
+    /// True if the last step left a non-finite state, which rapier quarantines.
+    fn is_broken(&self) -> bool {
+        !self.state().is_finite() || !self.world.quarantine().is_empty()
     }
 
     fn state(&self) -> PendulumState {
@@ -235,6 +269,9 @@ impl Env for InvertedPendulumSwingup {
 
     fn reset(&mut self, seed: u64, obs: &mut [f32]) -> Result<(), EnvError> {
         Self::check_obs_len(obs)?;
+        if self.is_broken() {
+            *self = Self::new();
+        }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let theta = RESET_ANGLE + rng.random_range(-RESET_ANGLE_NOISE..RESET_ANGLE_NOISE);
         self.place_at_rest(0.0, theta);
@@ -259,13 +296,15 @@ impl Env for InvertedPendulumSwingup {
         }
 
         let slider_force = FORCE_PER_ACTION * action[0].clamp(-1.0, 1.0);
-        self.apply_forces(slider_force);
+        let state = self.state();
+        self.apply_forces(&state, slider_force);
+        self.set_limit_correction(state.x);
         self.world.step();
         self.steps += 1;
 
         let state = self.state();
-        if !state.is_finite() {
-            // Should not happen; zeros instead of NaN as PyBullet's `calc_state`, and stop.
+        if self.is_broken() {
+            // Should not happen. Zeros instead of NaN, as PyBullet's `calc_state`; reset rebuilds.
             obs.fill(0.0);
             self.episode_over = true;
             return Ok(StepOutcome { reward: 0.0, terminated: true, truncated: false });
@@ -274,5 +313,287 @@ impl Env for InvertedPendulumSwingup {
         let truncated = self.steps >= Self::SPEC.max_episode_steps;
         self.episode_over = truncated;
         Ok(StepOutcome { reward: state.theta.cos(), terminated: false, truncated })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::f32::consts::PI;
+
+    use super::*;
+    use crate::registry;
+
+    const ENV: &str = InvertedPendulumSwingup::SPEC.name;
+
+    fn reset_env(seed: u64) -> (InvertedPendulumSwingup, [f32; 5]) {
+        let mut env = InvertedPendulumSwingup::new();
+        let mut obs = [0.0; 5];
+        env.reset(seed, &mut obs).expect("reset");
+        (env, obs)
+    }
+
+    /// An env at rest at hinge angle `theta`, ready to step.
+    fn env_at(theta: f32) -> InvertedPendulumSwingup {
+        let (mut env, _) = reset_env(0);
+        env.place_at_rest(0.0, theta);
+        env
+    }
+
+    /// Steps `env` with each action, returning the observations' bits.
+    fn rollout(
+        env: &mut InvertedPendulumSwingup,
+        actions: impl IntoIterator<Item = f32>,
+    ) -> Vec<[u32; 5]> {
+        let mut obs = [0.0; 5];
+        actions
+            .into_iter()
+            .map(|a| {
+                env.step(&[a], &mut obs).expect("step");
+                obs.map(f32::to_bits)
+            })
+            .collect()
+    }
+
+    fn random_actions(seed: u64, n: usize) -> Vec<f32> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        (0..n).map(|_| rng.random_range(-1.0..1.0)).collect()
+    }
+
+    /// Kinetic plus potential energy (zero with the COM at the hinge height), in joules.
+    fn mechanical_energy(state: &PendulumState) -> f32 {
+        let (sin, cos) = state.theta.sin_cos();
+        let arm_x = POLE_COM[0] * cos + POLE_COM[2] * sin;
+        let arm_z = -POLE_COM[0] * sin + POLE_COM[2] * cos;
+        let pole_vx = state.x_dot + state.theta_dot * arm_z;
+        let pole_vz = -state.theta_dot * arm_x;
+        0.5 * CART_MASS * state.x_dot.powi(2)
+            + 0.5 * POLE_MASS * (pole_vx.powi(2) + pole_vz.powi(2))
+            + 0.5 * POLE_INERTIA[1] * state.theta_dot.powi(2)
+            + POLE_MASS * GRAVITY * arm_z
+    }
+
+    #[test]
+    fn spec_and_dims() {
+        let spec = InvertedPendulumSwingup::SPEC;
+        assert_eq!((spec.name, spec.obs_dim, spec.act_dim, spec.max_episode_steps), (ENV, 5, 1, 1000));
+        assert_eq!(InvertedPendulumSwingup::new().spec(), spec);
+        assert_eq!(registry::spec(ENV), Ok(spec));
+        assert_eq!(registry::make(ENV).expect("registered").spec(), spec);
+
+        let (env, obs) = reset_env(3);
+        assert_eq!(env.world.multibody_joints.get(env.hinge).expect("hinge").0.ndofs(), 2);
+        assert_eq!((obs[0], obs[1], obs[4]), (0.0, 0.0, 0.0));
+        let theta = obs[3].atan2(obs[2]).rem_euclid(2.0 * PI);
+        assert!((theta - RESET_ANGLE).abs() <= RESET_ANGLE_NOISE, "reset angle {theta}");
+    }
+
+    #[test]
+    fn buffer_sizes_are_checked() {
+        let mut env = InvertedPendulumSwingup::new();
+        let mut short = [0.0; 4];
+        let err = env.reset(0, &mut short).expect_err("short obs");
+        assert_eq!(err, EnvError::ObsSize { env: ENV, got: 4, expected: 5 });
+        let (mut env, mut obs) = reset_env(0);
+        assert_eq!(
+            env.step(&[0.0, 0.0], &mut obs),
+            Err(EnvError::ActionSize { env: ENV, got: 2, expected: 1 })
+        );
+        assert_eq!(
+            env.step(&[0.0], &mut short),
+            Err(EnvError::ObsSize { env: ENV, got: 4, expected: 5 })
+        );
+        assert_eq!(env.steps, 0);
+    }
+
+    #[test]
+    fn same_seed_gives_bit_identical_trajectories() {
+        let actions = random_actions(11, 300);
+        let (mut fresh, fresh_obs) = reset_env(7);
+        // The second env reaches seed 7 after an episode of its own: nothing may carry over.
+        let (mut reused, _) = reset_env(8);
+        rollout(&mut reused, random_actions(12, 500));
+        let mut reused_obs = [0.0; 5];
+        reused.reset(7, &mut reused_obs).expect("reset");
+        assert_eq!(fresh_obs.map(f32::to_bits), reused_obs.map(f32::to_bits));
+        assert_eq!(rollout(&mut fresh, actions.clone()), rollout(&mut reused, actions));
+    }
+
+    #[test]
+    fn different_seeds_differ() {
+        let actions = random_actions(11, 50);
+        let (mut a, obs_a) = reset_env(1);
+        let (mut b, obs_b) = reset_env(2);
+        assert_ne!(obs_a, obs_b);
+        assert_ne!(rollout(&mut a, actions.clone()), rollout(&mut b, actions));
+    }
+
+    #[test]
+    fn truncates_at_step_1000_and_never_terminates() {
+        let mut env = InvertedPendulumSwingup::new();
+        let mut obs = [0.0; 5];
+        assert_eq!(env.step(&[0.0], &mut obs), Err(EnvError::EpisodeOver { env: ENV }), "before reset");
+        env.reset(5, &mut obs).expect("reset");
+        for (i, a) in random_actions(5, 1000).into_iter().enumerate() {
+            let outcome = env.step(&[a], &mut obs).expect("step");
+            assert!(!outcome.terminated);
+            assert_eq!(outcome.truncated, i + 1 == 1000, "step {}", i + 1);
+            assert!((outcome.reward - obs[2]).abs() < 1e-6, "reward is cos theta");
+        }
+        assert_eq!(env.step(&[0.0], &mut obs), Err(EnvError::EpisodeOver { env: ENV }));
+        env.reset(5, &mut obs).expect("reset");
+        assert!(env.step(&[0.0], &mut obs).is_ok());
+    }
+
+    #[test]
+    fn non_finite_action_is_refused_without_touching_the_state() {
+        let actions = random_actions(3, 10);
+        let (mut env, _) = reset_env(4);
+        let (mut twin, _) = reset_env(4);
+        rollout(&mut env, actions[..5].iter().copied());
+        rollout(&mut twin, actions[..5].iter().copied());
+        let before = env.state();
+        let mut obs = [0.0; 5];
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            let err = env.step(&[bad], &mut obs).expect_err("non-finite action");
+            assert!(
+                matches!(err, EnvError::NonFiniteAction { env: ENV, index: 0, step: 6, .. }),
+                "{err:?}"
+            );
+            let message = err.to_string();
+            assert!(message.contains(ENV) && message.contains("step 6"), "{message}");
+        }
+        assert_eq!(env.state(), before);
+        assert_eq!(env.steps, 5);
+        assert_eq!(
+            rollout(&mut env, actions[5..].iter().copied()),
+            rollout(&mut twin, actions[5..].iter().copied())
+        );
+    }
+
+    #[test]
+    fn out_of_range_actions_are_clipped() {
+        let (mut clipped, _) = reset_env(9);
+        let (mut unit, _) = reset_env(9);
+        assert_eq!(rollout(&mut clipped, [5.0; 100]), rollout(&mut unit, [1.0; 100]));
+        assert_eq!(rollout(&mut clipped, [-7.0; 100]), rollout(&mut unit, [-1.0; 100]));
+    }
+
+    #[test]
+    fn pole_hanging_straight_down_stays_down() {
+        let mut env = env_at(PI);
+        let mut obs = [0.0; 5];
+        for step in 1..=1000 {
+            env.step(&[0.0], &mut obs).expect("step");
+            assert!(obs[2] < -1.0 + 1e-4, "cos theta {} at step {step}", obs[2]);
+        }
+    }
+
+    #[test]
+    fn small_swing_loses_energy_only_to_the_drag() {
+        let mut env = env_at(PI + 0.05);
+        let bottom = -POLE_MASS * GRAVITY * POLE_COM[2];
+        let initial = mechanical_energy(&env.state()) - bottom;
+        let mut previous = initial;
+        let mut obs = [0.0; 5];
+        for step in 1..=300 {
+            env.step(&[0.0], &mut obs).expect("step");
+            let energy = mechanical_energy(&env.state()) - bottom;
+            assert!(
+                energy <= previous + 0.01 * initial,
+                "energy grew at step {step}: {previous} -> {energy}"
+            );
+            previous = energy;
+        }
+        // Drag 0.04·(m v² + I ω²) = 0.08·KE, half the energy on average: E(t) ≈ E(0)·e^(−0.04 t).
+        // PyBullet, same start: 0.803.
+        let expected = (-DRAG * 300.0 * TIMESTEP).exp();
+        let ratio = previous / initial;
+        assert!((ratio - expected).abs() < 0.04, "energy ratio {ratio}, expected {expected}");
+    }
+
+    #[test]
+    fn full_push_drives_the_cart_to_the_limit_and_holds_it_there() {
+        let (mut env, _) = reset_env(2);
+        let theta_before = env.state().theta;
+        let mut obs = [0.0; 5];
+        env.step(&[1.0], &mut obs).expect("step");
+        assert!(obs[0] > 0.0 && obs[1] > 0.0, "cart moves toward +x: {obs:?}");
+        // The hanging pole lags behind the cart: θ grows (PyBullet: the same sign).
+        assert!(env.state().theta > theta_before);
+        let mut max_x: f32 = 0.0;
+        let mut x_past_limit: Option<f32> = None;
+        for step in 2..=300 {
+            env.step(&[1.0], &mut obs).expect("step");
+            let x = obs[0];
+            max_x = max_x.max(x);
+            assert!(x > SLIDER_RANGE[0], "step {step}: x {x}");
+            // Past the limit the cart never moves further out, whatever the pole does.
+            if let Some(previous) = x_past_limit {
+                assert!(x <= previous + 1e-6, "step {step}: x {previous} -> {x}");
+            }
+            x_past_limit = (x > SLIDER_RANGE[1]).then_some(x);
+        }
+        // It crosses the limit within the step it arrives in (≤ v·dt ≈ 0.06 m), as in PyBullet.
+        assert!(max_x > 0.99 && max_x < SLIDER_RANGE[1] + 0.07, "max x {max_x}");
+    }
+
+    #[test]
+    fn first_push_accelerates_cart_and_free_pole_as_the_closed_form_says() {
+        // From rest, hanging straight down, the hinge is free: the cart sees the effective mass
+        // M + m − (m·l)²/(I + m·l²) = 12.33 kg, so ẍ = 8.11 m/s² (PyBullet: 8.10). The rigid
+        // approximation 100/(M + m) = 6.46 m/s² ignores that the pole starts to rotate at once.
+        let mut env = env_at(PI);
+        let mut obs = [0.0; 5];
+        env.step(&[1.0], &mut obs).expect("step");
+        let arm = POLE_COM[2];
+        let hinge_inertia = POLE_INERTIA[1] + POLE_MASS * arm * arm;
+        let effective_mass = CART_MASS + POLE_MASS - (POLE_MASS * arm).powi(2) / hinge_inertia;
+        let expected = FORCE_PER_ACTION / effective_mass;
+        let x_ddot = obs[1] / TIMESTEP;
+        assert!((x_ddot - expected).abs() < 0.01 * expected, "xddot {x_ddot}, expected {expected}");
+        // The pole's angular acceleration balances: (I + m·l²)·θ̈ = m·l·ẍ (cos θ = −1).
+        let theta_ddot = obs[4] / TIMESTEP;
+        let expected_theta_ddot = POLE_MASS * arm * expected / hinge_inertia;
+        assert!(
+            (theta_ddot - expected_theta_ddot).abs() < 0.02 * expected_theta_ddot,
+            "thetaddot {theta_ddot}"
+        );
+    }
+
+    #[test]
+    fn non_finite_state_terminates_and_reset_recovers() {
+        let (mut env, _) = reset_env(6);
+        let (multibody, _) = env.world.multibody_joints.get_mut(env.hinge).expect("hinge");
+        multibody.generalized_velocity_mut().fill(f32::NAN);
+        let mut obs = [1.0; 5];
+        let outcome = env.step(&[0.0], &mut obs).expect("step");
+        assert!(outcome.terminated && !outcome.truncated);
+        assert_eq!(obs, [0.0; 5]);
+        assert_eq!(env.step(&[0.0], &mut obs), Err(EnvError::EpisodeOver { env: ENV }));
+
+        let mut reset_obs = [0.0; 5];
+        env.reset(6, &mut reset_obs).expect("reset");
+        let (mut fresh, fresh_obs) = reset_env(6);
+        assert_eq!(reset_obs, fresh_obs);
+        let actions = random_actions(1, 100);
+        assert_eq!(rollout(&mut env, actions.clone()), rollout(&mut fresh, actions));
+    }
+
+    /// Steps per second, resets included: `cargo test --release -p cocrit-envs -- --ignored --nocapture`.
+    #[test]
+    #[ignore = "timing, not a check"]
+    fn speed() {
+        let (mut env, mut obs) = reset_env(0);
+        let actions = random_actions(0, 1000);
+        let steps = 300_000;
+        let start = std::time::Instant::now();
+        for i in 0..steps {
+            let outcome = env.step(&[actions[i % 1000]], &mut obs).expect("step");
+            if outcome.truncated {
+                env.reset(i as u64, &mut obs).expect("reset");
+            }
+        }
+        let rate = steps as f64 / start.elapsed().as_secs_f64();
+        println!("{ENV}: {rate:.0} steps/s (one thread, random actions, resets included)");
     }
 }

@@ -99,7 +99,6 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
     let mut period = Period { start: Some(Instant::now()), ..Default::default() };
     let mut next_log_at = lc.log_every;
     let mut flat = vec![0.0f32; param_count];
-    let width = TransitionRow::width(obs_dim, act_dim);
     let weights_header = |version: u64| WeightsHeader { version, layout_hash: layout.layout_hash(), learner_epoch: epoch, param_count: param_count as u32 };
     let updates_due = |env_steps: u64, stored: usize| -> u64 {
         if stored < lc.batch_size { 0 } else { (env_steps.saturating_sub(config.run.warmup) as f64 * lc.updates_per_step).floor() as u64 }
@@ -143,33 +142,11 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
             break;
         }
 
-        let Some(sample) = transitions_rx.receive().context("receiving transitions")? else {
+        let rows = ingest_available(&transitions_rx, &mut replay, &mut totals, &mut period, obs_dim, act_dim, epoch)?;
+        if rows == 0 {
             listener.timed_wait(|_| {}, IDLE_WAIT).map_err(|e| anyhow::anyhow!("waiting for actors: {e:?}"))?;
             continue;
-        };
-        let header: TransitionHeader = *sample.user_header();
-        match header.validate(sample.payload(), obs_dim, act_dim) {
-            Ok(rows) => {
-                replay.push_rows(sample.payload());
-                totals.env_steps += rows as u64;
-                period.env_steps += rows as u64;
-                if header.policy_version > 0 && header.learner_epoch == epoch {
-                    let lag = totals.updates.saturating_sub(header.policy_version) as f64;
-                    totals.lag_sum += lag;
-                    totals.lag_batches += 1;
-                    period.lag_sum += lag;
-                    period.lag_batches += 1;
-                }
-            }
-            Err(e) => {
-                let rows = (sample.payload().len() / width).max(1) as u64;
-                totals.rejected_transitions += rows;
-                if totals.rejected_transitions <= 10 * rows {
-                    tracing::warn!(error = %e, rows, "rejected a transition batch");
-                }
-            }
         }
-        drop(sample);
 
         if evals.due(totals.env_steps) {
             request_eval(&requests_tx, &mut evals, &ddpg, &mut flat, weights_header(totals.updates), &totals, started, config)?;
@@ -222,6 +199,7 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
         updates_per_s: totals.updates as f64 / wall_s,
         updates_per_update_s: totals.updates as f64 / totals.update_time.as_secs_f64().max(1e-9),
         mean_policy_lag: if totals.lag_batches > 0 { totals.lag_sum / totals.lag_batches as f64 } else { 0.0 },
+        batches_from_learned_policy: totals.lag_batches,
         rejected_transitions: totals.rejected_transitions,
         actor_restarts: counts.actor_restarts,
         evaluator_restarts: counts.evaluator_restarts,
@@ -238,6 +216,56 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
         "learner finished"
     );
     Ok(summary)
+}
+
+/// Most transition batches taken off the queue in one go (every actor's full queue, with room
+/// for the batches that blocked senders deliver meanwhile).
+const MAX_BATCHES_PER_INGEST: usize = 2 * cocrit_protocol::MAX_ACTORS * services::TRANSITION_QUEUE_DEPTH;
+
+/// Takes every queued transition batch into the replay buffer (validating each first) and
+/// returns the number of rows stored. Draining all queues, rather than one batch at a time,
+/// keeps the actors fair: iceoryx2's subscriber always serves the first publisher that has
+/// data, so a single `receive` per phase would starve all but the fastest actor.
+fn ingest_available(
+    rx: &services::SliceSubscriber<TransitionHeader>,
+    replay: &mut ReplayBuffer,
+    totals: &mut Totals,
+    period: &mut Period,
+    obs_dim: usize,
+    act_dim: usize,
+    epoch: u32,
+) -> Result<u64> {
+    let width = TransitionRow::width(obs_dim, act_dim);
+    let mut stored = 0u64;
+    for _ in 0..MAX_BATCHES_PER_INGEST {
+        let Some(sample) = rx.receive().context("receiving transitions")? else {
+            break;
+        };
+        let header: TransitionHeader = *sample.user_header();
+        match header.validate(sample.payload(), obs_dim, act_dim) {
+            Ok(rows) => {
+                replay.push_rows(sample.payload());
+                stored += rows as u64;
+                totals.env_steps += rows as u64;
+                period.env_steps += rows as u64;
+                if header.policy_version > 0 && header.learner_epoch == epoch {
+                    let lag = totals.updates.saturating_sub(header.policy_version) as f64;
+                    totals.lag_sum += lag;
+                    totals.lag_batches += 1;
+                    period.lag_sum += lag;
+                    period.lag_batches += 1;
+                }
+            }
+            Err(e) => {
+                let rows = (sample.payload().len() / width).max(1) as u64;
+                totals.rejected_transitions += rows;
+                if totals.rejected_transitions <= 10 * rows {
+                    tracing::warn!(error = %e, rows, "rejected a transition batch");
+                }
+            }
+        }
+    }
+    Ok(stored)
 }
 
 /// Publishes `params` behind `header` on a latest-value slice service.

@@ -19,10 +19,7 @@ struct Args {
 
 fn main() -> Result<()> {
     let args = Args::parse();
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
-        .with_writer(std::io::stderr)
-        .init();
+    cocrit_protocol::logging::init();
     let _span = tracing::info_span!("learner").entered();
     let config = RunConfig::from_file(&args.run_dir.join("config.toml"))?;
     config.validate()?;

@@ -62,6 +62,8 @@ pub struct Summary {
     /// updates/s counting only the time spent in updates (the learner's own ceiling).
     pub updates_per_update_s: f64,
     pub mean_policy_lag: f64,
+    /// Transition batches acted with learner weights (policy version > 0), not warm-up.
+    pub batches_from_learned_policy: u64,
     pub rejected_transitions: u64,
     pub actor_restarts: u64,
     pub evaluator_restarts: u64,

@@ -7,6 +7,7 @@
 
 pub mod config;
 pub mod layout;
+pub mod logging;
 pub mod messages;
 pub mod namespace;
 pub mod services;

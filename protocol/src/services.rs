@@ -10,6 +10,7 @@ use crate::{MAX_ACTORS, PROTOCOL_VERSION, RunNamespace};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
+use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
 use iceoryx2::service::builder::event::EventOpenError;
@@ -64,10 +65,39 @@ pub struct RunServices {
     pub namespace: RunNamespace,
 }
 
+/// Prefix of the iceoryx2 node names of one run.
+fn node_prefix(namespace: &RunNamespace) -> String {
+    format!("{}-", namespace.as_str().replace('/', "-"))
+}
+
+/// Removes the stale resources of this run's dead nodes (processes that died without cleaning
+/// up, e.g. by SIGKILL); nodes of other runs are left alone. Returns how many were removed.
+pub fn clean_dead_nodes(namespace: &RunNamespace) -> Result<usize, ServiceError> {
+    let prefix = node_prefix(namespace);
+    let mut dead = Vec::new();
+    Node::<Ipc>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(view) = state {
+            let ours = view.details().as_ref().is_some_and(|d| d.name().as_str().starts_with(&prefix));
+            if ours {
+                dead.push(view);
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| ServiceError::Node { name: prefix.clone(), cause: format!("listing nodes: {e:?}") })?;
+    let mut removed = 0;
+    for view in dead {
+        if view.try_remove_stale_resources().is_ok() {
+            removed += 1;
+        }
+    }
+    Ok(removed)
+}
+
 impl RunServices {
     /// Creates this process's node (`role` names it in iceoryx2's node list).
     pub fn new(namespace: RunNamespace, role: &str) -> Result<Self, ServiceError> {
-        let name = format!("{}-{role}", namespace.as_str().replace('/', "-"));
+        let name = format!("{}{role}", node_prefix(&namespace));
         let node_name = NodeName::new(&name).map_err(|e| ServiceError::Node { name: name.clone(), cause: format!("{e:?}") })?;
         let node = NodeBuilder::new()
             .name(&node_name)

@@ -1,1 +1,76 @@
+//! Helpers for the multi-process integration tests: where the release binaries are, temporary
+//! run dirs, and reading what a run left behind.
 
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// The folder of the built binaries (`target/release`), found from the test executable.
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    let dir = exe.parent().and_then(Path::parent).expect("target/<profile>/deps").to_path_buf();
+    assert!(dir.join("cocrit-launch").exists(), "build the binaries first: cargo build --release --bins (deploy/test.sh does)");
+    dir
+}
+
+/// A fresh, not yet existing run dir path unique to this test.
+pub fn fresh_run_dir(test: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("cocrit-it-{test}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+/// Starts the launcher with `args` (plus `--run-dir`).
+pub fn launch(run_dir: &Path, args: &[&str]) -> Child {
+    Command::new(bin_dir().join("cocrit-launch"))
+        .args(args)
+        .arg("--run-dir")
+        .arg(run_dir)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("starting the launcher")
+}
+
+/// Waits for `child` at most `limit`; kills it and panics past that.
+pub fn wait_with_limit(child: &mut Child, limit: Duration) -> std::process::ExitStatus {
+    let start = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().expect("waiting for the launcher") {
+            return status;
+        }
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            panic!("the run did not finish within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// `summary.json` of a finished run.
+pub fn summary(run_dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(run_dir.join("summary.json")).expect("summary.json exists");
+    serde_json::from_str(&text).expect("summary.json is JSON")
+}
+
+/// The rows of a CSV file of the run as header-keyed maps.
+pub fn csv_rows(path: &Path) -> Vec<std::collections::HashMap<String, String>> {
+    let mut reader = csv::Reader::from_path(path).expect("csv file exists");
+    reader.deserialize().map(|r| r.expect("csv row")).collect()
+}
+
+/// Pids of live processes whose command line contains every one of `needles`.
+pub fn pids_matching(needles: &[&str]) -> Vec<i32> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir("/proc").expect("/proc") {
+        let Ok(entry) = entry else { continue };
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else { continue };
+        let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) else { continue };
+        let cmdline = String::from_utf8_lossy(&cmdline).replace('\0', " ");
+        if needles.iter().all(|n| cmdline.contains(n)) {
+            out.push(pid);
+        }
+    }
+    out
+}

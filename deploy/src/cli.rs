@@ -1,0 +1,170 @@
+//! The launcher's flags, the TOML config they override, and the resolved run plan:
+//! validated config, actor count, and a fresh run dir with `config.toml` written into it.
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use cocrit_protocol::config::ActorCount;
+use cocrit_protocol::{Algo, RunConfig};
+use std::path::PathBuf;
+
+/// Start a cocrit training run: one learner, N actors and one evaluator on this machine.
+#[derive(Parser, Debug, Clone)]
+#[command(name = "launch.sh", about, long_about = None)]
+pub struct Args {
+    /// Environment name (see `deploy/env.sh list`) [default: inverted_pendulum_swingup]
+    #[arg(long)]
+    pub env: Option<String>,
+    /// Algorithm: ddpg [default: ddpg]
+    #[arg(long)]
+    pub algo: Option<String>,
+    /// Actor processes: a number or `auto` (cores - 1, at least 1) [default: auto]
+    #[arg(long)]
+    pub actors: Option<String>,
+    /// Total env steps of the run [default: 2000000]
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Seed of the run [default: 0]
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Run directory; must not exist yet [default: runs/<env>-<algo>-s<seed>-<time>]
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    /// Env steps of uniform random actions before the first update [default: 10000]
+    #[arg(long)]
+    pub warmup: Option<u64>,
+    /// Env steps between evaluations [default: 10000]
+    #[arg(long)]
+    pub eval_every: Option<u64>,
+    /// Test episodes per evaluation [default: 10]
+    #[arg(long)]
+    pub eval_episodes: Option<u32>,
+    /// TOML config with [run], [learner] and [actor] sections; flags override it
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+/// A validated run, ready to start.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    pub config: RunConfig,
+    pub actors: usize,
+    pub run_dir: PathBuf,
+}
+
+impl Args {
+    /// Merges config file and flags, validates, and creates the run dir with its config.
+    pub fn resolve(&self) -> Result<Plan> {
+        let mut config = match &self.config {
+            Some(path) => RunConfig::from_file(path)?,
+            None => RunConfig::default(),
+        };
+        let run = &mut config.run;
+        if let Some(env) = &self.env {
+            run.env = env.clone();
+        }
+        if let Some(algo) = &self.algo {
+            run.algo = Algo::parse(algo)?;
+        }
+        if let Some(actors) = &self.actors {
+            run.actors = ActorCount::parse(actors)?;
+        }
+        if let Some(v) = self.steps {
+            run.steps = v;
+        }
+        if let Some(v) = self.seed {
+            run.seed = v;
+        }
+        if let Some(v) = self.warmup {
+            run.warmup = v;
+        }
+        if let Some(v) = self.eval_every {
+            run.eval_every = v;
+        }
+        if let Some(v) = self.eval_episodes {
+            run.eval_episodes = v;
+        }
+        cocrit_envs::spec(&config.run.env).map_err(|e| anyhow::anyhow!("config field `run.env`: {e}"))?;
+        config.validate()?;
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let actors = config.run.actors.resolve(cores);
+        config.run.actors = ActorCount::Fixed(actors);
+
+        let run_dir = self.run_dir.clone().unwrap_or_else(|| {
+            let stamp = chrono::Local::now().format("%Y%m%d-%H%M%S");
+            PathBuf::from("runs").join(format!("{}-{}-s{}-{stamp}", config.run.env, config.run.algo, config.run.seed))
+        });
+        if run_dir.exists() {
+            bail!("run dir {} already exists; pick a new --run-dir (a run never overwrites another)", run_dir.display());
+        }
+        std::fs::create_dir_all(run_dir.join("logs")).with_context(|| format!("creating run dir {}", run_dir.display()))?;
+        std::fs::write(run_dir.join("config.toml"), config.to_toml()).context("writing config.toml")?;
+        Ok(Plan { config, actors, run_dir })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    fn args(extra: &[&str]) -> Args {
+        Args::try_parse_from(std::iter::once("launch.sh").chain(extra.iter().copied())).unwrap()
+    }
+
+    fn temp_dir(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("cocrit-cli-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        dir
+    }
+
+    #[test]
+    fn help_shows_the_real_defaults() {
+        let help = Args::command().render_help().to_string();
+        let d = RunConfig::default().run;
+        for expected in [
+            format!("[default: {}]", d.env),
+            format!("[default: {}]", d.algo),
+            format!("[default: {}]", d.steps),
+            format!("[default: {}]", d.seed),
+            format!("[default: {}]", d.warmup),
+            format!("[default: {}]", d.eval_every),
+            format!("[default: {}]", d.eval_episodes),
+            "[default: auto]".to_string(),
+        ] {
+            assert!(help.contains(&expected), "help lacks {expected}:\n{help}");
+        }
+    }
+
+    #[test]
+    fn flags_override_the_config_file_and_the_resolved_config_is_written() {
+        let dir = temp_dir("override");
+        std::fs::create_dir_all(&dir).unwrap();
+        let cfg = dir.join("c.toml");
+        std::fs::write(&cfg, "[run]\nsteps = 5000\nseed = 3\n[learner]\nbatch_size = 64\n").unwrap();
+        let run_dir = dir.join("run");
+        let plan = args(&["--config", cfg.to_str().unwrap(), "--seed", "9", "--actors", "2", "--run-dir", run_dir.to_str().unwrap()])
+            .resolve()
+            .unwrap();
+        assert_eq!(plan.config.run.steps, 5000);
+        assert_eq!(plan.config.run.seed, 9);
+        assert_eq!(plan.config.learner.batch_size, 64);
+        assert_eq!(plan.actors, 2);
+        let written = RunConfig::from_file(&run_dir.join("config.toml")).unwrap();
+        assert_eq!(written, plan.config);
+        let again = args(&["--run-dir", run_dir.to_str().unwrap()]).resolve().unwrap_err().to_string();
+        assert!(again.contains("already exists"), "{again}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn bad_input_names_the_field_and_the_allowed_values() {
+        let dir = temp_dir("bad");
+        let e = args(&["--env", "moon_lander", "--run-dir", dir.to_str().unwrap()]).resolve().unwrap_err().to_string();
+        assert!(e.contains("moon_lander") && e.contains("inverted_pendulum_swingup"), "{e}");
+        let e = args(&["--algo", "ppo", "--run-dir", dir.to_str().unwrap()]).resolve().unwrap_err().to_string();
+        assert!(e.contains("run.algo") && e.contains("ddpg"), "{e}");
+        let e = args(&["--actors", "0", "--run-dir", dir.to_str().unwrap()]).resolve().unwrap_err().to_string();
+        assert!(e.contains("run.actors"), "{e}");
+        assert!(!dir.exists(), "a refused run leaves no run dir behind");
+    }
+}

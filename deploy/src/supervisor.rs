@@ -1,0 +1,238 @@
+//! The supervisor: starts the learner, the actors and the evaluator of a plan, restarts an
+//! actor or the evaluator that dies, stops everything when the learner finishes or on
+//! Ctrl-C/SIGTERM, and cleans the run's shared memory.
+//!
+//! Restart counts go to `supervisor.json` in the run dir, where the learner reads them for
+//! its summary. A process that keeps dying right after its start stops the run instead of
+//! restarting forever.
+
+use crate::cli::Plan;
+use anyhow::{Context, Result, bail};
+use cocrit_protocol::RunNamespace;
+use cocrit_protocol::services::clean_dead_nodes;
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::{ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+use tokio::process::Command;
+use tokio::signal::unix::{SignalKind, signal};
+use tokio::sync::mpsc;
+
+/// A process of the run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+enum Role {
+    Learner,
+    Actor(u32),
+    Evaluator,
+}
+
+impl Role {
+    fn log_name(self) -> String {
+        match self {
+            Role::Learner => "learner".into(),
+            Role::Actor(i) => format!("actor-{i}"),
+            Role::Evaluator => "evaluator".into(),
+        }
+    }
+}
+
+/// A process that lived shorter than this counts as dying right after its start.
+const EARLY_DEATH: Duration = Duration::from_secs(3);
+/// Early deaths in a row after which the run is stopped.
+const MAX_EARLY_DEATHS: u32 = 5;
+/// How long processes get to stop after SIGTERM before SIGKILL.
+const STOP_GRACE: Duration = Duration::from_secs(5);
+
+struct Exit {
+    role: Role,
+    status: std::io::Result<ExitStatus>,
+    lived: Duration,
+}
+
+struct Supervisor {
+    plan: Plan,
+    bin_dir: PathBuf,
+    exits: mpsc::UnboundedSender<Exit>,
+    live: HashMap<Role, u32>,
+    incarnations: HashMap<Role, u32>,
+    early_deaths: HashMap<Role, u32>,
+    actor_restarts: u64,
+    evaluator_restarts: u64,
+}
+
+/// Runs the plan to its end; returns the launcher's exit code.
+pub async fn supervise(plan: Plan) -> Result<i32> {
+    let exe = std::env::current_exe().context("locating the launcher binary")?;
+    let bin_dir = exe.parent().context("launcher binary has no folder")?.to_path_buf();
+    for bin in ["cocrit-learner", "cocrit-actor"] {
+        if !bin_dir.join(bin).exists() {
+            bail!("{} not found next to the launcher; build the workspace first (deploy/launch.sh does)", bin);
+        }
+    }
+    let namespace = RunNamespace::for_run_dir(&plan.run_dir)?;
+    let cleaned = clean_dead_nodes(&namespace)?;
+    if cleaned > 0 {
+        tracing::info!(cleaned, "removed stale shared memory of this run");
+    }
+    tracing::info!(run_dir = %plan.run_dir.display(), env = %plan.config.run.env, algo = %plan.config.run.algo, actors = plan.actors, "starting run");
+
+    let (tx, mut rx) = mpsc::unbounded_channel();
+    let mut sup = Supervisor {
+        plan,
+        bin_dir,
+        exits: tx,
+        live: HashMap::new(),
+        incarnations: HashMap::new(),
+        early_deaths: HashMap::new(),
+        actor_restarts: 0,
+        evaluator_restarts: 0,
+    };
+    sup.write_counts()?;
+    sup.spawn(Role::Learner)?;
+    for i in 0..sup.plan.actors as u32 {
+        sup.spawn(Role::Actor(i))?;
+    }
+    sup.spawn(Role::Evaluator)?;
+
+    let mut sigterm = signal(SignalKind::terminate())?;
+    let code = loop {
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {
+                tracing::warn!("interrupted: stopping the run");
+                sup.stop_all(&mut rx).await;
+                break 130;
+            }
+            _ = sigterm.recv() => {
+                tracing::warn!("terminated: stopping the run");
+                sup.stop_all(&mut rx).await;
+                break 143;
+            }
+            Some(exit) = rx.recv() => {
+                sup.live.remove(&exit.role);
+                let code = exit.status.as_ref().ok().and_then(|s| s.code());
+                if exit.role == Role::Learner {
+                    sup.stop_all(&mut rx).await;
+                    match code {
+                        Some(0) => tracing::info!(run_dir = %sup.plan.run_dir.display(), "run finished"),
+                        _ => tracing::error!(status = ?exit.status, "the learner failed; see {}", sup.log_path(Role::Learner).display()),
+                    }
+                    break code.unwrap_or(1);
+                }
+                tracing::warn!(role = ?exit.role, status = ?exit.status, "process died; restarting it");
+                if let Err(e) = sup.restart(exit.role, exit.lived) {
+                    tracing::error!("{e:#}");
+                    sup.stop_all(&mut rx).await;
+                    break 1;
+                }
+            }
+        }
+    };
+    match clean_dead_nodes(&namespace) {
+        Ok(n) if n > 0 => tracing::info!(cleaned = n, "removed the shared memory of killed processes"),
+        Ok(_) => {}
+        Err(e) => tracing::warn!("cleaning shared memory: {e}"),
+    }
+    Ok(code)
+}
+
+impl Supervisor {
+    fn log_path(&self, role: Role) -> PathBuf {
+        self.plan.run_dir.join("logs").join(format!("{}.log", role.log_name()))
+    }
+
+    fn spawn(&mut self, role: Role) -> Result<()> {
+        let incarnation = *self.incarnations.entry(role).or_insert(0);
+        let run_dir = self.plan.run_dir.to_str().context("run dir is not valid UTF-8")?.to_string();
+        let mut cmd = match role {
+            Role::Learner => {
+                let mut c = Command::new(self.bin_dir.join("cocrit-learner"));
+                c.args(["--run-dir", &run_dir, "--epoch", "1"]);
+                c
+            }
+            Role::Actor(i) => {
+                let mut c = Command::new(self.bin_dir.join("cocrit-actor"));
+                c.args(["--run-dir", &run_dir, "--actor-id", &i.to_string(), "--incarnation", &incarnation.to_string()]);
+                c
+            }
+            Role::Evaluator => {
+                let mut c = Command::new(self.bin_dir.join("cocrit-actor"));
+                c.args(["--run-dir", &run_dir, "--evaluator"]);
+                c
+            }
+        };
+        let log = append(&self.log_path(role))?;
+        // The learner draws the progress bar, so it keeps the terminal; the others log to files.
+        let stderr = if role == Role::Learner { Stdio::inherit() } else { Stdio::from(log.try_clone()?) };
+        cmd.stdin(Stdio::null()).stdout(Stdio::from(log)).stderr(stderr).kill_on_drop(true);
+        let mut child = cmd.spawn().with_context(|| format!("starting {}", role.log_name()))?;
+        let pid = child.id().context("child has no pid")?;
+        self.live.insert(role, pid);
+        let tx = self.exits.clone();
+        let started = Instant::now();
+        tokio::spawn(async move {
+            let status = child.wait().await;
+            let _ = tx.send(Exit { role, status, lived: started.elapsed() });
+        });
+        Ok(())
+    }
+
+    fn restart(&mut self, role: Role, lived: Duration) -> Result<()> {
+        let early = self.early_deaths.entry(role).or_insert(0);
+        *early = if lived < EARLY_DEATH { *early + 1 } else { 0 };
+        if *early >= MAX_EARLY_DEATHS {
+            bail!("{} died {MAX_EARLY_DEATHS} times right after starting; see {}", role.log_name(), self.log_path(role).display());
+        }
+        *self.incarnations.entry(role).or_insert(0) += 1;
+        match role {
+            Role::Evaluator => self.evaluator_restarts += 1,
+            _ => self.actor_restarts += 1,
+        }
+        self.write_counts()?;
+        self.spawn(role)
+    }
+
+    fn write_counts(&self) -> Result<()> {
+        let path = self.plan.run_dir.join("supervisor.json");
+        let tmp = self.plan.run_dir.join("supervisor.json.tmp");
+        let text = serde_json::json!({ "actor_restarts": self.actor_restarts, "evaluator_restarts": self.evaluator_restarts });
+        std::fs::write(&tmp, text.to_string()).context("writing supervisor.json")?;
+        std::fs::rename(&tmp, &path).context("renaming supervisor.json")?;
+        Ok(())
+    }
+
+    /// SIGTERM to every live process, SIGKILL to those still alive after the grace period.
+    async fn stop_all(&mut self, rx: &mut mpsc::UnboundedReceiver<Exit>) {
+        for &pid in self.live.values() {
+            let _ = kill(Pid::from_raw(pid as i32), Signal::SIGTERM);
+        }
+        let deadline = tokio::time::Instant::now() + STOP_GRACE;
+        while !self.live.is_empty() {
+            match tokio::time::timeout_at(deadline, rx.recv()).await {
+                Ok(Some(exit)) => {
+                    self.live.remove(&exit.role);
+                }
+                Ok(None) => break,
+                Err(_) => {
+                    for (role, &pid) in &self.live {
+                        tracing::warn!(?role, "did not stop in time; killing it");
+                        let _ = kill(Pid::from_raw(pid as i32), Signal::SIGKILL);
+                    }
+                    while !self.live.is_empty() {
+                        match rx.recv().await {
+                            Some(exit) => {
+                                self.live.remove(&exit.role);
+                            }
+                            None => break,
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn append(path: &Path) -> Result<std::fs::File> {
+    std::fs::OpenOptions::new().create(true).append(true).open(path).with_context(|| format!("opening {}", path.display()))
+}

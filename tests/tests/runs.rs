@@ -1,0 +1,91 @@
+//! End-to-end runs on real processes and real shared memory: the launch path with two actors
+//! finishes with a complete summary, and a run survives an actor killed with SIGKILL.
+
+use cocrit_tests::{csv_rows, fresh_run_dir, launch, pids_matching, summary, wait_with_limit};
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use std::time::{Duration, Instant};
+
+const SMALL_RUN: &[&str] = &["--steps", "3000", "--actors", "2", "--warmup", "500", "--eval-every", "1000", "--eval-episodes", "2", "--seed", "1"];
+
+#[test]
+fn two_actor_run_finishes_with_complete_outputs() {
+    let run_dir = fresh_run_dir("smoke");
+    let mut launcher = launch(&run_dir, SMALL_RUN);
+    let status = wait_with_limit(&mut launcher, Duration::from_secs(180));
+    assert!(status.success(), "launcher failed: {status:?}; logs in {}", run_dir.display());
+
+    let s = summary(&run_dir);
+    for key in [
+        "env", "algo", "seed", "obs_dim", "act_dim", "actors", "env_steps", "updates", "wall_s", "best_mean_test_return",
+        "final_mean_test_return", "env_steps_per_s", "updates_per_s", "mean_policy_lag", "rejected_transitions", "actor_restarts",
+    ] {
+        assert!(s.get(key).is_some(), "summary.json lacks {key}: {s}");
+    }
+    assert_eq!(s["env"], "inverted_pendulum_swingup");
+    assert_eq!(s["algo"], "ddpg");
+    assert_eq!((s["obs_dim"].as_u64(), s["act_dim"].as_u64(), s["actors"].as_u64()), (Some(5), Some(1), Some(2)));
+    assert_eq!(s["completed"], true);
+    let env_steps = s["env_steps"].as_u64().unwrap();
+    let updates = s["updates"].as_u64().unwrap();
+    assert!((3000..3300).contains(&env_steps), "{env_steps}");
+    // One update per env step after the warm-up (Algorithm 1), enforced by backpressure.
+    assert_eq!(updates, env_steps - 500, "replay ratio 1 after warm-up");
+    assert_eq!(s["rejected_transitions"], 0);
+    // Weights reached the actors: batches acted with policy version > 0 arrived.
+    assert!(s["batches_from_learned_policy"].as_u64().unwrap() > 10, "{s}");
+    assert!(s["mean_policy_lag"].as_f64().unwrap() > 0.0);
+
+    let evals = csv_rows(&run_dir.join("evals.csv"));
+    let steps: Vec<u64> = evals.iter().map(|r| r["env_steps"].parse().unwrap()).collect();
+    assert!(steps.len() >= 3, "periodic evaluations plus the final one: {steps:?}");
+    assert_eq!(*steps.last().unwrap(), env_steps, "an evaluation runs at the end");
+    assert!(evals.iter().all(|r| r["episodes"] == "2" && r["mean_return"].parse::<f64>().unwrap().is_finite()));
+    let best = s["best_mean_test_return"].as_f64().unwrap();
+    assert_eq!(best, evals.iter().map(|r| r["mean_return"].parse::<f64>().unwrap()).fold(f64::MIN, f64::max));
+    // Swingup's reward is cos(theta) per step: a 1000-step test episode lies in [-1000, 1000].
+    assert!((-1000.0..=1000.0).contains(&best));
+
+    let train = csv_rows(&run_dir.join("train.csv"));
+    assert!(train.len() >= 3);
+    assert!(train.iter().any(|r| r["updates_per_s"].parse::<f64>().unwrap() > 0.0));
+    let config = std::fs::read_to_string(run_dir.join("config.toml")).unwrap();
+    assert!(config.contains("actors = 2") && config.contains("steps = 3000"), "{config}");
+
+    // The same run dir is refused, and nothing in it is touched.
+    let before = std::fs::read(run_dir.join("summary.json")).unwrap();
+    let mut again = launch(&run_dir, SMALL_RUN);
+    assert!(!wait_with_limit(&mut again, Duration::from_secs(30)).success());
+    assert_eq!(std::fs::read(run_dir.join("summary.json")).unwrap(), before);
+    std::fs::remove_dir_all(&run_dir).unwrap();
+}
+
+#[test]
+fn run_survives_an_actor_killed_with_sigkill() {
+    let run_dir = fresh_run_dir("crash");
+    let args = ["--steps", "5000", "--actors", "2", "--warmup", "500", "--eval-every", "2500", "--eval-episodes", "1", "--seed", "2"];
+    let mut launcher = launch(&run_dir, &args);
+    let run_dir_text = run_dir.to_str().unwrap().to_string();
+
+    // Wait until training is under way, then kill actor 0.
+    let start = Instant::now();
+    let victim = loop {
+        assert!(start.elapsed() < Duration::from_secs(60), "actor 0 never started");
+        let updating = std::fs::read_to_string(run_dir.join("train.csv")).map(|t| t.lines().count() >= 3).unwrap_or(false);
+        let pids = pids_matching(&["cocrit-actor", &run_dir_text, "--actor-id 0"]);
+        if updating && !pids.is_empty() {
+            break pids[0];
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    kill(Pid::from_raw(victim), Signal::SIGKILL).unwrap();
+
+    let status = wait_with_limit(&mut launcher, Duration::from_secs(180));
+    assert!(status.success(), "launcher failed after the kill: {status:?}");
+    let s = summary(&run_dir);
+    assert!(s["actor_restarts"].as_u64().unwrap() >= 1, "{s}");
+    assert_eq!(s["completed"], true);
+    assert!(s["env_steps"].as_u64().unwrap() >= 5000);
+    assert!(pids_matching(&["cocrit-actor", &run_dir_text]).is_empty(), "no process of the run outlives it");
+    std::fs::remove_dir_all(&run_dir).unwrap();
+}
