@@ -315,3 +315,104 @@ fn pubsub_error(name: &ServiceName, e: iceoryx2::service::builder::publish_subsc
 fn port_error(name: &ServiceName, port: &'static str, e: impl std::fmt::Debug) -> ServiceError {
     ServiceError::Port { service: name.to_string(), port, cause: format!("{e:?}") }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::messages::TransitionRow;
+
+    fn namespace(test: &str) -> RunNamespace {
+        RunNamespace::named(&format!("unit-{test}-{}", std::process::id()))
+    }
+
+    fn send_rows(tx: &SlicePublisher<TransitionHeader>, header: TransitionHeader, rows: &[f32]) -> Result<usize, iceoryx2::port::SendError> {
+        let mut sample = tx.loan_slice_uninit(rows.len()).unwrap();
+        *sample.user_header_mut() = header;
+        sample.write_from_slice(rows).send()
+    }
+
+    #[test]
+    fn transition_batches_round_trip_through_shared_memory_and_block_when_full() {
+        let ns = namespace("transitions");
+        let learner = RunServices::new(ns.clone(), "learner").unwrap();
+        let actor = RunServices::new(ns, "actor-0").unwrap();
+        let rx = slice_subscriber(&learner.transitions().unwrap()).unwrap();
+        let (o, a) = (3, 1);
+        let width = TransitionRow::width(o, a);
+        let tx = blocking_slice_publisher(&actor.transitions().unwrap(), 2 * width).unwrap();
+
+        // The subscriber attaches to the connection at its first receive; before that a full
+        // queue reads as "no receiver" and the send returns Ok(0) (the actor retries those too).
+        assert!(rx.receive().unwrap().is_none());
+        let header = |k: u64| TransitionHeader { policy_version: k, learner_epoch: 4, actor_id: 7, rows: 2, obs_dim: 3, act_dim: 1, _reserved: 0 };
+        let rows = |k: u64| (0..2 * width).map(|i| (k * 100 + i as u64) as f32).collect::<Vec<f32>>();
+        for k in 0..TRANSITION_QUEUE_DEPTH as u64 {
+            assert_eq!(send_rows(&tx, header(k), &rows(k)).unwrap(), 1);
+        }
+        // The queue is full: the next send waits for the window and fails, dropping nothing.
+        let t0 = std::time::Instant::now();
+        let full = send_rows(&tx, header(99), &rows(99));
+        assert!(matches!(full, Err(iceoryx2::port::SendError::UnableToDeliver)), "{full:?}");
+        assert!(t0.elapsed() >= SEND_RETRY_WINDOW);
+        for k in 0..TRANSITION_QUEUE_DEPTH as u64 {
+            let sample = rx.receive().unwrap().expect("a queued batch");
+            assert_eq!(*sample.user_header(), header(k));
+            assert_eq!(sample.payload(), rows(k).as_slice());
+            assert_eq!(sample.user_header().validate(sample.payload(), o, a), Ok(2));
+        }
+        assert!(rx.receive().unwrap().is_none(), "the refused batch was not delivered");
+    }
+
+    #[test]
+    fn weights_keep_only_the_latest_value_for_late_subscribers() {
+        let ns = namespace("weights");
+        let learner = RunServices::new(ns.clone(), "learner").unwrap();
+        let actor = RunServices::new(ns, "actor-0").unwrap();
+        let tx = latest_slice_publisher(&learner.weights().unwrap(), 4).unwrap();
+        for version in 1..=3u64 {
+            let mut s = tx.loan_slice_uninit(4).unwrap();
+            *s.user_header_mut() = WeightsHeader { version, layout_hash: 5, learner_epoch: 1, param_count: 4 };
+            s.write_from_slice(&[version as f32; 4]).send().unwrap();
+        }
+        let rx = slice_subscriber(&actor.weights().unwrap()).unwrap();
+        use iceoryx2::port::update_connections::UpdateConnections;
+        tx.update_connections().unwrap();
+        let sample = rx.receive().unwrap().expect("history delivers the latest weights");
+        assert_eq!(sample.user_header().version, 3);
+        assert_eq!(sample.payload(), &[3.0; 4]);
+        drop(sample);
+        assert!(rx.receive().unwrap().is_none());
+    }
+
+    #[test]
+    fn a_service_of_another_protocol_version_is_refused_with_a_clear_message() {
+        let ns = namespace("version");
+        let foreign = RunServices::new(ns.clone(), "foreign").unwrap();
+        let key = AttributeKey::new(b"cocrit.protocol_version").unwrap();
+        let value = AttributeValue::new(b"0").unwrap();
+        let name = ServiceName::new(&ns.service("episodes")).unwrap();
+        let _old = foreign
+            .node
+            .service_builder(&name)
+            .publish_subscribe::<EpisodeSummary>()
+            .max_publishers(MAX_PUBLISHERS)
+            .max_subscribers(2)
+            .max_nodes(MAX_NODES)
+            .history_size(0)
+            .subscriber_max_buffer_size(EPISODE_QUEUE_DEPTH)
+            .subscriber_max_borrowed_samples(1)
+            .enable_safe_overflow(false)
+            .create_with_attributes(&AttributeSpecifier::new().define(&key, &value).unwrap())
+            .unwrap();
+        let ours = RunServices::new(ns, "learner").unwrap();
+        let err = ours.episodes().err().expect("a foreign protocol version must be refused");
+        assert!(matches!(err, ServiceError::ProtocolMismatch { .. }), "{err:?}");
+        let text = err.to_string();
+        assert!(text.contains("protocol version 1") && text.contains("episodes"), "{text}");
+    }
+
+    #[test]
+    fn cleaning_dead_nodes_of_a_fresh_namespace_removes_nothing() {
+        assert_eq!(clean_dead_nodes(&namespace("clean")).unwrap(), 0);
+    }
+}
