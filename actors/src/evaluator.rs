@@ -1,8 +1,10 @@
 //! The evaluator: on each request from the learner, runs N deterministic test episodes (no
 //! noise) with the weights snapshot in the request, on env seeds disjoint from training,
-//! and answers with the mean and spread of their returns.
+//! and answers with the mean and spread of their returns, plus the overestimation probe:
+//! every visited (s, a) with its discounted return-to-go (horizon: the episode's end).
 
 use crate::policy::Policy;
+use crate::returns::EpisodeRewards;
 use crate::seeds::evaluation_episode_seed;
 use anyhow::{Context, Result};
 use cocrit_envs::Env;
@@ -19,23 +21,32 @@ pub struct TestEpisode {
 }
 
 /// Runs `episodes` deterministic episodes of `policy` on the evaluation seeds of `run_seed`.
-/// An env error (it should not happen: weights are checked for finiteness) ends that episode
-/// where it stood, with a warning.
-pub fn test_episodes(env: &mut dyn Env, policy: &mut Policy, run_seed: u64, episodes: u32) -> Result<Vec<TestEpisode>> {
+/// Returns the episodes and the probe rows `[obs, action, R_t]` of every visited state, with
+/// R_t discounted by `gamma` to the episode's end. An env error (it should not happen: weights
+/// are checked for finiteness) ends that episode where it stood, with a warning.
+pub fn test_episodes(env: &mut dyn Env, policy: &mut Policy, run_seed: u64, episodes: u32, gamma: f64) -> Result<(Vec<TestEpisode>, Vec<f32>)> {
     let spec = env.spec();
     let mut obs = vec![0.0f32; spec.obs_dim];
     let mut next = vec![0.0f32; spec.obs_dim];
     let mut action = vec![0.0f32; spec.act_dim];
     let mut out = Vec::with_capacity(episodes as usize);
+    let mut probe = Vec::new();
+    let mut visited: Vec<f32> = Vec::new();
+    let mut rewards = EpisodeRewards::default();
     for k in 0..episodes {
         env.reset(evaluation_episode_seed(run_seed, u64::from(k)), &mut obs)?;
         let (mut total, mut length) = (0.0f64, 0u32);
+        visited.clear();
+        rewards.clear();
         loop {
             policy.act(&obs, &mut action);
             match env.step(&action, &mut next) {
                 Ok(step) => {
                     total += f64::from(step.reward);
                     length += 1;
+                    visited.extend_from_slice(&obs);
+                    visited.extend_from_slice(&action);
+                    rewards.push(step.reward);
                     std::mem::swap(&mut obs, &mut next);
                     if step.terminated || step.truncated {
                         break;
@@ -47,9 +58,14 @@ pub fn test_episodes(env: &mut dyn Env, policy: &mut Policy, run_seed: u64, epis
                 }
             }
         }
+        let width = spec.obs_dim + spec.act_dim;
+        for (state_action, r) in visited.chunks_exact(width).zip(rewards.returns_to_go(gamma)) {
+            probe.extend_from_slice(state_action);
+            probe.push(r as f32);
+        }
         out.push(TestEpisode { episode_return: total, length });
     }
-    Ok(out)
+    Ok((out, probe))
 }
 
 /// Mean and population standard deviation of the returns, and the mean length.
@@ -71,7 +87,9 @@ pub fn run(config: &RunConfig, namespace: RunNamespace) -> Result<()> {
     let requests = services.eval_requests()?;
     let requests_rx = services::slice_subscriber(&requests)?;
     let results = services.eval_results()?;
-    let results_tx = services::latest_slice_publisher(&results, 2 * max_episodes as usize)?;
+    let probe_width = EvalResultHeader::probe_width(spec.obs_dim, spec.act_dim);
+    let max_payload = max_episodes as usize * (2 + spec.max_episode_steps * probe_width);
+    let results_tx = services::latest_slice_publisher(&results, max_payload)?;
     let wakeup = services.learner_wakeup()?;
     let notifier = wakeup.notifier_builder().create().map_err(|e| anyhow::anyhow!("learner wake-up notifier: {e:?}"))?;
 
@@ -100,7 +118,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace) -> Result<()> {
         drop(sample);
         last_request = Some(request.request_id);
 
-        let episodes = test_episodes(env.as_mut(), &mut policy, config.run.seed, request.episodes)?;
+        let (episodes, probe) = test_episodes(env.as_mut(), &mut policy, config.run.seed, request.episodes, config.learner.gamma)?;
         let (mean_return, std_return, mean_length) = summarize(&episodes);
         let header = EvalResultHeader {
             request_id: request.request_id,
@@ -111,8 +129,11 @@ pub fn run(config: &RunConfig, namespace: RunNamespace) -> Result<()> {
             mean_length,
             learner_epoch: request.weights.learner_epoch,
             episodes: episodes.len() as u32,
+            probe_rows: (probe.len() / probe_width) as u32,
+            _reserved: 0,
         };
-        let payload: Vec<f32> = episodes.iter().flat_map(|e| [e.episode_return as f32, e.length as f32]).collect();
+        let mut payload: Vec<f32> = episodes.iter().flat_map(|e| [e.episode_return as f32, e.length as f32]).collect();
+        payload.extend_from_slice(&probe);
         let mut out = results_tx.loan_slice_uninit(payload.len()).context("loaning an evaluation result")?;
         *out.user_header_mut() = header;
         out.write_from_slice(&payload).send().map_err(|e| anyhow::anyhow!("sending an evaluation result: {e:?}"))?;

@@ -2,7 +2,8 @@
 //! summaries, and pick up the newest weights without blocking.
 //!
 //! Until the first weights arrive the actor takes uniform random actions: that is the
-//! warm-up, since the learner sends no weights before its first update. A full transition
+//! warm-up, since the learner sends no weights before its first update. With
+//! `actor.random_actions` it acts at random for the whole run (the paper's Fig. 3). A full transition
 //! queue at the learner makes `send` wait (the replay ratio's backpressure); the actor keeps
 //! its batch until it is delivered, so nothing is dropped while the learner is busy or absent.
 
@@ -93,7 +94,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
             }
         }
 
-        if have_weights {
+        if have_weights && !config.actor.random_actions {
             policy.act(&obs, &mut action);
             noise.perturb(&mut action, &mut rng);
         } else {
@@ -105,7 +106,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
 
         TransitionRow { obs: &obs, action: &action, reward: step.reward, next_obs: &next_obs, terminated: step.terminated }
             .append_to(&mut batch);
-        let version = if have_weights { policy.version } else { 0 };
+        let version = if have_weights && !config.actor.random_actions { policy.version } else { 0 };
         if version < batch_version {
             batch_version = version;
             batch_epoch = if have_weights { policy.epoch } else { 0 };

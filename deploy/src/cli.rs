@@ -14,7 +14,7 @@ pub struct Args {
     /// Environment name (see `deploy/env.sh list`) [default: inverted_pendulum_swingup]
     #[arg(long)]
     pub env: Option<String>,
-    /// Algorithm: ddpg [default: ddpg]
+    /// Algorithm: ddpg, ddpg-c, ddpg-os or ddpg-cos [default: ddpg-cos]
     #[arg(long)]
     pub algo: Option<String>,
     /// Actor processes: a number or `auto` (cores - 1, at least 1) [default: auto]

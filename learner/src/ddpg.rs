@@ -1,27 +1,37 @@
-//! DDPG (Lillicrap et al.; Algorithm 1 of the paper): one critic and one actor step per call.
+//! DDPG (Lillicrap et al.; Algorithm 1 of the paper) and the paper's variants of it, one
+//! update per call: `critic_steps_per_update` critic steps, one actor step, soft updates.
 //!
 //!   y      = r + gamma (1 - terminated) Q'(s', mu'(s'))          (no gradient)
-//!   L_Q    = mean (y - Q(s, a))^2
+//!   y      = min(y, Q_max)                                        (DDPG-OS, DDPG-COS; eq. 27)
+//!   L_Q    = mean (y - Q(s, a))^2                                 (DDPG, DDPG-OS)
+//!   L_Q    = mean rate (y - Q(s, a))^2                            (DDPG-C, DDPG-COS; eq. 24)
 //!   L_mu   = -mean Q(s, mu(s))
 //!   theta' <- tau theta + (1 - tau) theta'                        (both targets)
 //!
 //! Time-limit truncation is not termination: those rows carry terminated = 0 and bootstrap.
 
+use crate::compatible::{self, RateStats};
 use crate::networks::{ActorNet, CriticNet};
-use crate::replay::Batch;
+use crate::q_max::QMax;
+use crate::replay::{Batch, ReplayBuffer};
 use anyhow::{Context, Result};
 use cocrit_protocol::config::LearnerSection;
-use cocrit_protocol::ActorLayout;
+use cocrit_protocol::{ActorLayout, Algo, EnergyReduction};
 use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
 
 /// Figures of one update.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct UpdateStats {
+    /// Critic loss of the last critic step.
     pub critic_loss: f64,
     pub actor_loss: f64,
-    /// Mean Q(s, a) over the batch.
+    /// Mean Q(s, a) over the last critic batch.
     pub mean_q: f64,
+    /// Rates of the last critic batch (compatible critic only).
+    pub rates: Option<RateStats>,
+    /// Share of the last critic batch's targets clipped to Q_max.
+    pub target_clipped_share: f64,
 }
 
 /// The TD target y = r + gamma (1 - terminated) q_next.
@@ -34,7 +44,15 @@ pub fn critic_loss(q: &Tensor, target: &Tensor) -> Tensor {
     (q - target).square().mean(Kind::Float)
 }
 
-/// Online and target networks with their optimizers.
+/// A critic loss with what it was made of.
+struct CriticLoss {
+    loss: Tensor,
+    q: Tensor,
+    rates: Option<RateStats>,
+    target_clipped_share: f64,
+}
+
+/// Online and target networks with their optimizers, and the variant's switches.
 pub struct Ddpg {
     pub actor: ActorNet,
     pub actor_target: ActorNet,
@@ -44,10 +62,15 @@ pub struct Ddpg {
     critic_opt: nn::Optimizer,
     gamma: f64,
     tau: f64,
+    algo: Algo,
+    lambda: f64,
+    reduction: EnergyReduction,
+    /// The compatible critic's baseline: NaN until first computed.
+    pub baseline: f64,
 }
 
 impl Ddpg {
-    pub fn new(device: Device, layout: ActorLayout, config: &LearnerSection) -> Result<Self> {
+    pub fn new(device: Device, layout: ActorLayout, config: &LearnerSection, algo: Algo) -> Result<Self> {
         let actor = ActorNet::new(device, layout);
         let critic = CriticNet::new(device, layout.obs_dim, layout.act_dim, layout.hidden);
         let actor_opt = nn::Adam::default().build(&actor.mlp.vs, config.actor_lr).context("actor optimizer")?;
@@ -61,39 +84,164 @@ impl Ddpg {
             critic_opt,
             gamma: config.gamma,
             tau: config.tau,
+            algo,
+            lambda: config.compat_lambda,
+            reduction: config.energy_reduction,
+            baseline: f64::NAN,
         })
     }
 
-    /// The TD targets of a batch with the target networks.
-    pub fn targets(&self, batch: &Batch) -> Tensor {
-        tch::no_grad(|| {
+    pub fn algo(&self) -> Algo {
+        self.algo
+    }
+
+    /// Recomputes the compatible critic's baseline over the whole buffer (no-op for the
+    /// variants without it). Returns the time it took.
+    pub fn recompute_baseline(&mut self, replay: &ReplayBuffer) -> std::time::Duration {
+        let t0 = std::time::Instant::now();
+        if self.algo.compatible_critic() {
+            self.baseline = compatible::baseline(replay, &self.actor, &self.actor_target, self.reduction);
+        }
+        t0.elapsed()
+    }
+
+    /// The TD targets of a batch with the target networks, clipped to Q_max where the variant
+    /// says so, and the share clipped.
+    pub fn targets(&self, batch: &Batch, q_max: &QMax) -> (Tensor, f64) {
+        let y = tch::no_grad(|| {
             let next_action = self.actor_target.forward(&batch.next_obs);
             let q_next = self.critic_target.forward(&batch.next_obs, &next_action);
             td_target(&batch.reward, &batch.terminated, &q_next, self.gamma)
-        })
+        });
+        if self.algo.clips_to_q_max() { q_max.clip(&y) } else { (y, 0.0) }
     }
 
-    /// One critic step, one actor step, then both soft target updates.
-    pub fn update(&mut self, batch: &Batch) -> UpdateStats {
-        let y = self.targets(batch);
+    fn critic_loss(&self, batch: &Batch, q_max: &QMax) -> CriticLoss {
+        let (y, target_clipped_share) = self.targets(batch, q_max);
         let q = self.critic.forward(&batch.obs, &batch.action);
-        let loss_q = critic_loss(&q, &y);
-        self.critic_opt.backward_step(&loss_q);
+        if !self.algo.compatible_critic() {
+            return CriticLoss { loss: critic_loss(&q, &y), q, rates: None, target_clipped_share };
+        }
+        assert!(self.baseline.is_finite(), "the compatible critic's baseline is computed before the first update");
+        let e = compatible::batch_energy(&batch.obs, &batch.action, &self.actor, &self.actor_target, self.reduction);
+        let raw = e / self.baseline;
+        let rates = raw.clamp(1.0 - self.lambda, 1.0 + self.lambda);
+        let loss = compatible::weighted_critic_loss(&q, &y, &rates);
+        CriticLoss { loss, q, rates: Some(RateStats::of(&raw, self.lambda)), target_clipped_share }
+    }
 
+    /// The critic loss of a batch as the variant defines it (tests and tools).
+    pub fn critic_loss_of(&self, batch: &Batch, q_max: &QMax) -> f64 {
+        self.critic_loss(batch, q_max).loss.double_value(&[])
+    }
+
+    /// One critic step per batch in `critic_batches`, one actor step on the last of them,
+    /// then both soft target updates.
+    pub fn update(&mut self, critic_batches: &[Batch], q_max: &QMax) -> UpdateStats {
+        let mut stats = UpdateStats::default();
+        for batch in critic_batches {
+            let c = self.critic_loss(batch, q_max);
+            self.critic_opt.backward_step(&c.loss);
+            stats.critic_loss = c.loss.double_value(&[]);
+            stats.mean_q = c.q.mean(Kind::Float).double_value(&[]);
+            stats.rates = c.rates;
+            stats.target_clipped_share = c.target_clipped_share;
+        }
+        let batch = critic_batches.last().expect("at least one batch per update");
         let loss_mu = -self.critic.forward(&batch.obs, &self.actor.forward(&batch.obs)).mean(Kind::Float);
         self.actor_opt.backward_step(&loss_mu);
+        stats.actor_loss = loss_mu.double_value(&[]);
 
         self.actor_target.mlp.soft_update_from(&self.actor.mlp, self.tau);
         self.critic_target.mlp.soft_update_from(&self.critic.mlp, self.tau);
-        UpdateStats { critic_loss: loss_q.double_value(&[]), actor_loss: loss_mu.double_value(&[]), mean_q: q.mean(Kind::Float).double_value(&[]) }
+        stats
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::replay::ReplayBuffer;
     use cocrit_protocol::messages::TransitionRow;
+
+    fn random_buffer(n: usize, obs_dim: usize, act_dim: usize, seed: i64) -> ReplayBuffer {
+        tch::manual_seed(seed);
+        let width = 2 * obs_dim + act_dim + 1;
+        let data = Vec::<f32>::try_from(Tensor::rand([n as i64, width as i64], (Kind::Float, Device::Cpu)).flatten(0, -1)).unwrap();
+        let mut buf = ReplayBuffer::new(n, obs_dim, act_dim);
+        let mut row = Vec::new();
+        for (i, x) in data.chunks_exact(width).enumerate() {
+            row.clear();
+            let action: Vec<f32> = x[obs_dim..obs_dim + act_dim].iter().map(|v| 2.0 * v - 1.0).collect();
+            TransitionRow { obs: &x[..obs_dim], action: &action, reward: 10.0 * x[obs_dim + act_dim], next_obs: &x[obs_dim + act_dim + 1..], terminated: i % 7 == 0 }
+                .append_to(&mut row);
+            buf.push_row(&row);
+        }
+        buf
+    }
+
+    #[test]
+    fn with_lambda_zero_the_compatible_loss_is_ddpgs() {
+        let layout = ActorLayout { obs_dim: 4, hidden: 32, act_dim: 2 };
+        let config = LearnerSection { compat_lambda: 0.0, ..Default::default() };
+        let buf = random_buffer(500, 4, 2, 11);
+        let batch = buf.gather(&(0..128).collect::<Vec<_>>());
+        tch::manual_seed(12);
+        let plain = Ddpg::new(Device::Cpu, layout, &config, Algo::Ddpg).unwrap();
+        tch::manual_seed(12);
+        let mut compat = Ddpg::new(Device::Cpu, layout, &config, Algo::DdpgC).unwrap();
+        compat.recompute_baseline(&buf);
+        assert!(compat.baseline > 2.0, "random actions are far from mu: {}", compat.baseline);
+        let q_max = QMax::default();
+        let (a, b) = (plain.critic_loss_of(&batch, &q_max), compat.critic_loss_of(&batch, &q_max));
+        assert!((a - b).abs() <= 1e-6 * a.abs(), "{a} vs {b}");
+        // With lambda 0.7 the rates differ from 1, and so does the loss.
+        let config = LearnerSection { compat_lambda: 0.7, ..Default::default() };
+        tch::manual_seed(12);
+        let mut compat7 = Ddpg::new(Device::Cpu, layout, &config, Algo::DdpgC).unwrap();
+        compat7.recompute_baseline(&buf);
+        assert!((compat7.critic_loss_of(&batch, &q_max) - a).abs() > 1e-4 * a.abs());
+    }
+
+    #[test]
+    fn os_variants_clip_targets_to_q_max_and_plain_ones_do_not() {
+        let layout = ActorLayout { obs_dim: 4, hidden: 32, act_dim: 2 };
+        let config = LearnerSection::default();
+        let buf = random_buffer(256, 4, 2, 13);
+        let batch = buf.gather(&(0..256).collect::<Vec<_>>());
+        let mut q_max = QMax::default();
+        q_max.observe(3.0);
+        for algo in Algo::ALL {
+            let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, algo).unwrap();
+            ddpg.recompute_baseline(&buf);
+            let (y, share) = ddpg.targets(&batch, &q_max);
+            let top = y.max().double_value(&[]);
+            if algo.clips_to_q_max() {
+                assert!(top <= 3.0 + 1e-6, "{algo}: {top}");
+                assert!(share > 0.3, "rewards up to 10 exceed 3 often: {share}");
+            } else {
+                assert!(top > 3.0 && share == 0.0, "{algo}");
+            }
+            let stats = ddpg.update(std::slice::from_ref(&batch), &q_max);
+            assert_eq!(stats.rates.is_some(), algo.compatible_critic(), "{algo}");
+            assert!(stats.critic_loss.is_finite() && stats.actor_loss.is_finite());
+        }
+    }
+
+    #[test]
+    fn more_critic_steps_per_update_move_the_critic_further() {
+        let layout = ActorLayout { obs_dim: 4, hidden: 32, act_dim: 2 };
+        let config = LearnerSection::default();
+        let buf = random_buffer(256, 4, 2, 14);
+        let batches: Vec<Batch> = (0..5).map(|k| buf.gather(&(k * 50..k * 50 + 50).collect::<Vec<_>>())).collect();
+        let distance = |steps: usize| {
+            tch::manual_seed(15);
+            let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, Algo::Ddpg).unwrap();
+            let before = ddpg.critic.mlp.parameters().iter().map(|p| p.copy()).collect::<Vec<_>>();
+            ddpg.update(&batches[..steps], &QMax::default());
+            before.iter().zip(ddpg.critic.mlp.parameters()).map(|(b, a)| (a - b).square().sum(Kind::Double).double_value(&[])).sum::<f64>()
+        };
+        assert!(distance(5) > 2.0 * distance(1));
+    }
 
     #[test]
     fn td_target_closed_form_bootstraps_through_truncation() {
@@ -119,7 +267,7 @@ mod tests {
         tch::manual_seed(1);
         let layout = ActorLayout { obs_dim: 3, hidden: 16, act_dim: 2 };
         let config = LearnerSection::default();
-        let mut ddpg = Ddpg::new(Device::Cpu, layout, &config).unwrap();
+        let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, Algo::Ddpg).unwrap();
         let mut buf = ReplayBuffer::new(64, 3, 2);
         let mut row = Vec::new();
         for k in 0..64 {
@@ -129,13 +277,13 @@ mod tests {
             buf.push_row(&row);
         }
         let batch = buf.gather(&(0..64).collect::<Vec<_>>());
-        let y = ddpg.targets(&batch);
+        let (y, _) = ddpg.targets(&batch, &QMax::default());
         let q_next = ddpg.critic_target.forward(&batch.next_obs, &ddpg.actor_target.forward(&batch.next_obs));
         let manual = td_target(&batch.reward, &batch.terminated, &q_next, config.gamma);
         assert!(f64::try_from((&y - &manual).abs().max()).unwrap() < 1e-6);
 
         let before_target = ddpg.actor_target.flatten();
-        ddpg.update(&batch);
+        ddpg.update(std::slice::from_ref(&batch), &QMax::default());
         let online = ddpg.actor.flatten();
         let after_target = ddpg.actor_target.flatten();
         for ((t0, t1), o) in before_target.iter().zip(&after_target).zip(&online) {
@@ -149,7 +297,7 @@ mod tests {
         tch::manual_seed(2);
         let layout = ActorLayout { obs_dim: 2, hidden: 32, act_dim: 1 };
         let config = LearnerSection { critic_lr: 1e-3, ..Default::default() };
-        let mut ddpg = Ddpg::new(Device::Cpu, layout, &config).unwrap();
+        let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, Algo::Ddpg).unwrap();
         let mut buf = ReplayBuffer::new(256, 2, 1);
         let mut row = Vec::new();
         for k in 0..256 {
@@ -161,7 +309,7 @@ mod tests {
         let batch = buf.gather(&(0..256).collect::<Vec<_>>());
         let mut stats = UpdateStats::default();
         for _ in 0..300 {
-            stats = ddpg.update(&batch);
+            stats = ddpg.update(std::slice::from_ref(&batch), &QMax::default());
         }
         assert!(stats.critic_loss < 1e-3, "{stats:?}");
         assert!((stats.mean_q - 1.0).abs() < 0.05, "{stats:?}");

@@ -59,6 +59,9 @@ impl Evaluations {
             mean_return: result.mean_return,
             std_return: result.std_return,
             episodes: result.episodes,
+            mean_q: f64::NAN,
+            mean_discounted_return: f64::NAN,
+            overestimation_ratio: f64::NAN,
         };
         self.rows.push(row.clone());
         Some(row)

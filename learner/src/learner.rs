@@ -9,14 +9,18 @@
 use crate::ddpg::{Ddpg, UpdateStats};
 use crate::evaluation::Evaluations;
 use crate::metrics::{self, RunLog, Summary, SupervisorCounts, TrainRow};
+use crate::networks::CriticNet;
+use crate::overestimation::{Overestimation, Probe};
+use crate::q_max::QMax;
 use crate::replay::ReplayBuffer;
 use anyhow::{Context, Result};
-use cocrit_protocol::messages::{EvalRequestHeader, TransitionHeader, TransitionRow, WeightsHeader};
+use cocrit_protocol::messages::{EvalRequestHeader, EvalResultHeader, TransitionHeader, TransitionRow, WeightsHeader};
 use cocrit_protocol::services::{self, RunServices, SlicePublisher};
 use iceoryx2::port::update_connections::UpdateConnections;
 use cocrit_protocol::{ActorLayout, RunConfig, RunNamespace};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::{Duration, Instant};
 use tch::Device;
@@ -37,14 +41,35 @@ struct Period {
     stats: UpdateStats,
     episode_return_sum: f64,
     episodes: u64,
+    /// Sums of the rate statistics' means and shares, and the extremes, over the updates.
+    rate_updates: u64,
+    rate_mean: f64,
+    rate_min: f64,
+    rate_max: f64,
+    rate_clipped_low: f64,
+    rate_clipped_high: f64,
+    target_clipped_share: f64,
 }
 
 impl Period {
+    fn start() -> Self {
+        Self { start: Some(Instant::now()), rate_min: f64::INFINITY, rate_max: f64::NEG_INFINITY, ..Default::default() }
+    }
+
     fn add_update(&mut self, s: UpdateStats) {
         self.updates += 1;
         self.stats.critic_loss += s.critic_loss;
         self.stats.actor_loss += s.actor_loss;
         self.stats.mean_q += s.mean_q;
+        self.target_clipped_share += s.target_clipped_share;
+        if let Some(r) = s.rates {
+            self.rate_updates += 1;
+            self.rate_mean += r.mean;
+            self.rate_min = self.rate_min.min(r.min);
+            self.rate_max = self.rate_max.max(r.max);
+            self.rate_clipped_low += r.clipped_low;
+            self.rate_clipped_high += r.clipped_high;
+        }
     }
 }
 
@@ -60,6 +85,44 @@ struct Totals {
     update_time: Duration,
     broadcast_time: Duration,
     broadcasts: u64,
+    baseline_time: Duration,
+    baselines: u64,
+}
+
+/// The evaluation side of the learner: pending requests with the critic each was sent with,
+/// and what the answers add up to.
+struct EvalBook {
+    evals: Evaluations,
+    critics: BTreeMap<u64, CriticNet>,
+    overestimation: Overestimation,
+    obs_dim: usize,
+    act_dim: usize,
+}
+
+impl EvalBook {
+    /// Records every answer that has arrived; writes its evals.csv row.
+    fn collect(&mut self, rx: &services::SliceSubscriber<EvalResultHeader>, log: &mut RunLog) -> Result<()> {
+        while let Some(result) = rx.receive().context("receiving evaluation results")? {
+            let header = *result.user_header();
+            let probe = match header.probe(result.payload(), self.obs_dim, self.act_dim) {
+                Ok(rows) => self.critics.get(&header.request_id).and_then(|c| Probe::measure(c, rows, self.obs_dim, self.act_dim)),
+                Err(e) => {
+                    tracing::warn!(error = %e, "rejected an evaluation result's probe");
+                    None
+                }
+            };
+            let Some(mut row) = self.evals.answer(&header) else { continue };
+            self.critics.remove(&header.request_id);
+            if let Some(p) = probe {
+                self.overestimation.record(p);
+                row.mean_q = p.mean_q;
+                row.mean_discounted_return = p.mean_discounted_return;
+                row.overestimation_ratio = p.overestimation_ratio;
+            }
+            log.eval(&row)?;
+        }
+        Ok(())
+    }
 }
 
 /// Runs the learner of the run in `run_dir` to completion; returns its summary.
@@ -75,7 +138,8 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
     tch::set_num_threads(lc.threads as i32);
     tch::manual_seed(config.run.seed as i64);
     let mut rng = ChaCha8Rng::seed_from_u64(config.run.seed ^ 0x6c65_6172_6e65_72);
-    let mut ddpg = Ddpg::new(Device::Cpu, layout, lc)?;
+    let mut ddpg = Ddpg::new(Device::Cpu, layout, lc, config.run.algo)?;
+    let mut q_max = QMax::default();
     let mut replay = ReplayBuffer::new(lc.replay_capacity, obs_dim, act_dim);
 
     let namespace = RunNamespace::for_run_dir(run_dir)?;
@@ -94,10 +158,11 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
     let listener = wakeup.listener_builder().create().map_err(|e| anyhow::anyhow!("wake-up listener: {e:?}"))?;
 
     let mut log = RunLog::create(run_dir, config.run.steps)?;
-    let mut evals = Evaluations::new(config.run.eval_every);
+    let mut book = EvalBook { evals: Evaluations::new(config.run.eval_every), critics: BTreeMap::new(), overestimation: Overestimation::default(), obs_dim, act_dim };
     let mut totals = Totals::default();
-    let mut period = Period { start: Some(Instant::now()), ..Default::default() };
+    let mut period = Period::start();
     let mut next_log_at = lc.log_every;
+    let mut next_baseline_at = 0u64;
     let mut flat = vec![0.0f32; param_count];
     let weights_header = |version: u64| WeightsHeader { version, layout_hash: layout.layout_hash(), learner_epoch: epoch, param_count: param_count as u32 };
     let updates_due = |env_steps: u64, stored: usize| -> u64 {
@@ -115,17 +180,19 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
             totals.episodes += 1;
             period.episodes += 1;
             period.episode_return_sum += summary.payload().episode_return;
+            q_max.observe(summary.payload().max_discounted_return);
         }
-        while let Some(result) = results_rx.receive().context("receiving evaluation results")? {
-            if let Some(row) = evals.answer(result.user_header()) {
-                log.eval(&row)?;
-            }
-        }
+        book.collect(&results_rx, &mut log)?;
 
         if totals.updates < updates_due(totals.env_steps, replay.len()) {
+            if totals.env_steps >= next_baseline_at {
+                totals.baseline_time += ddpg.recompute_baseline(&replay);
+                totals.baselines += 1;
+                next_baseline_at = totals.env_steps + lc.baseline_every;
+            }
             let t0 = Instant::now();
-            let batch = replay.sample(lc.batch_size, &mut rng);
-            let stats = ddpg.update(&batch);
+            let batches: Vec<_> = (0..lc.critic_steps_per_update).map(|_| replay.sample(lc.batch_size, &mut rng)).collect();
+            let stats = ddpg.update(&batches, &q_max);
             totals.update_time += t0.elapsed();
             totals.updates += 1;
             period.add_update(stats);
@@ -148,33 +215,30 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
             continue;
         }
 
-        if evals.due(totals.env_steps) {
-            request_eval(&requests_tx, &mut evals, &ddpg, &mut flat, weights_header(totals.updates), &totals, started, config)?;
+        if book.evals.due(totals.env_steps) {
+            request_eval(&requests_tx, &mut book, &ddpg, &mut flat, weights_header(totals.updates), &totals, started, config)?;
         }
         if totals.env_steps >= next_log_at {
             next_log_at = (totals.env_steps / lc.log_every + 1) * lc.log_every;
-            log.train(&train_row(&mut period, &totals, replay.len(), started), evals.last())?;
+            let row = train_row(&mut period, &totals, replay.len(), started, ddpg.baseline, q_max.value());
+            log.train(&row, book.evals.last())?;
             let _ = weights_tx.update_connections();
             let _ = requests_tx.update_connections();
         }
     }
 
     if !interrupted {
-        if !evals.requested_at(totals.env_steps) {
-            request_eval(&requests_tx, &mut evals, &ddpg, &mut flat, weights_header(totals.updates), &totals, started, config)?;
+        if !book.evals.requested_at(totals.env_steps) {
+            request_eval(&requests_tx, &mut book, &ddpg, &mut flat, weights_header(totals.updates), &totals, started, config)?;
         }
         let deadline = Instant::now() + FINAL_EVAL_TIMEOUT;
-        while evals.pending() > 0 && Instant::now() < deadline && !services.termination_requested() {
-            while let Some(result) = results_rx.receive().context("receiving evaluation results")? {
-                if let Some(row) = evals.answer(result.user_header()) {
-                    log.eval(&row)?;
-                }
-            }
+        while book.evals.pending() > 0 && Instant::now() < deadline && !services.termination_requested() {
+            book.collect(&results_rx, &mut log)?;
             let _ = requests_tx.update_connections();
             listener.timed_wait(|_| {}, Duration::from_millis(20)).map_err(|e| anyhow::anyhow!("waiting for the evaluator: {e:?}"))?;
         }
-        if evals.pending() > 0 {
-            tracing::warn!(pending = evals.pending(), "evaluations left unanswered at the end of the run");
+        if book.evals.pending() > 0 {
+            tracing::warn!(pending = book.evals.pending(), "evaluations left unanswered at the end of the run");
         }
     }
     log.finish();
@@ -192,9 +256,9 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
         updates: totals.updates,
         episodes: totals.episodes,
         wall_s,
-        best_mean_test_return: evals.best().unwrap_or(f64::NAN),
-        final_mean_test_return: evals.last().unwrap_or(f64::NAN),
-        evaluations: evals.rows.len(),
+        best_mean_test_return: book.evals.best().unwrap_or(f64::NAN),
+        final_mean_test_return: book.evals.last().unwrap_or(f64::NAN),
+        evaluations: book.evals.rows.len(),
         env_steps_per_s: totals.env_steps as f64 / wall_s,
         updates_per_s: totals.updates as f64 / wall_s,
         updates_per_update_s: totals.updates as f64 / totals.update_time.as_secs_f64().max(1e-9),
@@ -206,6 +270,12 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
         mean_broadcast_us: if totals.broadcasts > 0 { totals.broadcast_time.as_secs_f64() * 1e6 / totals.broadcasts as f64 } else { 0.0 },
         broadcasts: totals.broadcasts,
         completed: !interrupted,
+        q_max: q_max.value(),
+        overestimation_share_above_max: book.overestimation.share_above_max(),
+        overestimation_peak_excess_pct: book.overestimation.peak_excess_pct(),
+        baseline_recomputations: totals.baselines,
+        baseline_share_of_time: totals.baseline_time.as_secs_f64() / wall_s,
+        mean_baseline_ms: if totals.baselines > 0 { totals.baseline_time.as_secs_f64() * 1e3 / totals.baselines as f64 } else { 0.0 },
     };
     metrics::write_summary(run_dir, &summary)?;
     tracing::info!(
@@ -276,11 +346,12 @@ fn publish<H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Default>(tx: &
     Ok(())
 }
 
-/// Sends a snapshot of the current actor to the evaluator.
+/// Sends a snapshot of the current actor to the evaluator, keeping a snapshot of the critic
+/// to compare with the returns the test episodes will see.
 #[allow(clippy::too_many_arguments)]
 fn request_eval(
     tx: &SlicePublisher<EvalRequestHeader>,
-    evals: &mut Evaluations,
+    book: &mut EvalBook,
     ddpg: &Ddpg,
     flat: &mut [f32],
     weights: WeightsHeader,
@@ -288,7 +359,8 @@ fn request_eval(
     started: Instant,
     config: &RunConfig,
 ) -> Result<()> {
-    let request_id = evals.request(totals.env_steps, totals.updates, started.elapsed().as_secs_f64());
+    let request_id = book.evals.request(totals.env_steps, totals.updates, started.elapsed().as_secs_f64());
+    book.critics.insert(request_id, ddpg.critic.duplicate());
     ddpg.actor.flatten_into(flat);
     let header = EvalRequestHeader {
         request_id,
@@ -302,9 +374,10 @@ fn request_eval(
 }
 
 /// Closes a logging period into a train.csv row.
-fn train_row(period: &mut Period, totals: &Totals, replay_size: usize, started: Instant) -> TrainRow {
+fn train_row(period: &mut Period, totals: &Totals, replay_size: usize, started: Instant, baseline: f64, q_max: f64) -> TrainRow {
     let dt = period.start.map_or(0.0, |s| s.elapsed().as_secs_f64()).max(1e-9);
     let n = period.updates.max(1) as f64;
+    let rate_average = |sum: f64| if period.rate_updates > 0 { sum / period.rate_updates as f64 } else { f64::NAN };
     let row = TrainRow {
         env_steps: totals.env_steps,
         updates: totals.updates,
@@ -319,7 +392,15 @@ fn train_row(period: &mut Period, totals: &Totals, replay_size: usize, started: 
         episodes: totals.episodes,
         train_return: if period.episodes > 0 { period.episode_return_sum / period.episodes as f64 } else { f64::NAN },
         rejected_transitions: totals.rejected_transitions,
+        baseline,
+        rate_mean: rate_average(period.rate_mean),
+        rate_min: if period.rate_updates > 0 { period.rate_min } else { f64::NAN },
+        rate_max: if period.rate_updates > 0 { period.rate_max } else { f64::NAN },
+        rate_clipped_low: rate_average(period.rate_clipped_low),
+        rate_clipped_high: rate_average(period.rate_clipped_high),
+        q_max,
+        target_clipped_share: period.target_clipped_share / n,
     };
-    *period = Period { start: Some(Instant::now()), ..Default::default() };
+    *period = Period::start();
     row
 }

@@ -1,9 +1,13 @@
-//! The learner side of cocrit: replay buffer, tch networks, the algorithms, evaluation
-//! bookkeeping, metrics and the learner loop that ties them to the actors.
+//! The learner side of cocrit: replay buffer, tch networks, DDPG and the paper's variants
+//! (compatible critic, Q_max clipping), the overestimation probe, evaluation bookkeeping,
+//! metrics and the learner loop that ties them to the actors.
 
+pub mod compatible;
 pub mod ddpg;
 pub mod evaluation;
 pub mod learner;
 pub mod metrics;
 pub mod networks;
+pub mod overestimation;
+pub mod q_max;
 pub mod replay;

@@ -19,6 +19,12 @@ pub struct EvalRow {
     pub mean_return: f64,
     pub std_return: f64,
     pub episodes: u32,
+    /// The critic's mean Q(s, a) over the states and actions of the test episodes.
+    pub mean_q: f64,
+    /// Mean discounted return-to-go of those states (horizon: the episode's end).
+    pub mean_discounted_return: f64,
+    /// (mean_q - mean_discounted_return) / |mean_discounted_return|.
+    pub overestimation_ratio: f64,
 }
 
 /// One row of train.csv: averages over the logging period that ends at `env_steps`.
@@ -39,6 +45,19 @@ pub struct TrainRow {
     /// Mean return of the training episodes that ended in the period (noisy actions).
     pub train_return: f64,
     pub rejected_transitions: u64,
+    /// Compatible critic baseline (mean energy over the buffer); NaN for other variants.
+    pub baseline: f64,
+    /// Rate statistics over the period's updates (NaN without the compatible critic).
+    pub rate_mean: f64,
+    pub rate_min: f64,
+    pub rate_max: f64,
+    /// Mean share of a batch's rates at 1 - lambda, and at 1 + lambda.
+    pub rate_clipped_low: f64,
+    pub rate_clipped_high: f64,
+    /// Q_max (inf until the first episode ends).
+    pub q_max: f64,
+    /// Mean share of a batch's TD targets clipped to Q_max.
+    pub target_clipped_share: f64,
 }
 
 /// `summary.json`.
@@ -72,6 +91,16 @@ pub struct Summary {
     pub broadcasts: u64,
     /// False when the run was stopped (SIGINT/SIGTERM) before its step budget.
     pub completed: bool,
+    /// Final Q_max (null while infinite).
+    pub q_max: f64,
+    /// Share of evaluations whose mean Q exceeded the maximum mean discounted return so far.
+    pub overestimation_share_above_max: f64,
+    /// Peak mean Q above the maximum mean discounted return, in percent.
+    pub overestimation_peak_excess_pct: f64,
+    pub baseline_recomputations: u64,
+    /// Share of the run's wall time spent recomputing the compatible critic's baseline.
+    pub baseline_share_of_time: f64,
+    pub mean_baseline_ms: f64,
 }
 
 /// The CSV files of a run and its terminal output.

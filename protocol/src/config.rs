@@ -16,29 +16,59 @@ pub enum ConfigError {
     Parse { path: String, message: String },
 }
 
-/// The training algorithm.
+/// The training algorithm: DDPG and the paper's three variants of it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Algo {
     /// Deep deterministic policy gradient (Lillicrap et al.), the paper's baseline.
     Ddpg,
+    /// DDPG with the compatible critic loss (eq. 22-24).
+    DdpgC,
+    /// DDPG with the Q_max target clip (eq. 25-27).
+    DdpgOs,
+    /// DDPG with both: the paper's DDPG-COS.
+    DdpgCos,
 }
 
 impl Algo {
-    pub const ALLOWED: &'static str = "ddpg";
+    pub const ALLOWED: &'static str = "ddpg, ddpg-c, ddpg-os, ddpg-cos";
+    pub const ALL: [Algo; 4] = [Algo::Ddpg, Algo::DdpgC, Algo::DdpgOs, Algo::DdpgCos];
 
     pub fn parse(name: &str) -> Result<Self, ConfigError> {
-        match name {
-            "ddpg" => Ok(Self::Ddpg),
-            other => Err(ConfigError::Invalid { field: "run.algo", value: format!("'{other}'"), allowed: Self::ALLOWED }),
-        }
+        Self::ALL
+            .into_iter()
+            .find(|a| a.name() == name)
+            .ok_or_else(|| ConfigError::Invalid { field: "run.algo", value: format!("'{name}'"), allowed: Self::ALLOWED })
     }
 
     pub fn name(self) -> &'static str {
         match self {
             Self::Ddpg => "ddpg",
+            Self::DdpgC => "ddpg-c",
+            Self::DdpgOs => "ddpg-os",
+            Self::DdpgCos => "ddpg-cos",
         }
     }
+
+    /// Whether the critic loss is weighted by the compatible-critic rates.
+    pub fn compatible_critic(self) -> bool {
+        matches!(self, Self::DdpgC | Self::DdpgCos)
+    }
+
+    /// Whether TD targets are clipped to Q_max.
+    pub fn clips_to_q_max(self) -> bool {
+        matches!(self, Self::DdpgOs | Self::DdpgCos)
+    }
+}
+
+/// How the energy's squared distance is reduced over action dimensions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EnergyReduction {
+    /// Mean over dimensions: the energy's scale does not depend on the action size.
+    Mean,
+    /// Sum over dimensions.
+    Sum,
 }
 
 impl fmt::Display for Algo {
@@ -124,7 +154,7 @@ impl<'de> Deserialize<'de> for ActorCount {
 pub struct RunSection {
     /// Environment name (see `deploy/env.sh list`). Default `inverted_pendulum_swingup`.
     pub env: String,
-    /// Algorithm. Default `ddpg`.
+    /// Algorithm: `ddpg`, `ddpg-c`, `ddpg-os` or `ddpg-cos`. Default `ddpg-cos`.
     pub algo: Algo,
     /// Seed of the whole run; actor i uses a stream derived from it. Default 0.
     pub seed: u64,
@@ -144,7 +174,7 @@ impl Default for RunSection {
     fn default() -> Self {
         Self {
             env: "inverted_pendulum_swingup".into(),
-            algo: Algo::Ddpg,
+            algo: Algo::DdpgCos,
             seed: 0,
             steps: 2_000_000,
             actors: ActorCount::Auto,
@@ -181,6 +211,16 @@ pub struct LearnerSection {
     pub log_every: u64,
     /// libtorch intra-op threads. Default 1 (the other cores step environments).
     pub threads: usize,
+    /// Critic steps per update, each on its own minibatch, before the one actor step
+    /// (Fig. 4 of the paper varies it). Default 1.
+    pub critic_steps_per_update: usize,
+    /// Compatible critic: rate = clip(e / baseline, 1 - lambda, 1 + lambda) (the paper: 0.7).
+    pub compat_lambda: f64,
+    /// Compatible critic: env steps between baseline recomputations over the whole replay
+    /// buffer, f in the paper (3000); also computed once before the first update.
+    pub baseline_every: u64,
+    /// Compatible critic: reduction of the energy's squared distance over action dimensions.
+    pub energy_reduction: EnergyReduction,
 }
 
 impl Default for LearnerSection {
@@ -197,6 +237,10 @@ impl Default for LearnerSection {
             broadcast_every: 1,
             log_every: 1_000,
             threads: 1,
+            critic_steps_per_update: 1,
+            compat_lambda: 0.7,
+            baseline_every: 3_000,
+            energy_reduction: EnergyReduction::Mean,
         }
     }
 }
@@ -215,11 +259,14 @@ pub struct ActorSection {
     pub ou_sigma: f64,
     /// Transitions per published batch. Default 16.
     pub batch_rows: usize,
+    /// Act uniformly at random for the whole run while the actor network still trains (the
+    /// paper's "incompatible critic" experiment, Fig. 3). Default false.
+    pub random_actions: bool,
 }
 
 impl Default for ActorSection {
     fn default() -> Self {
-        Self { noise: NoiseKind::Gaussian, noise_sigma: 0.1, ou_theta: 0.15, ou_sigma: 0.2, batch_rows: 16 }
+        Self { noise: NoiseKind::Gaussian, noise_sigma: 0.1, ou_theta: 0.15, ou_sigma: 0.2, batch_rows: 16, random_actions: false }
     }
 }
 
@@ -273,6 +320,9 @@ impl RunConfig {
         check("learner.broadcast_every", l.broadcast_every as f64, l.broadcast_every > 0, "an integer > 0")?;
         check("learner.log_every", l.log_every as f64, l.log_every > 0, "an integer > 0")?;
         check("learner.threads", l.threads as f64, (1..=256).contains(&l.threads), "an integer in 1..=256")?;
+        check("learner.critic_steps_per_update", l.critic_steps_per_update as f64, (1..=100).contains(&l.critic_steps_per_update), "an integer in 1..=100")?;
+        check("learner.compat_lambda", l.compat_lambda, (0.0..=1.0).contains(&l.compat_lambda), "a number in [0, 1]")?;
+        check("learner.baseline_every", l.baseline_every as f64, l.baseline_every > 0, "an integer > 0")?;
         check("actor.noise_sigma", a.noise_sigma, a.noise_sigma >= 0.0 && a.noise_sigma.is_finite(), "a finite number >= 0")?;
         check("actor.ou_theta", a.ou_theta, a.ou_theta >= 0.0 && a.ou_theta <= 1.0, "a number in [0, 1]")?;
         check("actor.ou_sigma", a.ou_sigma, a.ou_sigma >= 0.0 && a.ou_sigma.is_finite(), "a finite number >= 0")?;
@@ -302,6 +352,19 @@ mod tests {
     }
 
     #[test]
+    fn algorithms_parse_by_name_and_carry_their_switches() {
+        for algo in Algo::ALL {
+            assert_eq!(Algo::parse(algo.name()), Ok(algo));
+        }
+        assert!(!Algo::Ddpg.compatible_critic() && !Algo::Ddpg.clips_to_q_max());
+        assert!(Algo::DdpgC.compatible_critic() && !Algo::DdpgC.clips_to_q_max());
+        assert!(!Algo::DdpgOs.compatible_critic() && Algo::DdpgOs.clips_to_q_max());
+        assert!(Algo::DdpgCos.compatible_critic() && Algo::DdpgCos.clips_to_q_max());
+        assert_eq!(RunConfig::default().run.algo, Algo::DdpgCos);
+        assert!(Algo::parse("td4").unwrap_err().to_string().contains("ddpg, ddpg-c, ddpg-os, ddpg-cos"));
+    }
+
+    #[test]
     fn toml_round_trip() {
         let mut c = RunConfig::default();
         c.run.actors = ActorCount::Fixed(3);
@@ -326,6 +389,10 @@ mod tests {
         c.learner.gamma = 1.5;
         assert!(c.validate().unwrap_err().to_string().contains("learner.gamma"));
         let mut c = RunConfig::default();
+        c.learner.compat_lambda = 1.2;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("learner.compat_lambda") && e.contains("[0, 1]"), "{e}");
+        let mut c = RunConfig::default();
         c.learner.batch_size = 60_000;
         assert!(c.validate().unwrap_err().to_string().contains("learner.batch_size"));
     }
@@ -337,7 +404,7 @@ mod tests {
         let e = RunConfig::from_toml("[learner]\ngamma = \"high\"\n", "cfg.toml").unwrap_err().to_string();
         assert!(e.contains("gamma"), "{e}");
         let e = RunConfig::from_toml("[run]\nalgo = \"ppo9\"\n", "cfg.toml").unwrap_err().to_string();
-        assert!(e.contains("ddpg"), "{e}");
+        assert!(e.contains("ddpg-cos"), "{e}");
         let e = RunConfig::from_toml("[run]\nactors = \"many\"\n", "cfg.toml").unwrap_err().to_string();
         assert!(e.contains("auto"), "{e}");
     }

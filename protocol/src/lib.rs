@@ -12,7 +12,7 @@ pub mod messages;
 pub mod namespace;
 pub mod services;
 
-pub use config::{Algo, ConfigError, NoiseKind, RunConfig};
+pub use config::{Algo, ConfigError, EnergyReduction, NoiseKind, RunConfig};
 pub use messages::{
     EpisodeSummary, EvalRequestHeader, EvalResultHeader, TransitionHeader, TransitionRow,
     WeightsHeader,

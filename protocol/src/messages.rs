@@ -164,7 +164,9 @@ pub struct EvalRequestHeader {
     pub _reserved: u32,
 }
 
-/// The evaluator's answer; the payload holds `[return, length]` per episode.
+/// The evaluator's answer. The payload holds `[return, length]` per episode, then one probe
+/// row `[obs, action, discounted return-to-go]` per state the test episodes visited (the
+/// overestimation probe of Fig. 6-8: the learner compares its critic's Q(s, a) with them).
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 pub struct EvalResultHeader {
@@ -176,6 +178,29 @@ pub struct EvalResultHeader {
     pub mean_length: f64,
     pub learner_epoch: u32,
     pub episodes: u32,
+    pub probe_rows: u32,
+    pub _reserved: u32,
+}
+
+impl EvalResultHeader {
+    /// Floats per probe row.
+    pub const fn probe_width(obs_dim: usize, act_dim: usize) -> usize {
+        obs_dim + act_dim + 1
+    }
+
+    /// Checks the payload's length and values; returns the probe rows' part of it.
+    pub fn probe<'a>(&self, payload: &'a [f32], obs_dim: usize, act_dim: usize) -> Result<&'a [f32], MessageError> {
+        let width = Self::probe_width(obs_dim, act_dim);
+        let episodes = 2 * self.episodes as usize;
+        let expected = (self.probe_rows as usize).checked_mul(width).and_then(|n| n.checked_add(episodes));
+        if expected != Some(payload.len()) {
+            return Err(MessageError::RowCount { actor_id: u32::MAX, rows: self.probe_rows, width, len: payload.len() });
+        }
+        if let Some(i) = payload.iter().position(|v| !v.is_finite()) {
+            return Err(MessageError::NonFinite { actor_id: u32::MAX, row: i });
+        }
+        Ok(&payload[episodes..])
+    }
 }
 
 #[cfg(test)]
@@ -243,12 +268,28 @@ mod tests {
     }
 
     #[test]
+    fn eval_result_probe_validation() {
+        let h = EvalResultHeader { episodes: 2, probe_rows: 3, ..Default::default() };
+        let payload: Vec<f32> = (0..4 + 3 * 4).map(|i| i as f32).collect();
+        let probe = h.probe(&payload, 2, 1).unwrap();
+        assert_eq!(probe.len(), 12);
+        assert_eq!(probe[0], 4.0);
+        assert!(h.probe(&payload[1..], 2, 1).is_err());
+        assert!(h.probe(&payload, 3, 1).is_err());
+        let huge = EvalResultHeader { probe_rows: u32::MAX, ..h };
+        assert!(huge.probe(&payload, 2, 1).is_err());
+        let mut bad = payload.clone();
+        bad[7] = f32::NAN;
+        assert!(h.probe(&bad, 2, 1).is_err());
+    }
+
+    #[test]
     fn headers_have_no_implicit_padding() {
         // repr(C) layouts: sizes equal the sum of the fields, so both sides read the same bytes.
         assert_eq!(std::mem::size_of::<TransitionHeader>(), 8 + 5 * 4 + 4);
         assert_eq!(std::mem::size_of::<EpisodeSummary>(), 3 * 8 + 2 * 4 + 8);
         assert_eq!(std::mem::size_of::<WeightsHeader>(), 2 * 8 + 2 * 4);
         assert_eq!(std::mem::size_of::<EvalRequestHeader>(), 3 * 8 + 24 + 8);
-        assert_eq!(std::mem::size_of::<EvalResultHeader>(), 6 * 8 + 2 * 4);
+        assert_eq!(std::mem::size_of::<EvalResultHeader>(), 6 * 8 + 4 * 4);
     }
 }

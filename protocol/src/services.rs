@@ -200,7 +200,7 @@ impl RunServices {
             .max_subscribers(2)
             .max_nodes(MAX_NODES)
             .history_size(0)
-            .subscriber_max_buffer_size(2 * EVAL_QUEUE_DEPTH)
+            .subscriber_max_buffer_size(EVAL_QUEUE_DEPTH)
             .subscriber_max_borrowed_samples(1)
             .enable_safe_overflow(true)
             .open_or_create_with_attributes(&verifier())

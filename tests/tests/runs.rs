@@ -23,7 +23,7 @@ fn two_actor_run_finishes_with_complete_outputs() {
         assert!(s.get(key).is_some(), "summary.json lacks {key}: {s}");
     }
     assert_eq!(s["env"], "inverted_pendulum_swingup");
-    assert_eq!(s["algo"], "ddpg");
+    assert_eq!(s["algo"], "ddpg-cos", "DDPG-COS is the default algorithm");
     assert_eq!((s["obs_dim"].as_u64(), s["act_dim"].as_u64(), s["actors"].as_u64()), (Some(5), Some(1), Some(2)));
     assert_eq!(s["completed"], true);
     let env_steps = s["env_steps"].as_u64().unwrap();
@@ -46,9 +46,30 @@ fn two_actor_run_finishes_with_complete_outputs() {
     // Swingup's reward is cos(theta) per step: a 1000-step test episode lies in [-1000, 1000].
     assert!((-1000.0..=1000.0).contains(&best));
 
+    // The overestimation probe: the critic's mean Q against the test episodes' returns.
+    for r in &evals {
+        let (q, ret, ratio): (f64, f64, f64) = (r["mean_q"].parse().unwrap(), r["mean_discounted_return"].parse().unwrap(), r["overestimation_ratio"].parse().unwrap());
+        assert!(q.is_finite() && ret.is_finite());
+        assert!((ratio - (q - ret) / ret.abs()).abs() < 1e-9 * ratio.abs().max(1.0));
+    }
+    assert!(s["overestimation_share_above_max"].as_f64().is_some_and(|v| (0.0..=1.0).contains(&v)));
+    assert!(s["overestimation_peak_excess_pct"].as_f64().is_some());
+
     let train = csv_rows(&run_dir.join("train.csv"));
     assert!(train.len() >= 3);
     assert!(train.iter().any(|r| r["updates_per_s"].parse::<f64>().unwrap() > 0.0));
+    // The compatible critic's figures once training runs: rates within [1 - 0.7, 1 + 0.7].
+    let trained: Vec<_> = train.iter().filter(|r| r["updates"] != "0").collect();
+    assert!(!trained.is_empty());
+    for r in &trained {
+        let (lo, hi, mean): (f64, f64, f64) = (r["rate_min"].parse().unwrap(), r["rate_max"].parse().unwrap(), r["rate_mean"].parse().unwrap());
+        assert!(0.3 - 1e-6 <= lo && lo <= mean && mean <= hi && hi <= 1.7 + 1e-6, "{r:?}");
+        assert!(r["baseline"].parse::<f64>().unwrap() >= 2.0 - 1e-6, "energies are at least 2");
+    }
+    // Q_max is finite once an episode (1000 steps) has ended, and the summary has it.
+    let q_max = s["q_max"].as_f64().expect("a finite Q_max after episodes ended");
+    assert!(q_max.is_finite() && q_max <= 1.0 / (1.0 - 0.95) + 1e-6, "swingup rewards are at most 1: {q_max}");
+    assert!(s["baseline_recomputations"].as_u64().unwrap() >= 1);
     let config = std::fs::read_to_string(run_dir.join("config.toml")).unwrap();
     assert!(config.contains("actors = 2") && config.contains("steps = 3000"), "{config}");
 
@@ -63,7 +84,7 @@ fn two_actor_run_finishes_with_complete_outputs() {
 #[test]
 fn run_survives_an_actor_killed_with_sigkill() {
     let run_dir = fresh_run_dir("crash");
-    let args = ["--steps", "5000", "--actors", "2", "--warmup", "500", "--eval-every", "2500", "--eval-episodes", "1", "--seed", "2"];
+    let args = ["--algo", "ddpg", "--steps", "5000", "--actors", "2", "--warmup", "500", "--eval-every", "2500", "--eval-episodes", "1", "--seed", "2"];
     let mut launcher = launch(&run_dir, &args);
     let run_dir_text = run_dir.to_str().unwrap().to_string();
 

@@ -1,0 +1,81 @@
+//! `cocrit-bench-updates`: the learner's update rate alone (no IPC, no actors), per
+//! algorithm, on a replay buffer of random transitions of the given env's sizes. Compare with
+//! a run's `updates_per_s` in train.csv to get the cost of ingesting and broadcasting.
+//!
+//!   target/release/cocrit-bench-updates [--env NAME] [--updates N] [--rounds R]
+
+use anyhow::Result;
+use clap::Parser;
+use cocrit_learner::ddpg::Ddpg;
+use cocrit_learner::q_max::QMax;
+use cocrit_learner::replay::ReplayBuffer;
+use cocrit_protocol::config::LearnerSection;
+use cocrit_protocol::messages::TransitionRow;
+use cocrit_protocol::{ActorLayout, Algo};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::time::Instant;
+use tch::Device;
+
+#[derive(Parser, Debug)]
+#[command(about = "Learner updates/s without IPC, per algorithm")]
+struct Args {
+    #[arg(long, default_value = "inverted_pendulum_swingup")]
+    env: String,
+    /// Updates per timed round.
+    #[arg(long, default_value_t = 1000)]
+    updates: usize,
+    /// Timed rounds per algorithm (the median is reported).
+    #[arg(long, default_value_t = 5)]
+    rounds: usize,
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    let spec = cocrit_envs::spec(&args.env)?;
+    let config = LearnerSection::default();
+    tch::set_num_threads(config.threads as i32);
+    let layout = ActorLayout { obs_dim: spec.obs_dim, hidden: config.hidden, act_dim: spec.act_dim };
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let mut replay = ReplayBuffer::new(config.replay_capacity, spec.obs_dim, spec.act_dim);
+    let mut row = Vec::new();
+    for _ in 0..config.replay_capacity {
+        row.clear();
+        let obs: Vec<f32> = (0..spec.obs_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let act: Vec<f32> = (0..spec.act_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+        TransitionRow { obs: &obs, action: &act, reward: rng.random_range(-1.0..1.0), next_obs: &obs, terminated: false }.append_to(&mut row);
+        replay.push_row(&row);
+    }
+    let mut q_max = QMax::default();
+    q_max.observe(10.0);
+    let mut flat = vec![0.0f32; layout.param_count()];
+    println!("env {} (obs {}, act {}), batch {}, hidden {}, {} thread(s), {} updates x {} rounds", spec.name, spec.obs_dim, spec.act_dim, config.batch_size, config.hidden, config.threads, args.updates, args.rounds);
+    println!("| algo | updates/s (median) | vs ddpg | baseline pass over 5e4 (ms) | actor flatten (us) |");
+    println!("|---|---|---|---|---|");
+    let mut ddpg_rate = None;
+    for algo in Algo::ALL {
+        tch::manual_seed(0);
+        let mut learner = Ddpg::new(Device::Cpu, layout, &config, algo)?;
+        let baseline_ms = learner.recompute_baseline(&replay).as_secs_f64() * 1e3;
+        let mut rates = Vec::new();
+        for _ in 0..args.rounds {
+            let t0 = Instant::now();
+            for _ in 0..args.updates {
+                let batch = replay.sample(config.batch_size, &mut rng);
+                learner.update(std::slice::from_ref(&batch), &q_max);
+            }
+            rates.push(args.updates as f64 / t0.elapsed().as_secs_f64());
+        }
+        rates.sort_by(f64::total_cmp);
+        let median = rates[rates.len() / 2];
+        let base = *ddpg_rate.get_or_insert(median);
+        let t0 = Instant::now();
+        for _ in 0..100 {
+            learner.actor.flatten_into(&mut flat);
+        }
+        let flatten_us = t0.elapsed().as_secs_f64() * 1e6 / 100.0;
+        let baseline = if algo.compatible_critic() { format!("{baseline_ms:.1}") } else { "-".into() };
+        println!("| {algo} | {median:.0} | {:.3} | {baseline} | {flatten_us:.0} |", median / base);
+    }
+    Ok(())
+}
