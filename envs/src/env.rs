@@ -54,4 +54,18 @@ pub trait Env: Send {
     /// Applies `action` (components clipped to [-1, 1]; NaN or infinite is an error), advances
     /// the simulation one env step and writes the next observation into `obs`.
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError>;
+
+    /// The last step's reward split into its named terms, which sum to its reward (in this
+    /// order, in f32). Empty before the first step of an episode. Envs whose reward is a single
+    /// term keep the default, which names none.
+    fn reward_components(&self) -> &[(&'static str, f32)] {
+        &[]
+    }
+
+    /// True if the last step ended the episode because the physics blew up (a non-finite state,
+    /// or a body far outside the arena) rather than by the task's own termination rule, so an
+    /// actor can flag the episode instead of learning from it.
+    fn blew_up(&self) -> bool {
+        false
+    }
 }

@@ -7,6 +7,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
+use crate::bullet::{drag_factor, limit_softness, limit_violation};
 use crate::{Env, EnvError, EnvSpec, StepOutcome};
 
 /// Env step = one physics step (PyBullet: timestep 0.0165, frame_skip 1).
@@ -16,14 +17,8 @@ const GRAVITY: f32 = 9.8;
 const FORCE_PER_ACTION: f32 = 100.0;
 const SLIDER_RANGE: [f32; 2] = [-1.0, 1.0];
 
-/// Bullet's joint limit (`btMultiBodyJointLimitConstraint`) acts once the slider is past it: it
-/// stops the outward velocity and, while the violation is under the split-impulse threshold
-/// 0.04 m, adds ERP 0.2 of it per step as an inward velocity (a small bounce). Deeper violations
-/// get no correction at all: pushed at full force, PyBullet's cart rests at x = 1.05 [M].
-const LIMIT_ERP: f32 = 0.2;
-const LIMIT_SPLIT_DEPTH: f32 = 0.04;
-/// Rapier's limit softness with this damping ratio has ERP as set and a negligible CFM (8e-7).
-const LIMIT_DAMPING_RATIO: f32 = 1000.0;
+// The slider limit behaves as Bullet's (`crate::bullet::limit_softness`): a small bounce, and no
+// correction of violations deeper than 0.04 m (pushed at full force, the cart rests at x = 1.05).
 
 /// Cart capsule r 0.1, half-length 0.1 along x. Its inertia never matters: the cart only slides.
 const CART_MASS: f32 = 10.472;
@@ -35,15 +30,15 @@ const POLE_COM: [f32; 3] = [0.0005, 0.0, 0.3];
 // axis-aligned.
 const POLE_INERTIA: [f32; 3] = [0.26639, 0.26654, 0.02665];
 
-/// PyBullet's btMultiBody drag on every link, F = −m·v·(k + k|v|) and τ = −I·ω·(k + k|ω|), with
-/// k its default linear and angular damping 0.04 [M]: PyBullet's zero-action swing loses 20% of
-/// its energy in 300 steps, as e^(−0.04 t) predicts.
-const DRAG: f32 = 0.04;
+// PyBullet's btMultiBody drag acts on the cart and the pole (`crate::bullet::drag_factor`).
 
 /// Reset angle: hanging down (θ = 0 is upright), plus U(−0.1, 0.1).
 #[allow(clippy::approx_constant)] // PyBullet's literal, not π
 const RESET_ANGLE: f32 = 3.1415;
 const RESET_ANGLE_NOISE: f32 = 0.1;
+
+/// The name of the reward's single term.
+const REWARD_TERM: &str = "cos_theta";
 
 /// Position of the slider and hinge coordinates in `MultibodyJoint::coords`.
 const SLIDER_COORD: usize = 0;
@@ -60,6 +55,10 @@ pub struct InvertedPendulumSwingup {
     steps: usize,
     /// Set by truncation or a non-finite state, and before the first reset.
     episode_over: bool,
+    /// The last step's reward as its single named term (empty before the first step).
+    reward_terms: [(&'static str, f32); 1],
+    /// The last step left a non-finite state.
+    blew_up: bool,
 }
 
 /// Slider and hinge coordinates and velocities.
@@ -145,7 +144,17 @@ impl InvertedPendulumSwingup {
         // PyBullet ignores the MJCF joint damping; rapier gives revolute DoFs 0.1 by default.
         multibody.damping_mut().fill(0.0);
 
-        Self { world, cart, pole, slider, hinge, steps: 0, episode_over: true }
+        Self {
+            world,
+            cart,
+            pole,
+            slider,
+            hinge,
+            steps: 0,
+            episode_over: true,
+            reward_terms: [(REWARD_TERM, 0.0)],
+            blew_up: false,
+        }
     }
 
     /// Puts the pendulum at slider position `x` and hinge angle `theta`, at rest.
@@ -174,7 +183,7 @@ impl InvertedPendulumSwingup {
     fn apply_forces(&mut self, state: &PendulumState, slider_force: f32) {
         // TORQUE_CONTROL on the slider is a force on the cart along the rail; its reaction would
         // act on the rail, the fixed root, which nothing moves.
-        let cart_drag = -CART_MASS * state.x_dot * (DRAG + DRAG * state.x_dot.abs());
+        let cart_drag = -CART_MASS * state.x_dot * drag_factor(state.x_dot.abs());
         let cart = &mut self.world.bodies[self.cart];
         cart.reset_forces(false);
         cart.add_force(Vector::new(slider_force + cart_drag, 0.0, 0.0), true);
@@ -186,9 +195,8 @@ impl InvertedPendulumSwingup {
         let arm_z = -POLE_COM[0] * sin + POLE_COM[2] * cos;
         let pole_velocity =
             Vector::new(state.x_dot + state.theta_dot * arm_z, 0.0, -state.theta_dot * arm_x);
-        let pole_drag = -POLE_MASS * pole_velocity * (DRAG + DRAG * pole_velocity.length());
-        let pole_drag_torque =
-            -POLE_INERTIA[1] * state.theta_dot * (DRAG + DRAG * state.theta_dot.abs());
+        let pole_drag = -POLE_MASS * pole_velocity * drag_factor(pole_velocity.length());
+        let pole_drag_torque = -POLE_INERTIA[1] * state.theta_dot * drag_factor(state.theta_dot.abs());
         let pole = &mut self.world.bodies[self.pole];
         pole.reset_forces(false);
         pole.reset_torques(false);
@@ -196,17 +204,9 @@ impl InvertedPendulumSwingup {
         pole.add_torque(Vector::new(0.0, pole_drag_torque, 0.0), true);
     }
 
-    /// Bullet's limit correction for the violation at slider position `x` (see [`LIMIT_ERP`]).
+    /// Bullet's limit correction for the violation at slider position `x`.
     fn set_limit_correction(&mut self, x: f32) {
-        let violation = (x - SLIDER_RANGE[1]).max(SLIDER_RANGE[0] - x);
-        let softness = if violation < LIMIT_SPLIT_DEPTH {
-            // erp = dt·ω / (dt·ω + 2ζ), solved for the natural frequency ω / 2π.
-            let angular_frequency =
-                2.0 * LIMIT_DAMPING_RATIO * LIMIT_ERP / ((1.0 - LIMIT_ERP) * TIMESTEP);
-            SpringCoefficients::new(angular_frequency / std::f32::consts::TAU, LIMIT_DAMPING_RATIO)
-        } else {
-            SpringCoefficients::new(0.0, LIMIT_DAMPING_RATIO)
-        };
+        let softness = limit_softness(limit_violation(x, SLIDER_RANGE), TIMESTEP);
         let (multibody, cart_link) = self
             .world
             .multibody_joints
@@ -277,6 +277,8 @@ impl Env for InvertedPendulumSwingup {
         self.place_at_rest(0.0, theta);
         self.steps = 0;
         self.episode_over = false;
+        self.blew_up = false;
+        self.reward_terms = [(REWARD_TERM, 0.0)];
         self.state().write_observation(obs);
         Ok(())
     }
@@ -307,12 +309,24 @@ impl Env for InvertedPendulumSwingup {
             // Should not happen. Zeros instead of NaN, as PyBullet's `calc_state`; reset rebuilds.
             obs.fill(0.0);
             self.episode_over = true;
+            self.blew_up = true;
+            self.reward_terms = [(REWARD_TERM, 0.0)];
             return Ok(StepOutcome { reward: 0.0, terminated: true, truncated: false });
         }
         state.write_observation(obs);
         let truncated = self.steps >= Self::SPEC.max_episode_steps;
         self.episode_over = truncated;
-        Ok(StepOutcome { reward: state.theta.cos(), terminated: false, truncated })
+        let reward = state.theta.cos();
+        self.reward_terms = [(REWARD_TERM, reward)];
+        Ok(StepOutcome { reward, terminated: false, truncated })
+    }
+
+    fn reward_components(&self) -> &[(&'static str, f32)] {
+        &self.reward_terms
+    }
+
+    fn blew_up(&self) -> bool {
+        self.blew_up
     }
 }
 
@@ -321,6 +335,7 @@ mod tests {
     use std::f32::consts::PI;
 
     use super::*;
+    use crate::bullet::DRAG;
     use crate::registry;
 
     const ENV: &str = InvertedPendulumSwingup::SPEC.name;
@@ -438,6 +453,7 @@ mod tests {
             assert!(!outcome.terminated);
             assert_eq!(outcome.truncated, i + 1 == 1000, "step {}", i + 1);
             assert!((outcome.reward - obs[2]).abs() < 1e-6, "reward is cos theta");
+            assert_eq!(env.reward_components(), &[(REWARD_TERM, outcome.reward)]);
         }
         assert_eq!(env.step(&[0.0], &mut obs), Err(EnvError::EpisodeOver { env: ENV }));
         env.reset(5, &mut obs).expect("reset");
@@ -568,11 +584,13 @@ mod tests {
         let mut obs = [1.0; 5];
         let outcome = env.step(&[0.0], &mut obs).expect("step");
         assert!(outcome.terminated && !outcome.truncated);
+        assert!(env.blew_up());
         assert_eq!(obs, [0.0; 5]);
         assert_eq!(env.step(&[0.0], &mut obs), Err(EnvError::EpisodeOver { env: ENV }));
 
         let mut reset_obs = [0.0; 5];
         env.reset(6, &mut reset_obs).expect("reset");
+        assert!(!env.blew_up());
         let (mut fresh, fresh_obs) = reset_env(6);
         assert_eq!(reset_obs, fresh_obs);
         let actions = random_actions(1, 100);

@@ -3,10 +3,18 @@
 //! Every environment is a rapier3d rebuild of a PyBullet environment (see `../shared/ENVS.md`).
 //! This crate knows nothing of torch or IPC: actors step it, the learner only reads its specs.
 
+mod bullet;
 mod env;
-mod registry;
+mod inverted_double_pendulum;
 mod inverted_pendulum_swingup;
+pub mod locomotion;
+mod registry;
+mod rollout;
+mod world_copy;
 
 pub use env::{Env, EnvError, EnvSpec, StepOutcome};
 pub use registry::{make, names, spec};
+pub use rollout::{Policy, RolloutStats, rollout_stats};
+pub use inverted_double_pendulum::InvertedDoublePendulum;
 pub use inverted_pendulum_swingup::InvertedPendulumSwingup;
+pub use locomotion::LocomotionEnv;

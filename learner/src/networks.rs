@@ -8,6 +8,24 @@ use cocrit_protocol::ActorLayout;
 use tch::nn::{self, Module};
 use tch::{Device, Tensor};
 
+/// The function after a layer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Activation {
+    Relu,
+    Tanh,
+    Identity,
+}
+
+impl Activation {
+    fn apply(self, x: Tensor) -> Tensor {
+        match self {
+            Self::Relu => x.relu(),
+            Self::Tanh => x.tanh(),
+            Self::Identity => x,
+        }
+    }
+}
+
 /// Three linear layers and the variables they live in.
 #[derive(Debug)]
 pub struct Mlp {
@@ -25,6 +43,19 @@ impl Mlp {
             nn::linear(&root / "l3", sizes[2], sizes[3], Default::default()),
         ];
         Self { vs, layers }
+    }
+
+    /// The three layers' outputs after their activations (the last one is the network's output).
+    pub fn layer_outputs(&self, x: &Tensor, activations: [Activation; 3]) -> [Tensor; 3] {
+        let [l1, l2, l3] = &self.layers;
+        let h1 = activations[0].apply(l1.forward(x));
+        let h2 = activations[1].apply(l2.forward(&h1));
+        let h3 = activations[2].apply(l3.forward(&h2));
+        [h1, h2, h3]
+    }
+
+    pub fn layers(&self) -> &[nn::Linear; 3] {
+        &self.layers
     }
 
     /// Parameters in the flat order of the protocol's layout: per layer weight, then bias.
@@ -66,9 +97,16 @@ impl ActorNet {
         [l.obs_dim as i64, l.hidden as i64, l.hidden as i64, l.act_dim as i64]
     }
 
+    pub const ACTIVATIONS: [Activation; 3] = [Activation::Relu, Activation::Tanh, Activation::Tanh];
+
     pub fn forward(&self, obs: &Tensor) -> Tensor {
-        let [l1, l2, l3] = &self.mlp.layers;
-        l3.forward(&l2.forward(&l1.forward(obs).relu()).tanh()).tanh()
+        let [_, _, out] = self.layer_outputs(obs);
+        out
+    }
+
+    /// Outputs of the three layers; the last is mu(obs).
+    pub fn layer_outputs(&self, obs: &Tensor) -> [Tensor; 3] {
+        self.mlp.layer_outputs(obs, Self::ACTIVATIONS)
     }
 
     pub fn duplicate(&self) -> Self {
@@ -108,10 +146,16 @@ impl CriticNet {
         Self { mlp: Mlp::new(device, sizes), sizes }
     }
 
+    pub const ACTIVATIONS: [Activation; 3] = [Activation::Relu, Activation::Tanh, Activation::Identity];
+
     pub fn forward(&self, obs: &Tensor, action: &Tensor) -> Tensor {
-        let [l1, l2, l3] = &self.mlp.layers;
-        let x = Tensor::cat(&[obs, action], 1);
-        l3.forward(&l2.forward(&l1.forward(&x).relu()).tanh())
+        let [_, _, q] = self.layer_outputs(obs, action);
+        q
+    }
+
+    /// Outputs of the three layers; the last is Q(obs, action).
+    pub fn layer_outputs(&self, obs: &Tensor, action: &Tensor) -> [Tensor; 3] {
+        self.mlp.layer_outputs(&Tensor::cat(&[obs, action], 1), Self::ACTIVATIONS)
     }
 
     pub fn duplicate(&self) -> Self {

@@ -1,0 +1,434 @@
+//! The rapier side of a walker: builds the multibody of a [`Robot`] on a ground plane, applies
+//! hinge torques and Bullet's drag and limit behaviour, steps, and reads back the state.
+//! Differences from PyBullet are marked `[M]` where they arise.
+
+use rapier3d::prelude::*;
+
+use super::robot::{Robot, Root, Shape};
+use crate::bullet::{drag_factor, limit_softness, limit_violation};
+use crate::world_copy::WorldCopy;
+
+/// PyBullet's env step: 4 substeps of 0.004125 s. Rapier's `num_solver_iterations` are TGS
+/// substeps, so one rapier step of 0.0165 s with 4 iterations runs the same substeps with a
+/// single collision pass, about 4× faster than 4 steps (`../shared/ENVS.md` §4).
+// [M] PyBullet runs 5 PGS iterations per substep and detects collisions every substep.
+pub(crate) const TIMESTEP: f32 = 0.0165;
+const SUBSTEPS: usize = 4;
+const GRAVITY: f32 = 9.8;
+/// Ground friction (`plane_stadium.sdf` after `changeDynamics`); Bullet multiplies coefficients.
+const GROUND_FRICTION: f32 = 0.8;
+// [M] The ground's restitution 0.5 times the MJCF geoms' 0 is 0 under Bullet's product rule too.
+/// A link touches the ground if a contact point lies within this distance: Bullet keeps manifold
+/// points up to its contact breaking threshold 0.02 m, and `getContactPoints` reports them.
+const CONTACT_DISTANCE: f32 = 0.02;
+/// Robot shapes collide with the ground only (PyBullet showed no self-contacts [M]).
+const ROBOT_GROUP: Group = Group::GROUP_1;
+const GROUND_GROUP: Group = Group::GROUP_2;
+
+/// One rapier body: a hinged link, or the torso, with any links welded to it.
+struct Body {
+    handle: RigidBodyHandle,
+    /// Index of its link in the multibody.
+    link_id: usize,
+    mass: f32,
+    /// Principal moments and the frame they are along, relative to the body frame.
+    principal_inertia: Vector,
+    inertia_frame: Rotation,
+}
+
+/// A torque-controlled hinge.
+struct HingeJoint {
+    parent_body: usize,
+    child_body: usize,
+    /// Unit axis in the parent body's frame.
+    axis: Vector,
+    range: [f32; 2],
+}
+
+/// Pose and velocity of one body after a step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct BodyState {
+    /// The body frame; at the reset pose it is the world frame moved to the body's origin.
+    pub pose: Pose,
+    pub com: Vector,
+    /// Velocity of the centre of mass.
+    pub linvel: Vector,
+    pub angvel: Vector,
+}
+
+impl BodyState {
+    /// World velocity of the body point now at world position `point`.
+    pub fn point_velocity(&self, point: Vector) -> Vector {
+        self.linvel + self.angvel.cross(point - self.com)
+    }
+
+    fn is_finite(&self) -> bool {
+        self.pose.translation.is_finite()
+            && self.pose.rotation.is_finite()
+            && self.linvel.is_finite()
+            && self.angvel.is_finite()
+    }
+}
+
+/// Everything the observation and reward read, refreshed after every step and reset.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct PhysicsState {
+    /// Per rapier body (see [`Articulation::body_of_link`]).
+    pub bodies: Vec<BodyState>,
+    /// Hinge angles and rates, in action order.
+    pub q: Vec<f32>,
+    pub q_dot: Vec<f32>,
+}
+
+/// A robot's rapier world: the ground, its bodies and its multibody.
+pub(crate) struct Articulation {
+    world: PhysicsWorld,
+    ground: ColliderHandle,
+    bodies: Vec<Body>,
+    /// For every robot link, the index of the body that carries it.
+    link_body: Vec<usize>,
+    /// For every robot link, its colliders.
+    link_colliders: Vec<Vec<ColliderHandle>>,
+    hinges: Vec<HingeJoint>,
+    /// Per body, its frame origin at the reset pose.
+    origins: Vec<Vector>,
+    /// Any joint of the multibody, to reach it.
+    multibody_key: MultibodyJointHandle,
+    /// The world as built, restored on every reset.
+    pristine: WorldCopy,
+}
+
+impl Articulation {
+    /// Builds `robot` at its reset pose (all hinges at 0), at rest.
+    pub fn new(robot: &Robot) -> Self {
+        let integration_parameters = IntegrationParameters {
+            dt: TIMESTEP,
+            num_solver_iterations: SUBSTEPS,
+            max_ccd_substeps: 0,
+            ..IntegrationParameters::default()
+        };
+        let mut world = PhysicsWorld {
+            gravity: Vector::new(0.0, 0.0, -GRAVITY),
+            integration_parameters,
+            ..PhysicsWorld::default()
+        };
+        let ground_body = world.insert_body(RigidBodyBuilder::fixed());
+        let ground = world.insert_collider(
+            ColliderBuilder::new(SharedShape::halfspace(Vector::Z))
+                .friction(GROUND_FRICTION)
+                .friction_combine_rule(CoefficientCombineRule::Multiply)
+                .restitution(0.0)
+                .restitution_combine_rule(CoefficientCombineRule::Multiply)
+                .collision_groups(InteractionGroups::new(
+                    GROUND_GROUP,
+                    ROBOT_GROUP,
+                    InteractionTestMode::And,
+                )),
+            Some(ground_body),
+        );
+
+        // Which body carries each link: its own if hinged (or the torso), else its parent's.
+        let mut link_body = Vec::with_capacity(robot.links.len());
+        let mut body_links: Vec<usize> = Vec::new();
+        for (index, link) in robot.links.iter().enumerate() {
+            if index == 0 || link.hinge.is_some() {
+                link_body.push(body_links.len());
+                body_links.push(index);
+            } else {
+                link_body.push(link_body[link.parent]);
+            }
+        }
+        // Each body's frame starts at its hinge anchor (the torso's at the root origin),
+        // unrotated, so world coordinates at the reset pose are body coordinates plus the origin.
+        let origins: Vec<Vector> = body_links
+            .iter()
+            .map(|&link| match &robot.links[link].hinge {
+                Some(hinge) => Vector::from_array(hinge.anchor),
+                None => Vector::from_array(robot.root.origin()),
+            })
+            .collect();
+        let mut mass_properties = vec![MassProperties::default(); body_links.len()];
+        for (link, &body) in robot.links.iter().zip(&link_body) {
+            mass_properties[body] += MassProperties::new(
+                Vector::from_array(link.com) - origins[body],
+                link.mass,
+                Vector::from_array(link.inertia),
+            );
+        }
+
+        let mut bodies = Vec::with_capacity(body_links.len());
+        for (origin, props) in origins.iter().zip(&mass_properties) {
+            let handle = world.insert_body(
+                RigidBodyBuilder::dynamic()
+                    .translation(*origin)
+                    .additional_mass_properties(*props)
+                    .can_sleep(false),
+            );
+            bodies.push(Body {
+                handle,
+                link_id: 0,
+                mass: props.mass(),
+                principal_inertia: props.principal_inertia(),
+                inertia_frame: props.principal_inertia_local_frame,
+            });
+        }
+
+        let robot_groups = InteractionGroups::new(ROBOT_GROUP, GROUND_GROUP, InteractionTestMode::And);
+        let mut link_colliders = Vec::with_capacity(robot.links.len());
+        for (link, &body) in robot.links.iter().zip(&link_body) {
+            let origin = origins[body];
+            let colliders = link
+                .shapes
+                .iter()
+                .map(|shape| {
+                    let builder = match *shape {
+                        Shape::Capsule { from, to, radius } => ColliderBuilder::capsule_from_endpoints(
+                            Vector::from_array(from) - origin,
+                            Vector::from_array(to) - origin,
+                            radius,
+                        ),
+                        Shape::Sphere { center, radius } => {
+                            ColliderBuilder::ball(radius).translation(Vector::from_array(center) - origin)
+                        }
+                    };
+                    world.insert_collider(
+                        builder
+                            // PyBullet's masses are set on the body; the shapes add none.
+                            .density(0.0)
+                            .friction(robot.friction)
+                            .friction_combine_rule(CoefficientCombineRule::Multiply)
+                            .restitution(0.0)
+                            .restitution_combine_rule(CoefficientCombineRule::Multiply)
+                            .collision_groups(robot_groups),
+                        Some(bodies[body].handle),
+                    )
+                })
+                .collect();
+            link_colliders.push(colliders);
+        }
+        for body in &bodies {
+            world.bodies[body.handle].recompute_mass_properties_from_colliders(&world.colliders);
+        }
+
+        let torso = bodies[0].handle;
+        let torso_origin = origins[0];
+        let mut multibody_key = None;
+        if let Root::Planar { .. } = robot.root {
+            // A fixed anchor at the root origin; the torso slides along x and z and pitches about y.
+            let anchor = world.insert_body(RigidBodyBuilder::fixed().translation(torso_origin));
+            let planar =
+                GenericJointBuilder::new(JointAxesMask::LIN_Y | JointAxesMask::ANG_X | JointAxesMask::ANG_Z);
+            multibody_key = world.insert_multibody_joint(anchor, torso, planar);
+        }
+        let mut hinges = Vec::new();
+        for (index, link) in robot.links.iter().enumerate() {
+            let Some(hinge) = &link.hinge else { continue };
+            let parent_body = link_body[link.parent];
+            let child_body = link_body[index];
+            let axis = Vector::from_array(hinge.axis).normalize();
+            let joint = RevoluteJointBuilder::new(axis)
+                .local_anchor1(Vector::from_array(hinge.anchor) - origins[parent_body])
+                .limits(hinge.range)
+                .contacts_enabled(false);
+            let handle = world
+                .insert_multibody_joint(bodies[parent_body].handle, bodies[child_body].handle, joint)
+                .expect("each link is a fresh body with one parent, so no hinge closes a loop");
+            multibody_key = Some(handle);
+            hinges.push(HingeJoint { parent_body, child_body, axis, range: hinge.range });
+        }
+        let multibody_key = multibody_key.expect("every robot has a planar root or a hinge");
+
+        let (multibody, _) = world.multibody_joints.get_mut(multibody_key).expect("just inserted");
+        // Collapse a fixed root's placeholder free DoFs; read the free root's pose.
+        multibody.forward_kinematics(&world.bodies, true);
+        // PyBullet ignores the MJCF joint damping; rapier gives revolute DoFs 0.1 by default.
+        multibody.damping_mut().fill(0.0);
+        for body in &mut bodies {
+            body.link_id = world
+                .multibody_joints
+                .rigid_body_link(body.handle)
+                .expect("every robot body belongs to the multibody")
+                .id;
+        }
+
+        let pristine = WorldCopy::of(&world);
+        Self { world, ground, bodies, link_body, link_colliders, hinges, origins, multibody_key, pristine }
+    }
+
+    /// Index into [`PhysicsState::bodies`] of the body that carries robot link `link`.
+    pub fn body_of_link(&self, link: usize) -> usize {
+        self.link_body[link]
+    }
+
+    /// World position at the reset pose of body `body`'s frame origin.
+    pub fn body_origin(&self, body: usize) -> Vector {
+        self.origins[body]
+    }
+
+    /// A state buffer of the right sizes, for [`Self::read_state`].
+    pub fn empty_state(&self) -> PhysicsState {
+        let rest =
+            BodyState { pose: Pose::IDENTITY, com: Vector::ZERO, linvel: Vector::ZERO, angvel: Vector::ZERO };
+        PhysicsState {
+            bodies: vec![rest; self.bodies.len()],
+            q: vec![0.0; self.hinges.len()],
+            q_dot: vec![0.0; self.hinges.len()],
+        }
+    }
+
+    fn multibody(&self) -> &Multibody {
+        self.world
+            .multibody_joints
+            .get(self.multibody_key)
+            .expect("the multibody lives as long as the world")
+            .0
+    }
+
+    /// Reads poses, COM velocities and hinge coordinates. Rapier's body velocities lag a substep
+    /// behind and its world COMs skip the last substep, so both come from the multibody's own
+    /// state: link poses, and body Jacobians times generalized velocities.
+    pub fn read_state(&self, state: &mut PhysicsState) {
+        let multibody = self.multibody();
+        let velocities = multibody.generalized_velocity();
+        for (body, out) in self.bodies.iter().zip(&mut state.bodies) {
+            let link = multibody.link(body.link_id).expect("a body's link belongs to the multibody");
+            let pose = *link.local_to_world();
+            let local_com = self.world.bodies[body.handle].mass_properties().local_mprops.local_com;
+            let jacobian = multibody.body_jacobian(body.link_id);
+            let mut twist = [0.0f32; 6];
+            for (column, &rate) in velocities.iter().enumerate() {
+                for (row, value) in twist.iter_mut().enumerate() {
+                    *value += jacobian[(row, column)] * rate;
+                }
+            }
+            *out = BodyState {
+                pose,
+                com: pose * local_com,
+                linvel: Vector::new(twist[0], twist[1], twist[2]),
+                angvel: Vector::new(twist[3], twist[4], twist[5]),
+            };
+        }
+        for (index, hinge) in self.hinges.iter().enumerate() {
+            let link = self.hinge_link(multibody, hinge);
+            state.q[index] = link.joint().coords()[3];
+            state.q_dot[index] = multibody.joint_velocity(link)[0];
+        }
+    }
+
+    fn hinge_link<'a>(&self, multibody: &'a Multibody, hinge: &HingeJoint) -> &'a MultibodyLink {
+        multibody
+            .link(self.bodies[hinge.child_body].link_id)
+            .expect("a hinge's link belongs to the multibody")
+    }
+
+    /// Sets this step's forces from the state at its start (rapier keeps user forces until
+    /// reset): Bullet's drag on every body, and each hinge torque as equal and opposite torques
+    /// on child and parent (TORQUE_CONTROL). Also sets each limit's Bullet-like softness.
+    // [M] Bullet recomputes the drag every substep, and applies it per link where we apply it per
+    // body (the Ant's welded hip stubs share the torso's); here it is constant over the 4 substeps.
+    pub fn apply_forces(&mut self, state: &PhysicsState, torques: &[f32]) {
+        for (body, body_state) in self.bodies.iter().zip(&state.bodies) {
+            let rigid_body = &mut self.world.bodies[body.handle];
+            rigid_body.reset_forces(false);
+            rigid_body.reset_torques(false);
+            let velocity = body_state.linvel;
+            rigid_body.add_force(-body.mass * velocity * drag_factor(velocity.length()), false);
+            let to_principal = body_state.pose.rotation * body.inertia_frame;
+            let angvel_principal = to_principal.inverse() * body_state.angvel;
+            let drag_torque =
+                -body.principal_inertia * angvel_principal * drag_factor(body_state.angvel.length());
+            rigid_body.add_torque(to_principal * drag_torque, false);
+        }
+        for (hinge, &torque) in self.hinges.iter().zip(torques) {
+            let axis = state.bodies[hinge.parent_body].pose.rotation * hinge.axis;
+            self.world.bodies[self.bodies[hinge.child_body].handle].add_torque(torque * axis, false);
+            self.world.bodies[self.bodies[hinge.parent_body].handle].add_torque(-torque * axis, false);
+        }
+        let substep_dt = TIMESTEP / SUBSTEPS as f32;
+        let (multibody, _) = self
+            .world
+            .multibody_joints
+            .get_mut(self.multibody_key)
+            .expect("the multibody lives as long as the world");
+        for (hinge, &q) in self.hinges.iter().zip(&state.q) {
+            let link = multibody
+                .link_mut(self.bodies[hinge.child_body].link_id)
+                .expect("a hinge's link belongs to the multibody");
+            link.joint.data.softness = limit_softness(limit_violation(q, hinge.range), substep_dt);
+        }
+    }
+
+    /// Advances one env step.
+    pub fn step(&mut self) {
+        self.world.step();
+    }
+
+    /// Puts the robot back at its reset pose with the hinges at `q` (action order), all at rest.
+    /// The world returns to the copy taken when it was built, contacts, warm-start impulses and
+    /// quarantine included, so a seed fixes the trajectory bit for bit whatever came before.
+    pub fn reset(&mut self, q: &[f32]) {
+        self.pristine.restore(&mut self.world);
+        let (multibody, _) = self
+            .world
+            .multibody_joints
+            .get_mut(self.multibody_key)
+            .expect("the multibody lives as long as the world");
+        // All coordinates are 0 in the copy, so one displacement lands on `q` exactly.
+        let mut displacement = vec![0.0; multibody.ndofs()];
+        for (hinge, &target) in self.hinges.iter().zip(q) {
+            let link = multibody
+                .link(self.bodies[hinge.child_body].link_id)
+                .expect("a hinge's link belongs to the multibody");
+            displacement[link.assembly_id()] = target;
+        }
+        multibody.apply_displacements(&displacement);
+        multibody.forward_kinematics(&self.world.bodies, true);
+        multibody.update_rigid_bodies(&mut self.world.bodies, true);
+    }
+
+    /// Whether any collider of robot link `link` touches the ground.
+    pub fn touches_ground(&self, link: usize) -> bool {
+        self.link_colliders[link].iter().any(|&collider| {
+            self.world.narrow_phase.contact_pair(collider, self.ground).is_some_and(|pair| {
+                pair.manifolds()
+                    .iter()
+                    .any(|manifold| manifold.points.iter().any(|point| point.dist <= CONTACT_DISTANCE))
+            })
+        })
+    }
+
+    /// The rapier world, for tests that break the state on purpose.
+    #[cfg(test)]
+    pub fn world_mut(&mut self) -> &mut PhysicsWorld {
+        &mut self.world
+    }
+
+    /// The rapier body carrying robot link `link`.
+    #[cfg(test)]
+    pub fn body_handle(&self, link: usize) -> RigidBodyHandle {
+        self.bodies[self.link_body[link]].handle
+    }
+
+    /// The multibody, for tests that break the state on purpose.
+    #[cfg(test)]
+    pub fn multibody_mut(&mut self) -> &mut Multibody {
+        self.world
+            .multibody_joints
+            .get_mut(self.multibody_key)
+            .expect("the multibody lives as long as the world")
+            .0
+    }
+
+    /// True if rapier quarantined a body for a non-finite state during the last step.
+    pub fn quarantined(&self) -> bool {
+        !self.world.quarantine().is_empty()
+    }
+}
+
+impl PhysicsState {
+    /// Whether every value is finite and every body within `radius` of the origin.
+    pub fn is_sane(&self, radius: f32) -> bool {
+        self.bodies.iter().all(|body| body.is_finite() && body.com.length() < radius)
+            && self.q.iter().chain(&self.q_dot).all(|value| value.is_finite())
+    }
+}
