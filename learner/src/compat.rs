@@ -29,8 +29,11 @@ use tch::{Device, Kind, Tensor};
 pub struct CountSketch {
     buckets: Tensor,
     signs: Tensor,
-    /// Per bucket: the samples in it and their signs.
-    members: Vec<(Tensor, Tensor)>,
+    /// [M, C]: the samples of each bucket, padded with N (a zero row appended at use) up to C,
+    /// the largest bucket's size.
+    members: Tensor,
+    /// [M, C, 1]: their signs, 0 for padding.
+    member_signs: Tensor,
     m: usize,
 }
 
@@ -49,13 +52,27 @@ impl CountSketch {
     }
 
     fn from_assignment(buckets: &[i64], signs: &[f32], m: usize) -> Self {
-        let mut members = vec![(Vec::new(), Vec::new()); m];
-        for (i, (&b, &s)) in buckets.iter().zip(signs).enumerate() {
-            members[b as usize].0.push(i as i64);
-            members[b as usize].1.push(s);
+        let n = buckets.len();
+        let mut groups = vec![Vec::new(); m];
+        for (i, &b) in buckets.iter().enumerate() {
+            groups[b as usize].push(i);
         }
-        let members = members.into_iter().map(|(idx, sg)| (Tensor::from_slice(&idx), Tensor::from_slice(&sg).view([-1, 1]))).collect();
-        Self { buckets: Tensor::from_slice(buckets), signs: Tensor::from_slice(signs).view([-1, 1]), members, m }
+        let c = groups.iter().map(Vec::len).max().unwrap_or(0).max(1);
+        let mut members = vec![n as i64; m * c];
+        let mut member_signs = vec![0.0f32; m * c];
+        for (p, group) in groups.iter().enumerate() {
+            for (k, &i) in group.iter().enumerate() {
+                members[p * c + k] = i as i64;
+                member_signs[p * c + k] = signs[i];
+            }
+        }
+        Self {
+            buckets: Tensor::from_slice(buckets),
+            signs: Tensor::from_slice(signs).view([-1, 1]),
+            members: Tensor::from_slice(&members).view([m as i64, c as i64]),
+            member_signs: Tensor::from_slice(&member_signs).view([m as i64, c as i64, 1]),
+            m,
+        }
     }
 
     /// S Phi for Phi of shape [N, d]: each sample's row, signed, added to its bucket.
@@ -68,20 +85,21 @@ impl CountSketch {
 
     /// S U for U the rows f_i (Kronecker) g_i minus their mean, without forming U (N x d_f d_g):
     /// bucket p gets F_p^T diag(s_p) G_p - (sum of s_p) mean(U).
+    /// All buckets at once: one batched product of the padded [M, C, d] member blocks.
     pub fn apply_kronecker_centered(&self, f: &Tensor, g: &Tensor) -> Tensor {
         let n = f.size()[0] as f64;
         let (df, dg) = (f.size()[1], g.size()[1]);
+        let (m, c) = (self.m as i64, self.members.size()[1]);
+        let gather = |x: &Tensor, d: i64| {
+            let padded = Tensor::cat(&[x, &Tensor::zeros([1, d], (x.kind(), Device::Cpu))], 0);
+            padded.index_select(0, &self.members.flatten(0, -1)).view([m, c, d])
+        };
+        let fp = gather(f, df) * &self.member_signs;
+        let gp = gather(g, dg);
+        let blocks = fp.transpose(1, 2).bmm(&gp).view([m, df * dg]);
         let mean = (f.transpose(0, 1).matmul(g) / n).view([1, df * dg]);
-        let rows: Vec<Tensor> = self
-            .members
-            .iter()
-            .map(|(idx, sg)| {
-                let fp = f.index_select(0, idx) * sg;
-                let gp = g.index_select(0, idx);
-                fp.transpose(0, 1).matmul(&gp).view([1, df * dg]) - &mean * sg.sum(Kind::Float)
-            })
-            .collect();
-        Tensor::cat(&rows, 0)
+        let counts = self.member_signs.sum_dim_intlist(1, false, Kind::Float).view([m, 1]);
+        blocks - counts * mean
     }
 
     /// The dense M x N matrix S (tests).

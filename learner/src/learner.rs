@@ -6,9 +6,10 @@
 //! queue only when it has done the updates the steps so far are owed. While it is busy the
 //! queue fills and the actors wait in `send`, so no data is dropped.
 
+use crate::compat;
 use crate::ddpg::{Ddpg, UpdateStats};
 use crate::evaluation::Evaluations;
-use crate::metrics::{self, RunLog, Summary, SupervisorCounts, TrainRow};
+use crate::metrics::{self, CompatRow, RunLog, Summary, SupervisorCounts, TrainRow};
 use crate::networks::CriticNet;
 use crate::overestimation::{Overestimation, Probe};
 use crate::q_max::QMax;
@@ -87,6 +88,8 @@ struct Totals {
     broadcasts: u64,
     baseline_time: Duration,
     baselines: u64,
+    compat_time: Duration,
+    compat_scores: u64,
 }
 
 /// The evaluation side of the learner: pending requests with the critic each was sent with,
@@ -157,7 +160,8 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
     let wakeup = services.learner_wakeup()?;
     let listener = wakeup.listener_builder().create().map_err(|e| anyhow::anyhow!("wake-up listener: {e:?}"))?;
 
-    let mut log = RunLog::create(run_dir, config.run.steps)?;
+    let mut log = RunLog::create(run_dir, config.run.steps, lc.compat_scores)?;
+    let mut last_compat: Option<compat::Scores> = None;
     let mut book = EvalBook { evals: Evaluations::new(config.run.eval_every), critics: BTreeMap::new(), overestimation: Overestimation::default(), obs_dim, act_dim };
     let mut totals = Totals::default();
     let mut period = Period::start();
@@ -217,6 +221,9 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
 
         if book.evals.due(totals.env_steps) {
             request_eval(&requests_tx, &mut book, &ddpg, &mut flat, weights_header(totals.updates), &totals, started, config)?;
+            if lc.compat_scores {
+                last_compat = Some(score_compat(&ddpg, &replay, &mut totals, &mut log, config)?);
+            }
         }
         if totals.env_steps >= next_log_at {
             next_log_at = (totals.env_steps / lc.log_every + 1) * lc.log_every;
@@ -230,6 +237,9 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
     if !interrupted {
         if !book.evals.requested_at(totals.env_steps) {
             request_eval(&requests_tx, &mut book, &ddpg, &mut flat, weights_header(totals.updates), &totals, started, config)?;
+            if lc.compat_scores {
+                last_compat = Some(score_compat(&ddpg, &replay, &mut totals, &mut log, config)?);
+            }
         }
         let deadline = Instant::now() + FINAL_EVAL_TIMEOUT;
         while book.evals.pending() > 0 && Instant::now() < deadline && !services.termination_requested() {
@@ -242,6 +252,7 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
         }
     }
     log.finish();
+    save_networks(run_dir, &ddpg, &replay)?;
 
     let wall_s = started.elapsed().as_secs_f64();
     let counts = SupervisorCounts::read(run_dir);
@@ -276,6 +287,10 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
         baseline_recomputations: totals.baselines,
         baseline_share_of_time: totals.baseline_time.as_secs_f64() / wall_s,
         mean_baseline_ms: if totals.baselines > 0 { totals.baseline_time.as_secs_f64() * 1e3 / totals.baselines as f64 } else { 0.0 },
+        cka: last_compat.as_ref().map_or(f64::NAN, |s| s.cka),
+        nbs: last_compat.as_ref().map_or(f64::NAN, |s| s.nbs),
+        compat_share_of_time: totals.compat_time.as_secs_f64() / wall_s,
+        mean_compat_s: if totals.compat_scores > 0 { totals.compat_time.as_secs_f64() / totals.compat_scores as f64 } else { 0.0 },
     };
     metrics::write_summary(run_dir, &summary)?;
     tracing::info!(
@@ -336,6 +351,34 @@ fn ingest_available(
         }
     }
     Ok(stored)
+}
+
+/// The actor-critic compatibility scores on the replay buffer, written to compat.csv.
+fn score_compat(ddpg: &Ddpg, replay: &ReplayBuffer, totals: &mut Totals, log: &mut RunLog, config: &RunConfig) -> Result<compat::Scores> {
+    let t0 = Instant::now();
+    let lc = &config.learner;
+    let seed = config.run.seed ^ totals.env_steps;
+    let rows = compat::sample_rows(replay, lc.compat_samples, seed);
+    let scores = compat::actor_critic_scores(&ddpg.actor, &ddpg.critic, replay, &rows, lc.compat_buckets, seed);
+    let seconds = t0.elapsed().as_secs_f64();
+    totals.compat_time += t0.elapsed();
+    totals.compat_scores += 1;
+    log.compat(&CompatRow { env_steps: totals.env_steps, updates: totals.updates, samples: rows.len(), seconds, scores: scores.clone() })?;
+    Ok(scores)
+}
+
+/// Writes the final networks (safetensors) and the replay buffer's rows to `run_dir/networks`,
+/// for offline compatibility scores and for replaying the trained policy.
+fn save_networks(run_dir: &Path, ddpg: &Ddpg, replay: &ReplayBuffer) -> Result<()> {
+    let dir = run_dir.join("networks");
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    ddpg.actor.mlp.save(&dir.join("actor.safetensors"))?;
+    ddpg.critic.mlp.save(&dir.join("critic.safetensors"))?;
+    ddpg.actor_target.mlp.save(&dir.join("actor_target.safetensors"))?;
+    ddpg.critic_target.mlp.save(&dir.join("critic_target.safetensors"))?;
+    let path = dir.join("replay.safetensors");
+    tch::Tensor::write_safetensors(&[("rows", replay.rows_tensor())], &path).map_err(|e| anyhow::anyhow!("saving {}: {e}", path.display()))?;
+    Ok(())
 }
 
 /// Publishes `params` behind `header` on a latest-value slice service.

@@ -60,6 +60,39 @@ pub struct TrainRow {
     pub target_clipped_share: f64,
 }
 
+/// One row of compat.csv: the actor-critic compatibility scores at an evaluation.
+#[derive(Debug, Clone)]
+pub struct CompatRow {
+    pub env_steps: u64,
+    pub updates: u64,
+    pub samples: usize,
+    pub seconds: f64,
+    pub scores: crate::compat::Scores,
+}
+
+impl CompatRow {
+    fn header() -> Vec<String> {
+        let mut h: Vec<String> = ["env_steps", "updates", "samples", "seconds", "cka", "nbs"].map(String::from).to_vec();
+        for index in ["cka", "nbs"] {
+            for a in 1..=3 {
+                for c in 1..=3 {
+                    h.push(format!("{index}_actor{a}_critic{c}"));
+                }
+            }
+        }
+        h
+    }
+
+    fn record(&self) -> Vec<String> {
+        let s = &self.scores;
+        let mut r = vec![self.env_steps.to_string(), self.updates.to_string(), self.samples.to_string(), self.seconds.to_string(), s.cka.to_string(), s.nbs.to_string()];
+        for pairs in [&s.cka_pairs, &s.nbs_pairs] {
+            r.extend(pairs.iter().flatten().map(|v| v.to_string()));
+        }
+        r
+    }
+}
+
 /// `summary.json`.
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
@@ -101,17 +134,24 @@ pub struct Summary {
     /// Share of the run's wall time spent recomputing the compatible critic's baseline.
     pub baseline_share_of_time: f64,
     pub mean_baseline_ms: f64,
+    /// Last actor-critic compatibility scores (null when turned off).
+    pub cka: f64,
+    pub nbs: f64,
+    /// Share of the run's wall time spent computing compatibility scores.
+    pub compat_share_of_time: f64,
+    pub mean_compat_s: f64,
 }
 
 /// The CSV files of a run and its terminal output.
 pub struct RunLog {
     evals: csv::Writer<File>,
     train: csv::Writer<File>,
+    compat: Option<csv::Writer<File>>,
     progress: Option<ProgressBar>,
 }
 
 impl RunLog {
-    pub fn create(run_dir: &Path, total_steps: u64) -> Result<Self> {
+    pub fn create(run_dir: &Path, total_steps: u64, with_compat: bool) -> Result<Self> {
         let open = |name: &str| -> Result<csv::Writer<File>> {
             let path = run_dir.join(name);
             let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
@@ -126,7 +166,22 @@ impl RunLog {
             );
             bar
         });
-        Ok(Self { evals: open("evals.csv")?, train: open("train.csv")?, progress })
+        let compat = if with_compat {
+            let mut w = open("compat.csv")?;
+            w.write_record(CompatRow::header())?;
+            Some(w)
+        } else {
+            None
+        };
+        Ok(Self { evals: open("evals.csv")?, train: open("train.csv")?, compat, progress })
+    }
+
+    pub fn compat(&mut self, row: &CompatRow) -> Result<()> {
+        if let Some(w) = &mut self.compat {
+            w.write_record(row.record())?;
+            w.flush()?;
+        }
+        Ok(())
     }
 
     pub fn eval(&mut self, row: &EvalRow) -> Result<()> {

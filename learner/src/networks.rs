@@ -70,6 +70,17 @@ impl Mlp {
         copy
     }
 
+    /// Writes the variables to a safetensors file (names `l1.weight`, `l1.bias`, ...), readable
+    /// by PyTorch users.
+    pub fn save(&self, path: &std::path::Path) -> anyhow::Result<()> {
+        self.vs.save(path).map_err(|e| anyhow::anyhow!("saving {}: {e}", path.display()))
+    }
+
+    /// Reads variables written by [`Self::save`] into a network of the same shape.
+    pub fn load(&mut self, path: &std::path::Path) -> anyhow::Result<()> {
+        self.vs.load(path).map_err(|e| anyhow::anyhow!("loading {}: {e}", path.display()))
+    }
+
     /// theta_target <- tau theta + (1 - tau) theta_target, for every parameter.
     pub fn soft_update_from(&self, source: &Mlp, tau: f64) {
         tch::no_grad(|| {

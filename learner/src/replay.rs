@@ -69,6 +69,26 @@ impl ReplayBuffer {
         TransitionRow::parse(&self.rows[slot * self.width..(slot + 1) * self.width], self.obs_dim, self.act_dim)
     }
 
+    /// Every stored row, oldest first, as one [len, width] tensor.
+    pub fn rows_tensor(&self) -> Tensor {
+        let mut rows = Vec::with_capacity(self.len * self.width);
+        for i in 0..self.len {
+            self.get(i).append_to(&mut rows);
+        }
+        Tensor::from_slice(&rows).view([self.len as i64, self.width as i64])
+    }
+
+    /// A buffer holding the rows of a [len, width] tensor written by [`Self::rows_tensor`].
+    pub fn from_rows_tensor(rows: &Tensor, obs_dim: usize, act_dim: usize) -> anyhow::Result<Self> {
+        let width = TransitionRow::width(obs_dim, act_dim);
+        let size = rows.size();
+        anyhow::ensure!(size.len() == 2 && size[1] as usize == width, "replay rows have shape {size:?}, expected [N, {width}]");
+        let data = Vec::<f32>::try_from(rows.to_kind(tch::Kind::Float).flatten(0, -1))?;
+        let mut buffer = Self::new((size[0] as usize).max(1), obs_dim, act_dim);
+        buffer.push_rows(&data);
+        Ok(buffer)
+    }
+
     /// A minibatch of `size` transitions drawn uniformly with replacement.
     pub fn sample<R: Rng>(&self, size: usize, rng: &mut R) -> Batch {
         assert!(self.len > 0, "sampling an empty replay buffer");
@@ -143,6 +163,20 @@ mod tests {
         assert_eq!(Vec::<f32>::try_from(batch.action.flatten(0, -1)).unwrap(), vec![-4.0, 0.0, -3.0]);
         assert_eq!(Vec::<f32>::try_from(batch.next_obs.flatten(0, -1)).unwrap(), vec![5.0, 5.1, 1.0, 1.1, 4.0, 4.1]);
         assert_eq!(Vec::<f32>::try_from(batch.terminated.flatten(0, -1)).unwrap(), vec![0.0, 1.0, 1.0]);
+    }
+
+    #[test]
+    fn rows_tensor_round_trip() {
+        let mut buf = ReplayBuffer::new(3, 2, 1);
+        for k in 0..5 {
+            buf.push_row(&row(k as f32));
+        }
+        let back = ReplayBuffer::from_rows_tensor(&buf.rows_tensor(), 2, 1).unwrap();
+        assert_eq!(back.len(), 3);
+        for i in 0..3 {
+            assert_eq!(back.get(i), buf.get(i));
+        }
+        assert!(ReplayBuffer::from_rows_tensor(&buf.rows_tensor(), 3, 1).is_err());
     }
 
     #[test]

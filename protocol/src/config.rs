@@ -221,6 +221,13 @@ pub struct LearnerSection {
     pub baseline_every: u64,
     /// Compatible critic: reduction of the energy's squared distance over action dimensions.
     pub energy_reduction: EnergyReduction,
+    /// Compute the CKA and NBS compatibility scores of actor and critic at every evaluation
+    /// (compat.csv). Default true.
+    pub compat_scores: bool,
+    /// Count-sketch buckets M of the compatibility kernels (the paper: 256).
+    pub compat_buckets: usize,
+    /// Replay samples the scores use; 0 = the whole buffer (default).
+    pub compat_samples: usize,
 }
 
 impl Default for LearnerSection {
@@ -241,6 +248,9 @@ impl Default for LearnerSection {
             compat_lambda: 0.7,
             baseline_every: 3_000,
             energy_reduction: EnergyReduction::Mean,
+            compat_scores: true,
+            compat_buckets: 256,
+            compat_samples: 0,
         }
     }
 }
@@ -323,6 +333,7 @@ impl RunConfig {
         check("learner.critic_steps_per_update", l.critic_steps_per_update as f64, (1..=100).contains(&l.critic_steps_per_update), "an integer in 1..=100")?;
         check("learner.compat_lambda", l.compat_lambda, (0.0..=1.0).contains(&l.compat_lambda), "a number in [0, 1]")?;
         check("learner.baseline_every", l.baseline_every as f64, l.baseline_every > 0, "an integer > 0")?;
+        check("learner.compat_buckets", l.compat_buckets as f64, (2..=4096).contains(&l.compat_buckets), "an integer in 2..=4096")?;
         check("actor.noise_sigma", a.noise_sigma, a.noise_sigma >= 0.0 && a.noise_sigma.is_finite(), "a finite number >= 0")?;
         check("actor.ou_theta", a.ou_theta, a.ou_theta >= 0.0 && a.ou_theta <= 1.0, "a number in [0, 1]")?;
         check("actor.ou_sigma", a.ou_sigma, a.ou_sigma >= 0.0 && a.ou_sigma.is_finite(), "a finite number >= 0")?;

@@ -70,6 +70,34 @@ fn two_actor_run_finishes_with_complete_outputs() {
     let q_max = s["q_max"].as_f64().expect("a finite Q_max after episodes ended");
     assert!(q_max.is_finite() && q_max <= 1.0 / (1.0 - 0.95) + 1e-6, "swingup rewards are at most 1: {q_max}");
     assert!(s["baseline_recomputations"].as_u64().unwrap() >= 1);
+
+    // Compatibility scores at every evaluation, summed over 3 x 3 layer pairs of [0, 1] each.
+    let compat = csv_rows(&run_dir.join("compat.csv"));
+    assert_eq!(compat.len(), evals.len(), "one compatibility row per evaluation");
+    for r in &compat {
+        for index in ["cka", "nbs"] {
+            let v: f64 = r[index].parse().unwrap();
+            assert!((0.0..=9.0 + 1e-6).contains(&v), "{index} = {v}");
+            let pairs: f64 = (1..=3).flat_map(|a| (1..=3).map(move |c| (a, c))).map(|(a, c)| r[&format!("{index}_actor{a}_critic{c}")].parse::<f64>().unwrap()).sum();
+            assert!((pairs - v).abs() < 1e-9, "the score is the sum of the pairs");
+        }
+    }
+    assert_eq!(s["cka"].as_f64(), compat.last().map(|r| r["cka"].parse().unwrap()));
+
+    // The final networks are saved, and the offline tool scores them: an actor against itself
+    // has 1 on the diagonal of its per-pair matrix.
+    for net in ["actor", "critic", "actor_target", "critic_target", "replay"] {
+        assert!(run_dir.join("networks").join(format!("{net}.safetensors")).exists(), "{net}");
+    }
+    let out = std::process::Command::new(cocrit_tests::bin_dir().join("cocrit-compat"))
+        .args(["--first", &format!("{}:actor", run_dir.display()), "--second", &format!("{}:actor", run_dir.display())])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let offline: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for i in 0..3 {
+        assert!((offline["cka_pairs"][i][i].as_f64().unwrap() - 1.0).abs() < 1e-6, "{offline}");
+    }
     let config = std::fs::read_to_string(run_dir.join("config.toml")).unwrap();
     assert!(config.contains("actors = 2") && config.contains("steps = 3000"), "{config}");
 

@@ -1,11 +1,12 @@
 //! `cocrit-bench-updates`: the learner's update rate alone (no IPC, no actors), per
-//! algorithm, on a replay buffer of random transitions of the given env's sizes. Compare with
+//! algorithm, and the cost of one compatibility score over a full buffer, on a replay buffer of random transitions of the given env's sizes. Compare with
 //! a run's `updates_per_s` in train.csv to get the cost of ingesting and broadcasting.
 //!
 //!   target/release/cocrit-bench-updates [--env NAME] [--updates N] [--rounds R]
 
 use anyhow::Result;
 use clap::Parser;
+use cocrit_learner::compat;
 use cocrit_learner::ddpg::Ddpg;
 use cocrit_learner::q_max::QMax;
 use cocrit_learner::replay::ReplayBuffer;
@@ -77,5 +78,16 @@ fn main() -> Result<()> {
         let baseline = if algo.compatible_critic() { format!("{baseline_ms:.1}") } else { "-".into() };
         println!("| {algo} | {median:.0} | {:.3} | {baseline} | {flatten_us:.0} |", median / base);
     }
+    tch::manual_seed(0);
+    let learner = Ddpg::new(Device::Cpu, layout, &config, Algo::Ddpg)?;
+    let rows: Vec<usize> = (0..replay.len()).collect();
+    let mut seconds = Vec::new();
+    for round in 0..3 {
+        let t0 = Instant::now();
+        compat::actor_critic_scores(&learner.actor, &learner.critic, &replay, &rows, config.compat_buckets, round);
+        seconds.push(t0.elapsed().as_secs_f64());
+    }
+    seconds.sort_by(f64::total_cmp);
+    println!("compatibility score (actor vs critic, {} samples, {} buckets, CKA and NBS over 9 layer pairs): {:.2} s (median of 3)", rows.len(), config.compat_buckets, seconds[1]);
     Ok(())
 }

@@ -1,0 +1,114 @@
+//! `cocrit-compat`: CKA and NBS compatibility scores computed offline from networks a run
+//! saved (`RUN_DIR/networks/*.safetensors`), for any two networks: the actor against the
+//! critic of one run, or one network of two runs. The samples are the replay rows a run
+//! saved (`networks/replay.safetensors`). Prints one JSON object.
+//!
+//!   target/release/cocrit-compat --first RUN_DIR:actor --second RUN_DIR:critic
+//!   target/release/cocrit-compat --first runs/a:actor --second runs/b:actor --samples-from runs/a
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use cocrit_learner::compat::{self, CountSketch};
+use cocrit_learner::networks::{ActorNet, CriticNet};
+use cocrit_learner::replay::ReplayBuffer;
+use cocrit_protocol::{ActorLayout, RunConfig};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use tch::{Device, Tensor};
+
+#[derive(Parser, Debug)]
+#[command(about = "Compatibility scores (CKA, NBS) between two saved networks")]
+struct Args {
+    /// First network: RUN_DIR:NET with NET one of actor, critic, actor_target, critic_target.
+    #[arg(long)]
+    first: String,
+    /// Second network, same form.
+    #[arg(long)]
+    second: String,
+    /// Run dir whose saved replay rows are the samples [default: the first network's run]
+    #[arg(long)]
+    samples_from: Option<PathBuf>,
+    /// Samples drawn from those rows; 0 = all.
+    #[arg(long, default_value_t = 0)]
+    samples: usize,
+    /// Count-sketch buckets.
+    #[arg(long, default_value_t = 256)]
+    buckets: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+/// A saved network of a run.
+enum Network {
+    Actor(ActorNet),
+    Critic(CriticNet),
+}
+
+impl Network {
+    fn load(spec: &str) -> Result<(Self, RunConfig, PathBuf)> {
+        let (dir, name) = spec.rsplit_once(':').with_context(|| format!("'{spec}' is not RUN_DIR:NET (NET: actor, critic, actor_target, critic_target)"))?;
+        let dir = PathBuf::from(dir);
+        let config = RunConfig::from_file(&dir.join("config.toml"))?;
+        let env = cocrit_envs::spec(&config.run.env)?;
+        let layout = ActorLayout { obs_dim: env.obs_dim, hidden: config.learner.hidden, act_dim: env.act_dim };
+        let path = dir.join("networks").join(format!("{name}.safetensors"));
+        let network = match name {
+            "actor" | "actor_target" => {
+                let mut a = ActorNet::new(Device::Cpu, layout);
+                a.mlp.load(&path)?;
+                Network::Actor(a)
+            }
+            "critic" | "critic_target" => {
+                let mut c = CriticNet::new(Device::Cpu, env.obs_dim, env.act_dim, config.learner.hidden);
+                c.mlp.load(&path)?;
+                Network::Critic(c)
+            }
+            other => bail!("unknown network '{other}'; allowed: actor, critic, actor_target, critic_target"),
+        };
+        Ok((network, config, dir))
+    }
+
+    fn kernels(&self, obs: &Tensor, action: &Tensor, sketch: &CountSketch) -> [Tensor; 3] {
+        match self {
+            Network::Actor(a) => compat::actor_kernels(a, obs, sketch),
+            Network::Critic(c) => compat::critic_kernels(c, obs, action, sketch),
+        }
+    }
+}
+
+fn load_replay(dir: &Path, config: &RunConfig) -> Result<ReplayBuffer> {
+    let env = cocrit_envs::spec(&config.run.env)?;
+    let path = dir.join("networks").join("replay.safetensors");
+    let tensors = Tensor::read_safetensors(&path).map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;
+    let rows = tensors.into_iter().find(|(n, _)| n == "rows").map(|(_, t)| t).with_context(|| format!("{} has no 'rows' tensor", path.display()))?;
+    ReplayBuffer::from_rows_tensor(&rows, env.obs_dim, env.act_dim)
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    let (first, config, first_dir) = Network::load(&args.first)?;
+    let (second, second_config, _) = Network::load(&args.second)?;
+    if config.run.env != second_config.run.env {
+        bail!("the two networks come from different environments ({} and {})", config.run.env, second_config.run.env);
+    }
+    let samples_dir = args.samples_from.clone().unwrap_or(first_dir);
+    let replay = load_replay(&samples_dir, &RunConfig::from_file(&samples_dir.join("config.toml"))?)?;
+    let t0 = Instant::now();
+    let rows = compat::sample_rows(&replay, args.samples, args.seed);
+    let batch = replay.gather(&rows);
+    let sketch = CountSketch::new(rows.len(), args.buckets, args.seed);
+    let scores = compat::scores(&first.kernels(&batch.obs, &batch.action, &sketch), &second.kernels(&batch.obs, &batch.action, &sketch));
+    let out = serde_json::json!({
+        "first": args.first,
+        "second": args.second,
+        "samples": rows.len(),
+        "buckets": args.buckets,
+        "seconds": t0.elapsed().as_secs_f64(),
+        "cka": scores.cka,
+        "nbs": scores.nbs,
+        "cka_pairs": scores.cka_pairs,
+        "nbs_pairs": scores.nbs_pairs,
+    });
+    println!("{out}");
+    Ok(())
+}
