@@ -90,6 +90,9 @@ struct Totals {
     baselines: u64,
     compat_time: Duration,
     compat_scores: u64,
+    /// When the first and the latest update ran: the training phase, warm-up excluded.
+    first_update: Option<Instant>,
+    last_update: Option<Instant>,
 }
 
 /// The evaluation side of the learner: pending requests with the critic each was sent with,
@@ -199,6 +202,8 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
             let stats = ddpg.update(&batches, &q_max);
             totals.update_time += t0.elapsed();
             totals.updates += 1;
+            totals.first_update.get_or_insert(t0);
+            totals.last_update = Some(Instant::now());
             period.add_update(stats);
             if totals.updates % lc.broadcast_every == 0 {
                 let t1 = Instant::now();
@@ -273,6 +278,10 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
         env_steps_per_s: totals.env_steps as f64 / wall_s,
         updates_per_s: totals.updates as f64 / wall_s,
         updates_per_update_s: totals.updates as f64 / totals.update_time.as_secs_f64().max(1e-9),
+        training_updates_per_s: match (totals.first_update, totals.last_update) {
+            (Some(first), Some(last)) if last > first => totals.updates as f64 / (last - first).as_secs_f64(),
+            _ => 0.0,
+        },
         mean_policy_lag: if totals.lag_batches > 0 { totals.lag_sum / totals.lag_batches as f64 } else { 0.0 },
         batches_from_learned_policy: totals.lag_batches,
         rejected_transitions: totals.rejected_transitions,

@@ -113,6 +113,9 @@ pub struct Summary {
     pub updates_per_s: f64,
     /// updates/s counting only the time spent in updates (the learner's own ceiling).
     pub updates_per_update_s: f64,
+    /// updates/s from the first to the last update (warm-up and final evaluation excluded):
+    /// against `updates_per_update_s` it gives the cost of ingesting, broadcasting and the rest.
+    pub training_updates_per_s: f64,
     pub mean_policy_lag: f64,
     /// Transition batches acted with learner weights (policy version > 0), not warm-up.
     pub batches_from_learned_policy: u64,
