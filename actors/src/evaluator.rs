@@ -104,7 +104,10 @@ pub fn run(config: &RunConfig, namespace: RunNamespace) -> Result<()> {
             continue;
         };
         let request: EvalRequestHeader = *sample.user_header();
-        if last_request.is_some_and(|last| request.request_id <= last) {
+        // Request ids count per learner epoch: a restarted learner starts again from its
+        // checkpoint's ids, so order by (epoch, id).
+        let key = (request.weights.learner_epoch, request.request_id);
+        if last_request.is_some_and(|last| key <= last) {
             continue;
         }
         if request.episodes == 0 || request.episodes > max_episodes {
@@ -116,7 +119,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace) -> Result<()> {
             continue;
         }
         drop(sample);
-        last_request = Some(request.request_id);
+        last_request = Some(key);
 
         let (episodes, probe) = test_episodes(env.as_mut(), &mut policy, config.run.seed, request.episodes, config.learner.gamma)?;
         let (mean_return, std_return, mean_length) = summarize(&episodes);

@@ -6,6 +6,7 @@
 //! deterministic test episodes on request, on seeds disjoint from training. No libtorch here:
 //! the policy's forward pass is plain Rust from the flat weight vector.
 
+pub mod env_tools;
 pub mod evaluator;
 pub mod noise;
 pub mod policy;

@@ -82,6 +82,11 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
 
     loop {
         while let Some(sample) = weights_rx.receive().context("receiving weights")? {
+            if have_weights && sample.user_header().learner_epoch < policy.epoch {
+                // Weights of a learner that has since been replaced: never act with them again.
+                report.weights_rejected += 1;
+                continue;
+            }
             match policy.load(sample.user_header(), sample.payload()) {
                 Ok(()) => {
                     have_weights = true;

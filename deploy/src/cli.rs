@@ -38,9 +38,16 @@ pub struct Args {
     /// Test episodes per evaluation [default: 10]
     #[arg(long)]
     pub eval_episodes: Option<u32>,
+    /// Env steps between learner checkpoints (one is also written at the end) [default: 100000]
+    #[arg(long)]
+    pub checkpoint_every: Option<u64>,
     /// TOML config with [run], [learner] and [actor] sections; flags override it
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Continue the run in RUN_DIR from its newest valid checkpoint (its config.toml is used;
+    /// no other flag may be given)
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["env", "algo", "actors", "steps", "seed", "run_dir", "warmup", "eval_every", "eval_episodes", "checkpoint_every", "config"])]
+    pub resume: Option<PathBuf>,
 }
 
 /// A validated run, ready to start.
@@ -49,11 +56,19 @@ pub struct Plan {
     pub config: RunConfig,
     pub actors: usize,
     pub run_dir: PathBuf,
+    /// Continue an existing run from its checkpoint.
+    pub resume: bool,
 }
 
 impl Args {
     /// Merges config file and flags, validates, and creates the run dir with its config.
     pub fn resolve(&self) -> Result<Plan> {
+        if let Some(run_dir) = &self.resume {
+            let config = RunConfig::from_file(&run_dir.join("config.toml")).with_context(|| format!("{} is not a run dir to resume", run_dir.display()))?;
+            config.validate()?;
+            let actors = config.run.actors.resolve(std::thread::available_parallelism().map_or(1, |n| n.get()));
+            return Ok(Plan { config, actors, run_dir: run_dir.clone(), resume: true });
+        }
         let mut config = match &self.config {
             Some(path) => RunConfig::from_file(path)?,
             None => RunConfig::default(),
@@ -83,6 +98,9 @@ impl Args {
         if let Some(v) = self.eval_episodes {
             run.eval_episodes = v;
         }
+        if let Some(v) = self.checkpoint_every {
+            config.learner.checkpoint_every = v;
+        }
         cocrit_envs::spec(&config.run.env).map_err(|e| anyhow::anyhow!("config field `run.env`: {e}"))?;
         config.validate()?;
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -98,7 +116,7 @@ impl Args {
         }
         std::fs::create_dir_all(run_dir.join("logs")).with_context(|| format!("creating run dir {}", run_dir.display()))?;
         std::fs::write(run_dir.join("config.toml"), config.to_toml()).context("writing config.toml")?;
-        Ok(Plan { config, actors, run_dir })
+        Ok(Plan { config, actors, run_dir, resume: false })
     }
 }
 
@@ -130,6 +148,7 @@ mod tests {
             format!("[default: {}]", d.eval_every),
             format!("[default: {}]", d.eval_episodes),
             "[default: auto]".to_string(),
+            format!("[default: {}]", RunConfig::default().learner.checkpoint_every),
         ] {
             assert!(help.contains(&expected), "help lacks {expected}:\n{help}");
         }

@@ -2,9 +2,11 @@
 //! actor or the evaluator that dies, stops everything when the learner finishes or on
 //! Ctrl-C/SIGTERM, and cleans the run's shared memory.
 //!
-//! Restart counts go to `supervisor.json` in the run dir, where the learner reads them for
-//! its summary. A process that keeps dying right after its start stops the run instead of
-//! restarting forever.
+//! A learner that dies is restarted from the run's newest checkpoint with a new learner epoch;
+//! the actors keep running and pick up the new learner's weights. Restart counts and the
+//! epoch go to `supervisor.json` in the run dir, where the learner reads them for its summary
+//! and a `--resume` continues them. A process that keeps dying right after its start stops
+//! the run instead of restarting forever.
 
 use crate::cli::Plan;
 use anyhow::{Context, Result, bail};
@@ -60,6 +62,27 @@ struct Supervisor {
     early_deaths: HashMap<Role, u32>,
     actor_restarts: u64,
     evaluator_restarts: u64,
+    learner_restarts: u64,
+    learner_epoch: u32,
+}
+
+/// The restart counts and learner epoch kept in `supervisor.json`.
+#[derive(Debug, Default, serde::Deserialize)]
+struct Counts {
+    #[serde(default)]
+    actor_restarts: u64,
+    #[serde(default)]
+    evaluator_restarts: u64,
+    #[serde(default)]
+    learner_restarts: u64,
+    #[serde(default)]
+    learner_epoch: u32,
+}
+
+impl Counts {
+    fn read(run_dir: &Path) -> Self {
+        std::fs::read_to_string(run_dir.join("supervisor.json")).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default()
+    }
 }
 
 /// Runs the plan to its end; returns the launcher's exit code.
@@ -79,6 +102,8 @@ pub async fn supervise(plan: Plan) -> Result<i32> {
     tracing::info!(run_dir = %plan.run_dir.display(), env = %plan.config.run.env, algo = %plan.config.run.algo, actors = plan.actors, "starting run");
 
     let (tx, mut rx) = mpsc::unbounded_channel();
+    // A resumed run continues its counts and starts a new learner epoch.
+    let counts = if plan.resume { Counts::read(&plan.run_dir) } else { Counts::default() };
     let mut sup = Supervisor {
         plan,
         bin_dir,
@@ -86,8 +111,10 @@ pub async fn supervise(plan: Plan) -> Result<i32> {
         live: HashMap::new(),
         incarnations: HashMap::new(),
         early_deaths: HashMap::new(),
-        actor_restarts: 0,
-        evaluator_restarts: 0,
+        actor_restarts: counts.actor_restarts,
+        evaluator_restarts: counts.evaluator_restarts,
+        learner_restarts: counts.learner_restarts,
+        learner_epoch: counts.learner_epoch + 1,
     };
     sup.write_counts()?;
     sup.spawn(Role::Learner)?;
@@ -112,6 +139,15 @@ pub async fn supervise(plan: Plan) -> Result<i32> {
             Some(exit) = rx.recv() => {
                 sup.live.remove(&exit.role);
                 let code = exit.status.as_ref().ok().and_then(|s| s.code());
+                if exit.role == Role::Learner && code != Some(0) {
+                    tracing::warn!(status = ?exit.status, "the learner died; restarting it from its newest checkpoint");
+                    if let Err(e) = sup.restart(Role::Learner, exit.lived) {
+                        tracing::error!("{e:#}");
+                        sup.stop_all(&mut rx).await;
+                        break 1;
+                    }
+                    continue;
+                }
                 if exit.role == Role::Learner {
                     sup.stop_all(&mut rx).await;
                     match code {
@@ -148,7 +184,10 @@ impl Supervisor {
         let mut cmd = match role {
             Role::Learner => {
                 let mut c = Command::new(self.bin_dir.join("cocrit-learner"));
-                c.args(["--run-dir", &run_dir, "--epoch", "1"]);
+                c.args(["--run-dir", &run_dir, "--epoch", &self.learner_epoch.to_string()]);
+                if self.plan.resume || self.learner_restarts > 0 {
+                    c.arg("--resume");
+                }
                 c
             }
             Role::Actor(i) => {
@@ -187,7 +226,14 @@ impl Supervisor {
         *self.incarnations.entry(role).or_insert(0) += 1;
         match role {
             Role::Evaluator => self.evaluator_restarts += 1,
-            _ => self.actor_restarts += 1,
+            Role::Actor(_) => self.actor_restarts += 1,
+            Role::Learner => {
+                self.learner_restarts += 1;
+                self.learner_epoch += 1;
+                if let Ok(namespace) = RunNamespace::for_run_dir(&self.plan.run_dir) {
+                    let _ = clean_dead_nodes(&namespace);
+                }
+            }
         }
         self.write_counts()?;
         self.spawn(role)
@@ -196,7 +242,12 @@ impl Supervisor {
     fn write_counts(&self) -> Result<()> {
         let path = self.plan.run_dir.join("supervisor.json");
         let tmp = self.plan.run_dir.join("supervisor.json.tmp");
-        let text = serde_json::json!({ "actor_restarts": self.actor_restarts, "evaluator_restarts": self.evaluator_restarts });
+        let text = serde_json::json!({
+            "actor_restarts": self.actor_restarts,
+            "evaluator_restarts": self.evaluator_restarts,
+            "learner_restarts": self.learner_restarts,
+            "learner_epoch": self.learner_epoch,
+        });
         std::fs::write(&tmp, text.to_string()).context("writing supervisor.json")?;
         std::fs::rename(&tmp, &path).context("renaming supervisor.json")?;
         Ok(())

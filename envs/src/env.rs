@@ -68,4 +68,10 @@ pub trait Env: Send {
     fn blew_up(&self) -> bool {
         false
     }
+
+    /// The solids of the scene now, in world coordinates, for drawing (`deploy/env.sh render`).
+    /// Envs that keep the default draw as nothing.
+    fn shapes(&self) -> Vec<crate::Shape> {
+        Vec::new()
+    }
 }

@@ -7,14 +7,18 @@ mod bullet;
 mod env;
 mod inverted_double_pendulum;
 mod inverted_pendulum_swingup;
+mod kuka;
 pub mod locomotion;
 mod registry;
+mod render_shapes;
 mod rollout;
 mod world_copy;
 
 pub use env::{Env, EnvError, EnvSpec, StepOutcome};
 pub use registry::{make, names, spec};
+pub use render_shapes::{Shape, shapes_of};
 pub use rollout::{Policy, RolloutStats, rollout_stats};
 pub use inverted_double_pendulum::InvertedDoublePendulum;
 pub use inverted_pendulum_swingup::InvertedPendulumSwingup;
+pub use kuka::Kuka;
 pub use locomotion::LocomotionEnv;

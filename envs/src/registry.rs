@@ -1,7 +1,7 @@
 //! The registry: every environment by name, its spec, and a constructor.
 
 use crate::locomotion::robots;
-use crate::{Env, EnvError, EnvSpec, InvertedDoublePendulum, InvertedPendulumSwingup, LocomotionEnv};
+use crate::{Env, EnvError, EnvSpec, InvertedDoublePendulum, InvertedPendulumSwingup, Kuka, LocomotionEnv};
 
 /// Every registered environment name, in a stable order.
 pub fn names() -> &'static [&'static str] {
@@ -12,6 +12,7 @@ pub fn names() -> &'static [&'static str] {
         "walker2d",
         "half_cheetah",
         "ant",
+        Kuka::SPEC.name,
     ]
 }
 
@@ -20,6 +21,7 @@ pub fn spec(name: &str) -> Result<EnvSpec, EnvError> {
     match name {
         n if n == InvertedPendulumSwingup::SPEC.name => Ok(InvertedPendulumSwingup::SPEC),
         n if n == InvertedDoublePendulum::SPEC.name => Ok(InvertedDoublePendulum::SPEC),
+        n if n == Kuka::SPEC.name => Ok(Kuka::SPEC),
         _ => robots::by_name(name).map(|robot| robot.spec).ok_or_else(|| unknown(name)),
     }
 }
@@ -29,6 +31,7 @@ pub fn make(name: &str) -> Result<Box<dyn Env>, EnvError> {
     match name {
         n if n == InvertedPendulumSwingup::SPEC.name => Ok(Box::new(InvertedPendulumSwingup::new())),
         n if n == InvertedDoublePendulum::SPEC.name => Ok(Box::new(InvertedDoublePendulum::new())),
+        n if n == Kuka::SPEC.name => Ok(Box::new(Kuka::new())),
         _ => robots::by_name(name)
             .map(|robot| Box::new(LocomotionEnv::new(robot)) as Box<dyn Env>)
             .ok_or_else(|| unknown(name)),

@@ -179,7 +179,7 @@ pub fn critic_kernels(critic: &CriticNet, obs: &Tensor, action: &Tensor, sketch:
 
 /// Scores of a pair of networks: the sums over layer pairs and the per-pair matrices
 /// (`pairs[i][j]`: layer i of the first network against layer j of the second).
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
 pub struct Scores {
     pub cka: f64,
     pub nbs: f64,

@@ -10,14 +10,14 @@
 //!
 //! Time-limit truncation is not termination: those rows carry terminated = 0 and bootstrap.
 
+use crate::adam::Adam;
 use crate::compatible::{self, RateStats};
 use crate::networks::{ActorNet, CriticNet};
 use crate::q_max::QMax;
 use crate::replay::{Batch, ReplayBuffer};
-use anyhow::{Context, Result};
+use anyhow::Result;
 use cocrit_protocol::config::LearnerSection;
 use cocrit_protocol::{ActorLayout, Algo, EnergyReduction};
-use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
 
 /// Figures of one update.
@@ -58,8 +58,8 @@ pub struct Ddpg {
     pub actor_target: ActorNet,
     pub critic: CriticNet,
     pub critic_target: CriticNet,
-    actor_opt: nn::Optimizer,
-    critic_opt: nn::Optimizer,
+    pub actor_opt: Adam,
+    pub critic_opt: Adam,
     gamma: f64,
     tau: f64,
     algo: Algo,
@@ -73,8 +73,9 @@ impl Ddpg {
     pub fn new(device: Device, layout: ActorLayout, config: &LearnerSection, algo: Algo) -> Result<Self> {
         let actor = ActorNet::new(device, layout);
         let critic = CriticNet::new(device, layout.obs_dim, layout.act_dim, layout.hidden);
-        let actor_opt = nn::Adam::default().build(&actor.mlp.vs, config.actor_lr).context("actor optimizer")?;
-        let critic_opt = nn::Adam::default().build(&critic.mlp.vs, config.critic_lr).context("critic optimizer")?;
+        let params = |ps: Vec<&Tensor>| ps.into_iter().map(Tensor::shallow_clone).collect();
+        let actor_opt = Adam::new(params(actor.mlp.parameters()), config.actor_lr);
+        let critic_opt = Adam::new(params(critic.mlp.parameters()), config.critic_lr);
         Ok(Self {
             actor_target: actor.duplicate(),
             critic_target: critic.duplicate(),

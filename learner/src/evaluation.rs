@@ -2,11 +2,12 @@
 //! and what the answers add up to (best and final mean test return).
 
 use crate::metrics::EvalRow;
+use crate::overestimation::Probe;
 use cocrit_protocol::messages::EvalResultHeader;
 use std::collections::BTreeMap;
 
 /// A request sent and not yet answered.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 struct Pending {
     env_steps: u64,
     updates: u64,
@@ -14,7 +15,7 @@ struct Pending {
 }
 
 /// Evaluation cadence, pending requests and the history of answers.
-#[derive(Debug)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Evaluations {
     every: u64,
     next_at: u64,
@@ -49,8 +50,9 @@ impl Evaluations {
         id
     }
 
-    /// Records an answer; returns its row, or None for an unknown or repeated request id.
-    pub fn answer(&mut self, result: &EvalResultHeader) -> Option<EvalRow> {
+    /// Records an answer (with its overestimation probe, if one was measured); returns its row,
+    /// or None for an unknown or repeated request id.
+    pub fn answer(&mut self, result: &EvalResultHeader, probe: Option<Probe>) -> Option<EvalRow> {
         let pending = self.pending.remove(&result.request_id)?;
         let row = EvalRow {
             env_steps: pending.env_steps,
@@ -59,9 +61,9 @@ impl Evaluations {
             mean_return: result.mean_return,
             std_return: result.std_return,
             episodes: result.episodes,
-            mean_q: f64::NAN,
-            mean_discounted_return: f64::NAN,
-            overestimation_ratio: f64::NAN,
+            mean_q: probe.map_or(f64::NAN, |p| p.mean_q),
+            mean_discounted_return: probe.map_or(f64::NAN, |p| p.mean_discounted_return),
+            overestimation_ratio: probe.map_or(f64::NAN, |p| p.overestimation_ratio),
         };
         self.rows.push(row.clone());
         Some(row)
@@ -99,11 +101,13 @@ mod tests {
         assert!(!e.due(199) && e.due(200));
         let b = e.request(230, 120, 2.0);
         assert_eq!(e.pending(), 2);
-        assert!(e.answer(&result(a, 5.0)).is_some());
-        assert!(e.answer(&result(a, 5.0)).is_none(), "a repeated answer is ignored");
-        assert!(e.answer(&result(99, 1.0)).is_none(), "an unknown answer is ignored");
-        let row = e.answer(&result(b, 3.0)).unwrap();
+        assert!(e.answer(&result(a, 5.0), None).is_some());
+        assert!(e.answer(&result(a, 5.0), None).is_none(), "a repeated answer is ignored");
+        assert!(e.answer(&result(99, 1.0), None).is_none(), "an unknown answer is ignored");
+        let row = e.answer(&result(b, 3.0), Some(Probe::new(4.0, 2.0))).unwrap();
         assert_eq!((row.env_steps, row.updates), (230, 120));
+        assert_eq!((row.mean_q, row.overestimation_ratio), (4.0, 1.0));
+        assert_eq!(e.rows[1].mean_q, 4.0, "the stored history keeps the probe");
         assert_eq!(e.best(), Some(5.0));
         assert_eq!(e.last(), Some(3.0));
         assert!(e.requested_at(230));

@@ -6,6 +6,7 @@
 //! queue only when it has done the updates the steps so far are owed. While it is busy the
 //! queue fills and the actors wait in `send`, so no data is dropped.
 
+use crate::checkpoint::{self, Counters, LearnerState};
 use crate::compat;
 use crate::ddpg::{Ddpg, UpdateStats};
 use crate::evaluation::Evaluations;
@@ -74,15 +75,11 @@ impl Period {
     }
 }
 
-/// Everything the learner counts over the whole run.
+/// Everything the learner counts: the run's counters (checkpointed) and this learner
+/// process's timings.
 #[derive(Debug, Default)]
 struct Totals {
-    env_steps: u64,
-    updates: u64,
-    episodes: u64,
-    rejected_transitions: u64,
-    lag_sum: f64,
-    lag_batches: u64,
+    counters: Counters,
     update_time: Duration,
     broadcast_time: Duration,
     broadcasts: u64,
@@ -90,6 +87,8 @@ struct Totals {
     baselines: u64,
     compat_time: Duration,
     compat_scores: u64,
+    checkpoint_time: Duration,
+    checkpoints: u64,
     /// When the first and the latest update ran: the training phase, warm-up excluded.
     first_update: Option<Instant>,
     last_update: Option<Instant>,
@@ -117,13 +116,10 @@ impl EvalBook {
                     None
                 }
             };
-            let Some(mut row) = self.evals.answer(&header) else { continue };
+            let Some(row) = self.evals.answer(&header, probe) else { continue };
             self.critics.remove(&header.request_id);
             if let Some(p) = probe {
                 self.overestimation.record(p);
-                row.mean_q = p.mean_q;
-                row.mean_discounted_return = p.mean_discounted_return;
-                row.overestimation_ratio = p.overestimation_ratio;
             }
             log.eval(&row)?;
         }
@@ -131,9 +127,11 @@ impl EvalBook {
     }
 }
 
-/// Runs the learner of the run in `run_dir` to completion; returns its summary.
-pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
-    let started = Instant::now();
+/// Runs the learner of the run in `run_dir` to completion; returns its summary. With
+/// `resume`, it continues from the run's newest valid checkpoint (or starts afresh if there
+/// is none).
+pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Result<Summary> {
+    let mut started = Instant::now();
     let spec = cocrit_envs::spec(&config.run.env)?;
     let (obs_dim, act_dim) = (spec.obs_dim, spec.act_dim);
     let lc = &config.learner;
@@ -163,13 +161,41 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
     let wakeup = services.learner_wakeup()?;
     let listener = wakeup.listener_builder().create().map_err(|e| anyhow::anyhow!("wake-up listener: {e:?}"))?;
 
-    let mut log = RunLog::create(run_dir, config.run.steps, lc.compat_scores)?;
     let mut last_compat: Option<compat::Scores> = None;
     let mut book = EvalBook { evals: Evaluations::new(config.run.eval_every), critics: BTreeMap::new(), overestimation: Overestimation::default(), obs_dim, act_dim };
     let mut totals = Totals::default();
-    let mut period = Period::start();
     let mut next_log_at = lc.log_every;
     let mut next_baseline_at = 0u64;
+    let mut next_checkpoint_at = lc.checkpoint_every;
+    let restored = if resume { checkpoint::newest_valid(run_dir)? } else { None };
+    let mut log = match restored {
+        Some((dir, state)) => {
+            checkpoint::restore_networks(&dir, &mut ddpg, &state)?;
+            state.replay.validate(lc.replay_capacity, obs_dim, act_dim)?;
+            let log = RunLog::resume(run_dir, config.run.steps, lc.compat_scores, state.counters.env_steps, &state.evaluations.rows)?;
+            record_resume(run_dir, epoch, &dir, &state)?;
+            tracing::info!(checkpoint = %dir.display(), env_steps = state.counters.env_steps, replay = state.replay.len(), "resumed");
+            started = Instant::now().checked_sub(Duration::from_secs_f64(state.wall_s)).unwrap_or(started);
+            totals.counters = state.counters;
+            q_max = state.q_max;
+            rng = state.rng;
+            replay = state.replay;
+            book.evals = state.evaluations;
+            book.overestimation = state.overestimation;
+            last_compat = state.last_compat;
+            next_log_at = state.next_log_at;
+            next_baseline_at = state.next_baseline_at;
+            next_checkpoint_at = state.next_checkpoint_at;
+            log
+        }
+        None => {
+            if resume {
+                tracing::warn!("no valid checkpoint to resume from: starting the run afresh");
+            }
+            RunLog::create(run_dir, config.run.steps, lc.compat_scores)?
+        }
+    };
+    let mut period = Period::start();
     let mut flat = vec![0.0f32; param_count];
     let weights_header = |version: u64| WeightsHeader { version, layout_hash: layout.layout_hash(), learner_epoch: epoch, param_count: param_count as u32 };
     let updates_due = |env_steps: u64, stored: usize| -> u64 {
@@ -184,37 +210,37 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
             break;
         }
         while let Some(summary) = episodes_rx.receive().context("receiving episode summaries")? {
-            totals.episodes += 1;
+            totals.counters.episodes += 1;
             period.episodes += 1;
             period.episode_return_sum += summary.payload().episode_return;
             q_max.observe(summary.payload().max_discounted_return);
         }
         book.collect(&results_rx, &mut log)?;
 
-        if totals.updates < updates_due(totals.env_steps, replay.len()) {
-            if totals.env_steps >= next_baseline_at {
+        if totals.counters.updates < updates_due(totals.counters.env_steps, replay.len()) {
+            if totals.counters.env_steps >= next_baseline_at {
                 totals.baseline_time += ddpg.recompute_baseline(&replay);
                 totals.baselines += 1;
-                next_baseline_at = totals.env_steps + lc.baseline_every;
+                next_baseline_at = totals.counters.env_steps + lc.baseline_every;
             }
             let t0 = Instant::now();
             let batches: Vec<_> = (0..lc.critic_steps_per_update).map(|_| replay.sample(lc.batch_size, &mut rng)).collect();
             let stats = ddpg.update(&batches, &q_max);
             totals.update_time += t0.elapsed();
-            totals.updates += 1;
+            totals.counters.updates += 1;
             totals.first_update.get_or_insert(t0);
             totals.last_update = Some(Instant::now());
             period.add_update(stats);
-            if totals.updates % lc.broadcast_every == 0 {
+            if totals.counters.updates % lc.broadcast_every == 0 {
                 let t1 = Instant::now();
                 ddpg.actor.flatten_into(&mut flat);
-                publish(&weights_tx, weights_header(totals.updates), &flat)?;
+                publish(&weights_tx, weights_header(totals.counters.updates), &flat)?;
                 totals.broadcast_time += t1.elapsed();
                 totals.broadcasts += 1;
             }
             continue;
         }
-        if totals.env_steps >= config.run.steps {
+        if totals.counters.env_steps >= config.run.steps {
             break;
         }
 
@@ -224,24 +250,29 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
             continue;
         }
 
-        if book.evals.due(totals.env_steps) {
-            request_eval(&requests_tx, &mut book, &ddpg, &mut flat, weights_header(totals.updates), &totals, started, config)?;
+        if book.evals.due(totals.counters.env_steps) {
+            request_eval(&requests_tx, &mut book, &ddpg, &mut flat, weights_header(totals.counters.updates), &totals, started, config)?;
             if lc.compat_scores {
                 last_compat = Some(score_compat(&ddpg, &replay, &mut totals, &mut log, config)?);
             }
         }
-        if totals.env_steps >= next_log_at {
-            next_log_at = (totals.env_steps / lc.log_every + 1) * lc.log_every;
+        if totals.counters.env_steps >= next_log_at {
+            next_log_at = (totals.counters.env_steps / lc.log_every + 1) * lc.log_every;
             let row = train_row(&mut period, &totals, replay.len(), started, ddpg.baseline, q_max.value());
             log.train(&row, book.evals.last())?;
             let _ = weights_tx.update_connections();
             let _ = requests_tx.update_connections();
         }
+        if totals.counters.env_steps >= next_checkpoint_at && book.evals.pending() == 0 {
+            next_checkpoint_at = (totals.counters.env_steps / lc.checkpoint_every + 1) * lc.checkpoint_every;
+            let state = learner_state(&totals, epoch, started, &q_max, &ddpg, next_baseline_at, next_log_at, next_checkpoint_at, &rng, &book, &last_compat, replay);
+            replay = write_checkpoint(run_dir, &ddpg, state, &mut totals)?;
+        }
     }
 
     if !interrupted {
-        if !book.evals.requested_at(totals.env_steps) {
-            request_eval(&requests_tx, &mut book, &ddpg, &mut flat, weights_header(totals.updates), &totals, started, config)?;
+        if !book.evals.requested_at(totals.counters.env_steps) {
+            request_eval(&requests_tx, &mut book, &ddpg, &mut flat, weights_header(totals.counters.updates), &totals, started, config)?;
             if lc.compat_scores {
                 last_compat = Some(score_compat(&ddpg, &replay, &mut totals, &mut log, config)?);
             }
@@ -254,6 +285,9 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
         }
         if book.evals.pending() > 0 {
             tracing::warn!(pending = book.evals.pending(), "evaluations left unanswered at the end of the run");
+        } else {
+            let state = learner_state(&totals, epoch, started, &q_max, &ddpg, next_baseline_at, next_log_at, next_checkpoint_at, &rng, &book, &last_compat, replay);
+            replay = write_checkpoint(run_dir, &ddpg, state, &mut totals)?;
         }
     }
     log.finish();
@@ -268,25 +302,29 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32) -> Result<Summary> {
         obs_dim,
         act_dim,
         actors,
-        env_steps: totals.env_steps,
-        updates: totals.updates,
-        episodes: totals.episodes,
+        env_steps: totals.counters.env_steps,
+        updates: totals.counters.updates,
+        episodes: totals.counters.episodes,
         wall_s,
         best_mean_test_return: book.evals.best().unwrap_or(f64::NAN),
         final_mean_test_return: book.evals.last().unwrap_or(f64::NAN),
         evaluations: book.evals.rows.len(),
-        env_steps_per_s: totals.env_steps as f64 / wall_s,
-        updates_per_s: totals.updates as f64 / wall_s,
-        updates_per_update_s: totals.updates as f64 / totals.update_time.as_secs_f64().max(1e-9),
+        env_steps_per_s: totals.counters.env_steps as f64 / wall_s,
+        updates_per_s: totals.counters.updates as f64 / wall_s,
+        updates_per_update_s: totals.counters.updates as f64 / totals.update_time.as_secs_f64().max(1e-9),
         training_updates_per_s: match (totals.first_update, totals.last_update) {
-            (Some(first), Some(last)) if last > first => totals.updates as f64 / (last - first).as_secs_f64(),
+            (Some(first), Some(last)) if last > first => totals.counters.updates as f64 / (last - first).as_secs_f64(),
             _ => 0.0,
         },
-        mean_policy_lag: if totals.lag_batches > 0 { totals.lag_sum / totals.lag_batches as f64 } else { 0.0 },
-        batches_from_learned_policy: totals.lag_batches,
-        rejected_transitions: totals.rejected_transitions,
+        mean_policy_lag: if totals.counters.lag_batches > 0 { totals.counters.lag_sum / totals.counters.lag_batches as f64 } else { 0.0 },
+        batches_from_learned_policy: totals.counters.lag_batches,
+        rejected_transitions: totals.counters.rejected_transitions,
         actor_restarts: counts.actor_restarts,
         evaluator_restarts: counts.evaluator_restarts,
+        learner_restarts: counts.learner_restarts,
+        learner_epoch: epoch,
+        checkpoints_written: totals.checkpoints,
+        mean_checkpoint_s: if totals.checkpoints > 0 { totals.checkpoint_time.as_secs_f64() / totals.checkpoints as f64 } else { 0.0 },
         mean_broadcast_us: if totals.broadcasts > 0 { totals.broadcast_time.as_secs_f64() * 1e6 / totals.broadcasts as f64 } else { 0.0 },
         broadcasts: totals.broadcasts,
         completed: !interrupted,
@@ -340,20 +378,20 @@ fn ingest_available(
             Ok(rows) => {
                 replay.push_rows(sample.payload());
                 stored += rows as u64;
-                totals.env_steps += rows as u64;
+                totals.counters.env_steps += rows as u64;
                 period.env_steps += rows as u64;
                 if header.policy_version > 0 && header.learner_epoch == epoch {
-                    let lag = totals.updates.saturating_sub(header.policy_version) as f64;
-                    totals.lag_sum += lag;
-                    totals.lag_batches += 1;
+                    let lag = totals.counters.updates.saturating_sub(header.policy_version) as f64;
+                    totals.counters.lag_sum += lag;
+                    totals.counters.lag_batches += 1;
                     period.lag_sum += lag;
                     period.lag_batches += 1;
                 }
             }
             Err(e) => {
                 let rows = (sample.payload().len() / width).max(1) as u64;
-                totals.rejected_transitions += rows;
-                if totals.rejected_transitions <= 10 * rows {
+                totals.counters.rejected_transitions += rows;
+                if totals.counters.rejected_transitions <= 10 * rows {
                     tracing::warn!(error = %e, rows, "rejected a transition batch");
                 }
             }
@@ -362,17 +400,83 @@ fn ingest_available(
     Ok(stored)
 }
 
+/// The checkpointable state of the learner (the replay buffer moves in and comes back out of
+/// [`write_checkpoint`], so it is not copied).
+#[allow(clippy::too_many_arguments)]
+fn learner_state(
+    totals: &Totals,
+    epoch: u32,
+    started: Instant,
+    q_max: &QMax,
+    ddpg: &Ddpg,
+    next_baseline_at: u64,
+    next_log_at: u64,
+    next_checkpoint_at: u64,
+    rng: &ChaCha8Rng,
+    book: &EvalBook,
+    last_compat: &Option<compat::Scores>,
+    replay: ReplayBuffer,
+) -> LearnerState {
+    let empty = checkpoint::OptimizerState { step: 0, exp_avg: Vec::new(), exp_avg_sq: Vec::new() };
+    LearnerState {
+        counters: totals.counters.clone(),
+        epoch,
+        wall_s: started.elapsed().as_secs_f64(),
+        q_max: *q_max,
+        baseline: ddpg.baseline,
+        next_baseline_at,
+        next_log_at,
+        next_checkpoint_at,
+        rng: rng.clone(),
+        evaluations: book.evals.clone(),
+        overestimation: book.overestimation.clone(),
+        last_compat: last_compat.clone(),
+        actor_opt: empty.clone(),
+        critic_opt: empty,
+        replay,
+        network_crcs: Vec::new(),
+    }
+}
+
+/// Writes a checkpoint; hands the replay buffer back.
+fn write_checkpoint(run_dir: &Path, ddpg: &Ddpg, state: LearnerState, totals: &mut Totals) -> Result<ReplayBuffer> {
+    let t0 = Instant::now();
+    let env_steps = state.counters.env_steps;
+    let mut state = state;
+    let dir = checkpoint::write(run_dir, ddpg, &mut state)?;
+    totals.checkpoint_time += t0.elapsed();
+    totals.checkpoints += 1;
+    tracing::info!(env_steps, checkpoint = %dir.display(), seconds = format!("{:.2}", t0.elapsed().as_secs_f64()), "checkpoint written");
+    Ok(state.replay)
+}
+
+/// Appends a line to `resumes.jsonl`: which checkpoint a learner epoch resumed from.
+fn record_resume(run_dir: &Path, epoch: u32, dir: &Path, state: &LearnerState) -> Result<()> {
+    use std::io::Write;
+    let line = serde_json::json!({
+        "epoch": epoch,
+        "checkpoint": dir.display().to_string(),
+        "env_steps": state.counters.env_steps,
+        "updates": state.counters.updates,
+        "replay_size": state.replay.len(),
+        "q_max": state.q_max.value(),
+    });
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(run_dir.join("resumes.jsonl"))?;
+    writeln!(f, "{line}")?;
+    Ok(())
+}
+
 /// The actor-critic compatibility scores on the replay buffer, written to compat.csv.
 fn score_compat(ddpg: &Ddpg, replay: &ReplayBuffer, totals: &mut Totals, log: &mut RunLog, config: &RunConfig) -> Result<compat::Scores> {
     let t0 = Instant::now();
     let lc = &config.learner;
-    let seed = config.run.seed ^ totals.env_steps;
+    let seed = config.run.seed ^ totals.counters.env_steps;
     let rows = compat::sample_rows(replay, lc.compat_samples, seed);
     let scores = compat::actor_critic_scores(&ddpg.actor, &ddpg.critic, replay, &rows, lc.compat_buckets, seed);
     let seconds = t0.elapsed().as_secs_f64();
     totals.compat_time += t0.elapsed();
     totals.compat_scores += 1;
-    log.compat(&CompatRow { env_steps: totals.env_steps, updates: totals.updates, samples: rows.len(), seconds, scores: scores.clone() })?;
+    log.compat(&CompatRow { env_steps: totals.counters.env_steps, updates: totals.counters.updates, samples: rows.len(), seconds, scores: scores.clone() })?;
     Ok(scores)
 }
 
@@ -411,13 +515,13 @@ fn request_eval(
     started: Instant,
     config: &RunConfig,
 ) -> Result<()> {
-    let request_id = book.evals.request(totals.env_steps, totals.updates, started.elapsed().as_secs_f64());
+    let request_id = book.evals.request(totals.counters.env_steps, totals.counters.updates, started.elapsed().as_secs_f64());
     book.critics.insert(request_id, ddpg.critic.duplicate());
     ddpg.actor.flatten_into(flat);
     let header = EvalRequestHeader {
         request_id,
-        env_steps: totals.env_steps,
-        updates: totals.updates,
+        env_steps: totals.counters.env_steps,
+        updates: totals.counters.updates,
         weights,
         episodes: config.run.eval_episodes,
         _reserved: 0,
@@ -431,8 +535,8 @@ fn train_row(period: &mut Period, totals: &Totals, replay_size: usize, started: 
     let n = period.updates.max(1) as f64;
     let rate_average = |sum: f64| if period.rate_updates > 0 { sum / period.rate_updates as f64 } else { f64::NAN };
     let row = TrainRow {
-        env_steps: totals.env_steps,
-        updates: totals.updates,
+        env_steps: totals.counters.env_steps,
+        updates: totals.counters.updates,
         wall_s: started.elapsed().as_secs_f64(),
         env_steps_per_s: period.env_steps as f64 / dt,
         updates_per_s: period.updates as f64 / dt,
@@ -441,9 +545,9 @@ fn train_row(period: &mut Period, totals: &Totals, replay_size: usize, started: 
         actor_loss: period.stats.actor_loss / n,
         mean_q: period.stats.mean_q / n,
         replay_size,
-        episodes: totals.episodes,
+        episodes: totals.counters.episodes,
         train_return: if period.episodes > 0 { period.episode_return_sum / period.episodes as f64 } else { f64::NAN },
-        rejected_transitions: totals.rejected_transitions,
+        rejected_transitions: totals.counters.rejected_transitions,
         baseline,
         rate_mean: rate_average(period.rate_mean),
         rate_min: if period.rate_updates > 0 { period.rate_min } else { f64::NAN },

@@ -2,6 +2,8 @@
 //! (compatible critic, Q_max clipping), the overestimation probe, evaluation bookkeeping,
 //! metrics and the learner loop that ties them to the actors.
 
+pub mod adam;
+pub mod checkpoint;
 pub mod compat;
 pub mod compatible;
 pub mod ddpg;

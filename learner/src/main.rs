@@ -15,6 +15,9 @@ struct Args {
     /// Learner epoch: 1 at the first start, one more at every restart.
     #[arg(long, default_value_t = 1)]
     epoch: u32,
+    /// Continue from the run's newest valid checkpoint.
+    #[arg(long)]
+    resume: bool,
 }
 
 fn main() -> Result<()> {
@@ -23,6 +26,6 @@ fn main() -> Result<()> {
     let _span = tracing::info_span!("learner").entered();
     let config = RunConfig::from_file(&args.run_dir.join("config.toml"))?;
     config.validate()?;
-    cocrit_learner::learner::run(&args.run_dir, &config, args.epoch)?;
+    cocrit_learner::learner::run(&args.run_dir, &config, args.epoch, args.resume)?;
     Ok(())
 }

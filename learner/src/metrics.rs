@@ -10,7 +10,7 @@ use std::io::IsTerminal;
 use std::path::Path;
 
 /// One row of evals.csv.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct EvalRow {
     pub env_steps: u64,
     pub updates: u64,
@@ -25,6 +25,12 @@ pub struct EvalRow {
     pub mean_discounted_return: f64,
     /// (mean_q - mean_discounted_return) / |mean_discounted_return|.
     pub overestimation_ratio: f64,
+}
+
+impl EvalRow {
+    /// The column names, in the order serde writes them.
+    pub const COLUMNS: [&'static str; 9] =
+        ["env_steps", "updates", "wall_s", "mean_return", "std_return", "episodes", "mean_q", "mean_discounted_return", "overestimation_ratio"];
 }
 
 /// One row of train.csv: averages over the logging period that ends at `env_steps`.
@@ -122,6 +128,11 @@ pub struct Summary {
     pub rejected_transitions: u64,
     pub actor_restarts: u64,
     pub evaluator_restarts: u64,
+    /// Learner processes restarted by the launcher after a crash (each resumes a checkpoint).
+    pub learner_restarts: u64,
+    pub learner_epoch: u32,
+    pub checkpoints_written: u64,
+    pub mean_checkpoint_s: f64,
     /// Mean time to flatten and publish the actor's weights once, in microseconds.
     pub mean_broadcast_us: f64,
     pub broadcasts: u64,
@@ -154,12 +165,24 @@ pub struct RunLog {
 }
 
 impl RunLog {
+    /// Creates the run's CSV files afresh.
     pub fn create(run_dir: &Path, total_steps: u64, with_compat: bool) -> Result<Self> {
         let open = |name: &str| -> Result<csv::Writer<File>> {
             let path = run_dir.join(name);
             let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
             Ok(csv::Writer::from_writer(file))
         };
+        let compat = if with_compat {
+            let mut w = open("compat.csv")?;
+            w.write_record(CompatRow::header())?;
+            Some(w)
+        } else {
+            None
+        };
+        Ok(Self::create_with(open("evals.csv")?, open("train.csv")?, compat, total_steps))
+    }
+
+    fn create_with(evals: csv::Writer<File>, train: csv::Writer<File>, compat: Option<csv::Writer<File>>, total_steps: u64) -> Self {
         let progress = std::io::stderr().is_terminal().then(|| {
             let bar = ProgressBar::new(total_steps);
             bar.set_style(
@@ -169,14 +192,7 @@ impl RunLog {
             );
             bar
         });
-        let compat = if with_compat {
-            let mut w = open("compat.csv")?;
-            w.write_record(CompatRow::header())?;
-            Some(w)
-        } else {
-            None
-        };
-        Ok(Self { evals: open("evals.csv")?, train: open("train.csv")?, compat, progress })
+        Self { evals, train, compat, progress }
     }
 
     pub fn compat(&mut self, row: &CompatRow) -> Result<()> {
@@ -185,6 +201,34 @@ impl RunLog {
             w.flush()?;
         }
         Ok(())
+    }
+
+    /// Reopens the files of a run resumed from a checkpoint at `env_steps`: evals.csv is
+    /// rewritten from the checkpoint's history, train.csv and compat.csv keep their rows up to
+    /// the checkpoint, so the curves continue without a duplicate or missing row.
+    pub fn resume(run_dir: &Path, total_steps: u64, with_compat: bool, env_steps: u64, evals: &[EvalRow]) -> Result<Self> {
+        let mut writer = csv::Writer::from_path(run_dir.join("evals.csv"))?;
+        if evals.is_empty() {
+            writer.write_record(EvalRow::COLUMNS)?;
+        }
+        for row in evals {
+            writer.serialize(row)?;
+        }
+        writer.flush()?;
+        keep_rows_up_to(&run_dir.join("train.csv"), env_steps)?;
+        if with_compat {
+            keep_rows_up_to(&run_dir.join("compat.csv"), env_steps)?;
+        }
+        let append = |name: &str| -> Result<csv::Writer<File>> {
+            let path = run_dir.join(name);
+            let file = std::fs::OpenOptions::new().create(true).append(true).open(&path).with_context(|| format!("opening {}", path.display()))?;
+            Ok(csv::WriterBuilder::new().has_headers(false).from_writer(file))
+        };
+        let log = Self::create_with(append("evals.csv")?, append("train.csv")?, if with_compat { Some(append("compat.csv")?) } else { None }, total_steps);
+        if let Some(bar) = &log.progress {
+            bar.set_position(env_steps);
+        }
+        Ok(log)
     }
 
     pub fn eval(&mut self, row: &EvalRow) -> Result<()> {
@@ -242,6 +286,8 @@ pub struct SupervisorCounts {
     pub actor_restarts: u64,
     #[serde(default)]
     pub evaluator_restarts: u64,
+    #[serde(default)]
+    pub learner_restarts: u64,
 }
 
 impl SupervisorCounts {
@@ -251,4 +297,28 @@ impl SupervisorCounts {
             .and_then(|t| serde_json::from_str(&t).ok())
             .unwrap_or_default()
     }
+}
+
+/// Rewrites a CSV file keeping its header and the rows whose first column (env_steps) is at
+/// most `env_steps`. A missing file is left missing.
+fn keep_rows_up_to(path: &Path, env_steps: u64) -> Result<()> {
+    if !path.exists() {
+        return Ok(());
+    }
+    let mut reader = csv::Reader::from_path(path)?;
+    let header = reader.headers()?.clone();
+    let rows: Vec<csv::StringRecord> = reader
+        .records()
+        .filter_map(|r| r.ok())
+        .filter(|r| r.get(0).and_then(|v| v.parse::<u64>().ok()).is_some_and(|v| v <= env_steps))
+        .collect();
+    let tmp = path.with_extension("csv.tmp");
+    let mut writer = csv::Writer::from_path(&tmp)?;
+    writer.write_record(&header)?;
+    for r in &rows {
+        writer.write_record(r)?;
+    }
+    writer.flush()?;
+    std::fs::rename(&tmp, path)?;
+    Ok(())
 }

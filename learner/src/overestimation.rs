@@ -7,7 +7,7 @@ use crate::networks::CriticNet;
 use tch::{Kind, Tensor};
 
 /// One evaluation's comparison.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Probe {
     pub mean_q: f64,
     pub mean_discounted_return: f64,
@@ -37,7 +37,7 @@ impl Probe {
 }
 
 /// The run's history of probes.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct Overestimation {
     probes: Vec<Probe>,
     above_max_so_far: usize,

@@ -5,7 +5,7 @@
 use tch::{Kind, Tensor};
 
 /// The running Q_max of a run.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct QMax {
     value: f64,
 }

@@ -6,7 +6,7 @@ use rand::Rng;
 use tch::Tensor;
 
 /// Fixed-capacity FIFO of transitions with uniform sampling.
-#[derive(Debug)]
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
 pub struct ReplayBuffer {
     obs_dim: usize,
     act_dim: usize,
@@ -36,6 +36,22 @@ impl ReplayBuffer {
 
     pub fn len(&self) -> usize {
         self.len
+    }
+
+    /// Checks a buffer read from a file against the run's sizes.
+    pub fn validate(&self, capacity: usize, obs_dim: usize, act_dim: usize) -> anyhow::Result<()> {
+        let width = TransitionRow::width(obs_dim, act_dim);
+        anyhow::ensure!(
+            self.obs_dim == obs_dim && self.act_dim == act_dim && self.width == width && self.capacity == capacity,
+            "replay buffer of obs/act {}/{} and capacity {} does not fit this run ({obs_dim}/{act_dim}, {capacity})",
+            self.obs_dim, self.act_dim, self.capacity
+        );
+        anyhow::ensure!(
+            self.rows.len() == capacity * width && self.next < capacity && self.len <= capacity,
+            "replay buffer state is inconsistent ({} floats, next {}, len {})",
+            self.rows.len(), self.next, self.len
+        );
+        Ok(())
     }
 
     pub fn is_empty(&self) -> bool {

@@ -228,6 +228,8 @@ pub struct LearnerSection {
     pub compat_buckets: usize,
     /// Replay samples the scores use; 0 = the whole buffer (default).
     pub compat_samples: usize,
+    /// Env steps between checkpoints (one is also written at the end). Default 1e5.
+    pub checkpoint_every: u64,
 }
 
 impl Default for LearnerSection {
@@ -251,6 +253,7 @@ impl Default for LearnerSection {
             compat_scores: true,
             compat_buckets: 256,
             compat_samples: 0,
+            checkpoint_every: 100_000,
         }
     }
 }
@@ -333,6 +336,7 @@ impl RunConfig {
         check("learner.critic_steps_per_update", l.critic_steps_per_update as f64, (1..=100).contains(&l.critic_steps_per_update), "an integer in 1..=100")?;
         check("learner.compat_lambda", l.compat_lambda, (0.0..=1.0).contains(&l.compat_lambda), "a number in [0, 1]")?;
         check("learner.baseline_every", l.baseline_every as f64, l.baseline_every > 0, "an integer > 0")?;
+        check("learner.checkpoint_every", l.checkpoint_every as f64, l.checkpoint_every > 0, "an integer > 0")?;
         check("learner.compat_buckets", l.compat_buckets as f64, (2..=4096).contains(&l.compat_buckets), "an integer in 2..=4096")?;
         check("actor.noise_sigma", a.noise_sigma, a.noise_sigma >= 0.0 && a.noise_sigma.is_finite(), "a finite number >= 0")?;
         check("actor.ou_theta", a.ou_theta, a.ou_theta >= 0.0 && a.ou_theta <= 1.0, "a number in [0, 1]")?;

@@ -22,15 +22,26 @@ pub fn fresh_run_dir(test: &str) -> PathBuf {
 
 /// Starts the launcher with `args` (plus `--run-dir`).
 pub fn launch(run_dir: &Path, args: &[&str]) -> Child {
-    Command::new(bin_dir().join("cocrit-launch"))
-        .args(args)
-        .arg("--run-dir")
-        .arg(run_dir)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("starting the launcher")
+    launch_raw(&[args, &["--run-dir", run_dir.to_str().expect("utf-8 path")]].concat(), None)
+}
+
+/// Starts the launcher with exactly `args`; its stderr (the learner's log too) goes to
+/// `stderr_to` if given.
+pub fn launch_raw(args: &[&str], stderr_to: Option<&Path>) -> Child {
+    let stderr = match stderr_to {
+        Some(path) => Stdio::from(std::fs::File::create(path).expect("creating the stderr file")),
+        None => Stdio::null(),
+    };
+    Command::new(bin_dir().join("cocrit-launch")).args(args).stdin(Stdio::null()).stdout(Stdio::null()).stderr(stderr).spawn().expect("starting the launcher")
+}
+
+/// Waits until `path` exists, at most `limit`.
+pub fn wait_for_path(path: &Path, limit: Duration) {
+    let start = Instant::now();
+    while !path.exists() {
+        assert!(start.elapsed() < limit, "{} did not appear within {limit:?}", path.display());
+        std::thread::sleep(Duration::from_millis(100));
+    }
 }
 
 /// Waits for `child` at most `limit`; kills it and panics past that.

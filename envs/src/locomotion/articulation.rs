@@ -397,6 +397,11 @@ impl Articulation {
         })
     }
 
+    /// The rapier world, read-only (the renderer draws its colliders).
+    pub fn world(&self) -> &PhysicsWorld {
+        &self.world
+    }
+
     /// The rapier world, for tests that break the state on purpose.
     #[cfg(test)]
     pub fn world_mut(&mut self) -> &mut PhysicsWorld {

@@ -304,6 +304,10 @@ impl Env for LocomotionEnv {
     fn blew_up(&self) -> bool {
         self.blew_up
     }
+
+    fn shapes(&self) -> Vec<crate::Shape> {
+        crate::shapes_of(self.physics.world())
+    }
 }
 
 #[cfg(test)]

@@ -1,0 +1,198 @@
+//! `deploy/env.sh rollout`: whole episodes under a policy, one JSON line each with the return,
+//! length, how it ended, the per-term reward sums and the observation range. Episode k of a
+//! command with `--seed S` resets with seed S + k, and so does its random action stream.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+
+use cocrit_envs::{Env, LocomotionEnv};
+use serde::{Deserialize, Serialize};
+
+use super::{ActionSource, PolicyChoice};
+
+/// One episode, as printed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeRecord {
+    pub env: String,
+    pub seed: u64,
+    #[serde(rename = "return")]
+    pub episode_return: f64,
+    pub length: usize,
+    pub terminated: bool,
+    pub truncated: bool,
+    pub blew_up: bool,
+    /// Each named reward term summed over the episode (empty for single-term envs that name
+    /// none); they add up to the return.
+    pub reward_components: BTreeMap<String, f64>,
+    /// Per observation entry, over the observations after every step.
+    pub obs_min: Vec<f32>,
+    pub obs_max: Vec<f32>,
+    /// Torso centre-of-mass height after the last step, for the walkers (null for the others).
+    pub final_torso_z: Option<f32>,
+}
+
+/// An env from the registry, keeping the walkers' concrete type for their torso height.
+pub enum EnvInstance {
+    Walker(Box<LocomotionEnv>),
+    Other(Box<dyn Env>),
+}
+
+impl EnvInstance {
+    /// The env called `name`; an unknown name is an error listing the valid ones.
+    pub fn make(name: &str) -> anyhow::Result<Self> {
+        Ok(match cocrit_envs::locomotion::robots::by_name(name) {
+            Some(robot) => Self::Walker(Box::new(LocomotionEnv::new(robot))),
+            None => Self::Other(cocrit_envs::make(name)?),
+        })
+    }
+
+    pub fn env(&self) -> &dyn Env {
+        match self {
+            Self::Walker(walker) => walker.as_ref(),
+            Self::Other(env) => env.as_ref(),
+        }
+    }
+
+    pub fn env_mut(&mut self) -> &mut dyn Env {
+        match self {
+            Self::Walker(walker) => walker.as_mut(),
+            Self::Other(env) => env.as_mut(),
+        }
+    }
+
+    fn torso_height(&self) -> Option<f32> {
+        match self {
+            Self::Walker(walker) => Some(walker.torso_height()),
+            Self::Other(_) => None,
+        }
+    }
+}
+
+/// Runs one episode from `seed` until the env ends it or `step_limit` steps have passed,
+/// calling `watch` with the env after the reset and after every step.
+pub fn run_episode(
+    instance: &mut EnvInstance,
+    source: &mut ActionSource,
+    seed: u64,
+    step_limit: usize,
+    mut watch: impl FnMut(&dyn Env),
+) -> anyhow::Result<EpisodeRecord> {
+    let spec = instance.env().spec();
+    let mut obs = vec![0.0; spec.obs_dim];
+    let mut action = vec![0.0; spec.act_dim];
+    instance.env_mut().reset(seed, &mut obs)?;
+    source.start_episode(seed);
+    watch(instance.env());
+    let mut record = EpisodeRecord {
+        env: spec.name.to_string(),
+        seed,
+        episode_return: 0.0,
+        length: 0,
+        terminated: false,
+        truncated: false,
+        blew_up: false,
+        reward_components: BTreeMap::new(),
+        obs_min: vec![f32::INFINITY; spec.obs_dim],
+        obs_max: vec![f32::NEG_INFINITY; spec.obs_dim],
+        final_torso_z: None,
+    };
+    while record.length < step_limit && !(record.terminated || record.truncated) {
+        source.act(&obs, &mut action);
+        let outcome = instance.env_mut().step(&action, &mut obs)?;
+        record.length += 1;
+        record.episode_return += f64::from(outcome.reward);
+        record.terminated = outcome.terminated;
+        record.truncated = outcome.truncated;
+        for (index, &value) in obs.iter().enumerate() {
+            record.obs_min[index] = record.obs_min[index].min(value);
+            record.obs_max[index] = record.obs_max[index].max(value);
+        }
+        for &(name, value) in instance.env().reward_components() {
+            *record.reward_components.entry(name.to_string()).or_default() += f64::from(value);
+        }
+        watch(instance.env());
+    }
+    record.blew_up = instance.env().blew_up();
+    record.final_torso_z = instance.torso_height();
+    Ok(record)
+}
+
+/// Prints `episodes` episodes of env `env_name` under `policy` as JSON lines into `out`.
+pub fn rollout(
+    env_name: &str,
+    episodes: usize,
+    seed: u64,
+    policy: &PolicyChoice,
+    out: &mut impl Write,
+) -> anyhow::Result<()> {
+    let mut instance = EnvInstance::make(env_name)?;
+    let spec = instance.env().spec();
+    let mut source = ActionSource::new(policy, &spec)?;
+    for episode in 0..episodes as u64 {
+        let record = run_episode(&mut instance, &mut source, seed + episode, spec.max_episode_steps, |_| {})?;
+        writeln!(out, "{}", serde_json::to_string(&record)?)?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn records(env: &str, episodes: usize, seed: u64, policy: &PolicyChoice) -> Vec<EpisodeRecord> {
+        let mut out = Vec::new();
+        rollout(env, episodes, seed, policy, &mut out).expect("rollout");
+        let text = String::from_utf8(out).expect("utf-8");
+        text.lines().map(|line| serde_json::from_str(line).expect("a JSON record")).collect()
+    }
+
+    #[test]
+    fn json_lines_have_every_field_and_components_sum_to_the_return() {
+        // Hopper episodes under random actions end within a few dozen steps.
+        let lines = {
+            let mut out = Vec::new();
+            rollout("hopper", 3, 5, &PolicyChoice::Random, &mut out).expect("rollout");
+            String::from_utf8(out).expect("utf-8")
+        };
+        let fields = ["env", "seed", "return", "length", "terminated", "truncated", "blew_up",
+            "reward_components", "obs_min", "obs_max", "final_torso_z"];
+        for line in lines.lines() {
+            let value: serde_json::Value = serde_json::from_str(line).expect("JSON");
+            for field in fields {
+                assert!(value.get(field).is_some(), "{field} missing in {line}");
+            }
+        }
+        let parsed = records("hopper", 3, 5, &PolicyChoice::Random);
+        assert_eq!(parsed.iter().map(|r| r.seed).collect::<Vec<_>>(), [5, 6, 7]);
+        for record in &parsed {
+            assert_eq!(record.env, "hopper");
+            assert!(record.terminated != record.truncated, "an episode ends one way: {record:?}");
+            assert_eq!(record.obs_min.len(), 15);
+            assert!(record.obs_min.iter().zip(&record.obs_max).all(|(lo, hi)| lo <= hi));
+            let sum: f64 = record.reward_components.values().sum();
+            let tolerance = 1e-3 * record.episode_return.abs().max(1.0);
+            assert!((sum - record.episode_return).abs() <= tolerance, "{sum} vs {}", record.episode_return);
+            assert!(record.final_torso_z.is_some());
+        }
+    }
+
+    #[test]
+    fn seeds_fix_the_episodes_and_pendulums_have_no_torso() {
+        let first = records("inverted_double_pendulum", 2, 3, &PolicyChoice::Random);
+        assert_eq!(first, records("inverted_double_pendulum", 2, 3, &PolicyChoice::Random));
+        assert_eq!(first[1], records("inverted_double_pendulum", 1, 4, &PolicyChoice::Random)[0]);
+        assert!(first.iter().all(|record| record.final_torso_z.is_none()));
+        let zero = records("inverted_double_pendulum", 1, 3, &PolicyChoice::Zero);
+        assert_ne!(zero[0], first[0]);
+    }
+
+    #[test]
+    fn an_unknown_env_is_refused_with_the_valid_names() {
+        let error = rollout("humanoid", 1, 0, &PolicyChoice::Random, &mut Vec::new()).expect_err("unknown");
+        let message = error.to_string();
+        assert!(message.contains("unknown environment 'humanoid'"), "{message}");
+        for &name in cocrit_envs::names() {
+            assert!(message.contains(name), "{name} missing in: {message}");
+        }
+    }
+}
