@@ -146,7 +146,8 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
                 length: rewards.len() as u32,
                 terminated: u8::from(step.terminated),
                 truncated: u8::from(step.truncated),
-                _reserved: [0; 6],
+                blew_up: u8::from(env.blew_up()),
+                _reserved: [0; 5],
             };
             if !send_summary(&episode_tx, summary, &services)? {
                 break;

@@ -89,6 +89,7 @@ struct Totals {
     compat_scores: u64,
     checkpoint_time: Duration,
     checkpoints: u64,
+    blown_up_episodes: u64,
     /// When the first and the latest update ran: the training phase, warm-up excluded.
     first_update: Option<Instant>,
     last_update: Option<Instant>,
@@ -214,6 +215,10 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
             period.episodes += 1;
             period.episode_return_sum += summary.payload().episode_return;
             q_max.observe(summary.payload().max_discounted_return);
+            if summary.payload().blew_up != 0 {
+                totals.blown_up_episodes += 1;
+                tracing::warn!(actor = summary.payload().actor_id, "an episode ended in a physics blow-up");
+            }
         }
         book.collect(&results_rx, &mut log)?;
 
@@ -322,6 +327,7 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
         actor_restarts: counts.actor_restarts,
         evaluator_restarts: counts.evaluator_restarts,
         learner_restarts: counts.learner_restarts,
+        blown_up_episodes: totals.blown_up_episodes,
         learner_epoch: epoch,
         checkpoints_written: totals.checkpoints,
         mean_checkpoint_s: if totals.checkpoints > 0 { totals.checkpoint_time.as_secs_f64() / totals.checkpoints as f64 } else { 0.0 },

@@ -130,6 +130,8 @@ pub struct Summary {
     pub evaluator_restarts: u64,
     /// Learner processes restarted by the launcher after a crash (each resumes a checkpoint).
     pub learner_restarts: u64,
+    /// Training episodes (of this learner process) that ended in a physics blow-up.
+    pub blown_up_episodes: u64,
     pub learner_epoch: u32,
     pub checkpoints_written: u64,
     pub mean_checkpoint_s: f64,

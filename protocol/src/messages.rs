@@ -119,7 +119,10 @@ pub struct EpisodeSummary {
     pub terminated: u8,
     /// 1 if the time limit cut it.
     pub truncated: u8,
-    pub _reserved: [u8; 6],
+    /// 1 if the physics blew up (non-finite state, a body far outside the arena); such an
+    /// episode also counts as terminated.
+    pub blew_up: u8,
+    pub _reserved: [u8; 5],
 }
 
 /// Header of the actor weights; the payload is the flat parameter vector.

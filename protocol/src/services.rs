@@ -408,7 +408,7 @@ mod tests {
         let err = ours.episodes().err().expect("a foreign protocol version must be refused");
         assert!(matches!(err, ServiceError::ProtocolMismatch { .. }), "{err:?}");
         let text = err.to_string();
-        assert!(text.contains("protocol version 1") && text.contains("episodes"), "{text}");
+        assert!(text.contains(&format!("protocol version {PROTOCOL_VERSION}")) && text.contains("episodes"), "{text}");
     }
 
     #[test]

@@ -110,29 +110,34 @@ fn two_actor_run_finishes_with_complete_outputs() {
 }
 
 #[test]
-fn run_survives_an_actor_killed_with_sigkill() {
+fn run_survives_an_actor_killed_repeatedly_with_sigkill() {
     let run_dir = fresh_run_dir("crash");
-    let args = ["--algo", "ddpg", "--steps", "5000", "--actors", "2", "--warmup", "500", "--eval-every", "2500", "--eval-episodes", "1", "--seed", "2"];
+    let args = ["--algo", "ddpg", "--steps", "6000", "--actors", "2", "--warmup", "500", "--eval-every", "2500", "--eval-episodes", "1", "--seed", "2"];
     let mut launcher = launch(&run_dir, &args);
     let run_dir_text = run_dir.to_str().unwrap().to_string();
 
-    // Wait until training is under way, then kill actor 0.
+    // Once training is under way, kill actor 0 three times over (each restart gets a new pid).
     let start = Instant::now();
-    let victim = loop {
-        assert!(start.elapsed() < Duration::from_secs(60), "actor 0 never started");
+    let mut killed = Vec::new();
+    while killed.len() < 3 {
+        assert!(start.elapsed() < Duration::from_secs(90), "actor 0 was not (re)started in time: killed {killed:?}");
         let updating = std::fs::read_to_string(run_dir.join("train.csv")).map(|t| t.lines().count() >= 3).unwrap_or(false);
         let pids = pids_matching(&["cocrit-actor", &run_dir_text, "--actor-id 0"]);
-        if updating && !pids.is_empty() {
-            break pids[0];
+        if let Some(&pid) = pids.iter().find(|p| !killed.contains(*p)) {
+            if updating {
+                // Let the new incarnation live long enough not to count as an early death.
+                std::thread::sleep(Duration::from_millis(500));
+                kill(Pid::from_raw(pid), Signal::SIGKILL).unwrap();
+                killed.push(pid);
+            }
         }
         std::thread::sleep(Duration::from_millis(100));
-    };
-    kill(Pid::from_raw(victim), Signal::SIGKILL).unwrap();
+    }
 
     let status = wait_with_limit(&mut launcher, Duration::from_secs(180));
     assert!(status.success(), "launcher failed after the kill: {status:?}");
     let s = summary(&run_dir);
-    assert!(s["actor_restarts"].as_u64().unwrap() >= 1, "{s}");
+    assert_eq!(s["actor_restarts"].as_u64().unwrap(), 3, "{s}");
     assert_eq!(s["completed"], true);
     assert!(s["env_steps"].as_u64().unwrap() >= 5000);
     assert!(pids_matching(&["cocrit-actor", &run_dir_text]).is_empty(), "no process of the run outlives it");
