@@ -16,6 +16,34 @@ pub struct EnvSpec {
     pub max_episode_steps: usize,
 }
 
+impl EnvSpec {
+    /// Checks an observation buffer's length.
+    pub fn check_obs(&self, obs: &[f32]) -> Result<(), EnvError> {
+        if obs.len() == self.obs_dim {
+            Ok(())
+        } else {
+            Err(EnvError::ObsSize { env: self.name, got: obs.len(), expected: self.obs_dim })
+        }
+    }
+
+    /// The checks every `step` makes before it touches the state: action and observation
+    /// sizes, an episode still running, every action component finite. `steps_taken` counts
+    /// the episode's steps so far; errors name the step about to be taken (from 1).
+    pub fn check_step(&self, action: &[f32], obs: &[f32], episode_over: bool, steps_taken: usize) -> Result<(), EnvError> {
+        if action.len() != self.act_dim {
+            return Err(EnvError::ActionSize { env: self.name, got: action.len(), expected: self.act_dim });
+        }
+        self.check_obs(obs)?;
+        if episode_over {
+            return Err(EnvError::EpisodeOver { env: self.name });
+        }
+        if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
+            return Err(EnvError::NonFiniteAction { env: self.name, index, value, step: steps_taken + 1 });
+        }
+        Ok(())
+    }
+}
+
 /// What one step produced besides the next observation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepOutcome {

@@ -220,13 +220,6 @@ impl InvertedDoublePendulum {
         cart.joint.data.softness = limit_softness(limit_violation(x, SLIDER_RANGE), TIMESTEP);
     }
 
-    fn check_obs_len(obs: &[f32]) -> Result<(), EnvError> {
-        if obs.len() == Self::SPEC.obs_dim {
-            Ok(())
-        } else {
-            Err(EnvError::ObsSize { env: Self::SPEC.name, got: obs.len(), expected: Self::SPEC.obs_dim })
-        }
-    }
 }
 
 impl Default for InvertedDoublePendulum {
@@ -241,7 +234,7 @@ impl Env for InvertedDoublePendulum {
     }
 
     fn reset(&mut self, seed: u64, obs: &mut [f32]) -> Result<(), EnvError> {
-        Self::check_obs_len(obs)?;
+        Self::SPEC.check_obs(obs)?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let theta = rng.random_range(-RESET_NOISE..RESET_NOISE);
         let gamma = rng.random_range(-RESET_NOISE..RESET_NOISE);
@@ -265,17 +258,7 @@ impl Env for InvertedDoublePendulum {
     }
 
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
-        let env = Self::SPEC.name;
-        if action.len() != Self::SPEC.act_dim {
-            return Err(EnvError::ActionSize { env, got: action.len(), expected: Self::SPEC.act_dim });
-        }
-        Self::check_obs_len(obs)?;
-        if self.episode_over {
-            return Err(EnvError::EpisodeOver { env });
-        }
-        if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
-            return Err(EnvError::NonFiniteAction { env, index, value, step: self.steps + 1 });
-        }
+        Self::SPEC.check_step(action, obs, self.episode_over, self.steps)?;
         let x = self.state().x;
         self.apply_forces(FORCE_PER_ACTION * action[0].clamp(-1.0, 1.0));
         self.set_limit_correction(x);

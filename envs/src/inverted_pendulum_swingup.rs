@@ -247,13 +247,6 @@ impl InvertedPendulumSwingup {
         PendulumState { x, x_dot, theta, theta_dot }
     }
 
-    fn check_obs_len(obs: &[f32]) -> Result<(), EnvError> {
-        if obs.len() == Self::SPEC.obs_dim {
-            Ok(())
-        } else {
-            Err(EnvError::ObsSize { env: Self::SPEC.name, got: obs.len(), expected: Self::SPEC.obs_dim })
-        }
-    }
 }
 
 impl Default for InvertedPendulumSwingup {
@@ -268,7 +261,7 @@ impl Env for InvertedPendulumSwingup {
     }
 
     fn reset(&mut self, seed: u64, obs: &mut [f32]) -> Result<(), EnvError> {
-        Self::check_obs_len(obs)?;
+        Self::SPEC.check_obs(obs)?;
         if self.is_broken() {
             *self = Self::new();
         }
@@ -284,18 +277,7 @@ impl Env for InvertedPendulumSwingup {
     }
 
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
-        let env = Self::SPEC.name;
-        if action.len() != Self::SPEC.act_dim {
-            return Err(EnvError::ActionSize { env, got: action.len(), expected: Self::SPEC.act_dim });
-        }
-        Self::check_obs_len(obs)?;
-        if self.episode_over {
-            return Err(EnvError::EpisodeOver { env });
-        }
-        if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
-            // `step` counts from 1: the first step after reset is step 1.
-            return Err(EnvError::NonFiniteAction { env, index, value, step: self.steps + 1 });
-        }
+        Self::SPEC.check_step(action, obs, self.episode_over, self.steps)?;
 
         let slider_force = FORCE_PER_ACTION * action[0].clamp(-1.0, 1.0);
         let state = self.state();

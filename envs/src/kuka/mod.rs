@@ -505,13 +505,6 @@ impl Kuka {
         obs.copy_from_slice(&[p.x, p.y, p.z, roll, pitch, yaw, b.x, b.y, block_yaw]);
     }
 
-    fn check_obs_len(obs: &[f32]) -> Result<(), EnvError> {
-        if obs.len() == Self::SPEC.obs_dim {
-            Ok(())
-        } else {
-            Err(EnvError::ObsSize { env: Self::SPEC.name, got: obs.len(), expected: Self::SPEC.obs_dim })
-        }
-    }
 }
 
 /// PyBullet's `getEulerFromQuaternion` (roll, pitch, yaw with q = Rz·Ry·Rx), in f64 like it.
@@ -535,7 +528,7 @@ impl Env for Kuka {
     }
 
     fn reset(&mut self, seed: u64, obs: &mut [f32]) -> Result<(), EnvError> {
-        Self::check_obs_len(obs)?;
+        Self::SPEC.check_obs(obs)?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let uniforms: [f32; 3] = std::array::from_fn(|_| rng.random::<f32>());
         self.reset_block_at(uniforms, obs);
@@ -588,17 +581,7 @@ impl Kuka {
     }
 
     fn step_action(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
-        let env = Self::SPEC.name;
-        if action.len() != Self::SPEC.act_dim {
-            return Err(EnvError::ActionSize { env, got: action.len(), expected: Self::SPEC.act_dim });
-        }
-        Self::check_obs_len(obs)?;
-        if self.episode_over {
-            return Err(EnvError::EpisodeOver { env });
-        }
-        if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
-            return Err(EnvError::NonFiniteAction { env, index, value, step: self.steps + 1 });
-        }
+        Self::SPEC.check_step(action, obs, self.episode_over, self.steps)?;
         let a = [0, 1, 2].map(|i| action[i].clamp(-1.0, 1.0));
         let da = TURN_PER_ACTION * a[2];
         self.apply_command(Command {

@@ -118,15 +118,6 @@ impl LocomotionEnv {
         self.state.bodies[body].pose * local_com
     }
 
-    fn check_obs_len(&self, obs: &[f32]) -> Result<(), EnvError> {
-        let spec = self.robot.spec;
-        if obs.len() == spec.obs_dim {
-            Ok(())
-        } else {
-            Err(EnvError::ObsSize { env: spec.name, got: obs.len(), expected: spec.obs_dim })
-        }
-    }
-
     /// Mean x and y over PyBullet's `parts`: link COMs, hinge anchors, the planar root's three
     /// dummies (at the root origin), and the floor at the origin [M].
     fn parts_xy(&self) -> [f64; 2] {
@@ -230,7 +221,7 @@ impl Env for LocomotionEnv {
     }
 
     fn reset(&mut self, seed: u64, obs: &mut [f32]) -> Result<(), EnvError> {
-        self.check_obs_len(obs)?;
+        self.robot.spec.check_obs(obs)?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let q: Vec<f32> = self.robot.hinges().map(|_| rng.random_range(-RESET_NOISE..RESET_NOISE)).collect();
         self.physics.reset(&q);
@@ -247,19 +238,7 @@ impl Env for LocomotionEnv {
     }
 
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
-        let spec = self.robot.spec;
-        let env = spec.name;
-        if action.len() != spec.act_dim {
-            return Err(EnvError::ActionSize { env, got: action.len(), expected: spec.act_dim });
-        }
-        self.check_obs_len(obs)?;
-        if self.episode_over {
-            return Err(EnvError::EpisodeOver { env });
-        }
-        if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
-            // `step` counts from 1: the first step after reset is step 1.
-            return Err(EnvError::NonFiniteAction { env, index, value, step: self.steps + 1 });
-        }
+        self.robot.spec.check_step(action, obs, self.episode_over, self.steps)?;
 
         for ((torque, hinge), &a) in self.torques.iter_mut().zip(self.robot.hinges()).zip(action) {
             *torque = self.robot.power * hinge.power_coef * a.clamp(-1.0, 1.0);
@@ -292,7 +271,7 @@ impl Env for LocomotionEnv {
         let terms = [alive, progress, electricity, joints_at_limit];
         self.reward_terms = std::array::from_fn(|i| (REWARD_TERMS[i], terms[i]));
         let reward = terms.iter().sum();
-        let truncated = !terminated && self.steps >= spec.max_episode_steps;
+        let truncated = !terminated && self.steps >= self.robot.spec.max_episode_steps;
         self.episode_over = terminated || truncated;
         Ok(StepOutcome { reward, terminated, truncated })
     }
