@@ -194,9 +194,9 @@ pub fn scores(first: &[Tensor; 3], second: &[Tensor; 3]) -> Scores {
     let b: Vec<Tensor> = second.iter().map(center).collect();
     let mut s = Scores { cka: 0.0, nbs: 0.0, cka_pairs: [[0.0; 3]; 3], nbs_pairs: [[0.0; 3]; 3] };
     for i in 0..3 {
-        for j in 0..3 {
-            s.cka_pairs[i][j] = cka_centered(&a[i], &b[j]);
-            s.nbs_pairs[i][j] = nbs_centered(&a_half[i], &a[i], &b[j]);
+        for (j, bj) in b.iter().enumerate() {
+            s.cka_pairs[i][j] = cka_centered(&a[i], bj);
+            s.nbs_pairs[i][j] = nbs_centered(&a_half[i], &a[i], bj);
             s.cka += s.cka_pairs[i][j];
             s.nbs += s.nbs_pairs[i][j];
         }

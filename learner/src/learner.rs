@@ -142,7 +142,7 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
 
     tch::set_num_threads(lc.threads as i32);
     tch::manual_seed(config.run.seed as i64);
-    let mut rng = ChaCha8Rng::seed_from_u64(config.run.seed ^ 0x6c65_6172_6e65_72);
+    let mut rng = ChaCha8Rng::seed_from_u64(config.run.seed ^ 0x006c_6561_726e_6572);
     let mut ddpg = Ddpg::new(Device::Cpu, layout, lc, config.run.algo)?;
     let mut q_max = QMax::default();
     let mut replay = ReplayBuffer::new(lc.replay_capacity, obs_dim, act_dim);

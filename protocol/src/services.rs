@@ -405,7 +405,7 @@ mod tests {
             .create_with_attributes(&AttributeSpecifier::new().define(&key, &value).unwrap())
             .unwrap();
         let ours = RunServices::new(ns, "learner").unwrap();
-        let err = ours.episodes().err().expect("a foreign protocol version must be refused");
+        let Err(err) = ours.episodes() else { panic!("a foreign protocol version must be refused") };
         assert!(matches!(err, ServiceError::ProtocolMismatch { .. }), "{err:?}");
         let text = err.to_string();
         assert!(text.contains(&format!("protocol version {PROTOCOL_VERSION}")) && text.contains("episodes"), "{text}");

@@ -123,13 +123,13 @@ fn run_survives_an_actor_killed_repeatedly_with_sigkill() {
         assert!(start.elapsed() < Duration::from_secs(90), "actor 0 was not (re)started in time: killed {killed:?}");
         let updating = std::fs::read_to_string(run_dir.join("train.csv")).map(|t| t.lines().count() >= 3).unwrap_or(false);
         let pids = pids_matching(&["cocrit-actor", &run_dir_text, "--actor-id 0"]);
-        if let Some(&pid) = pids.iter().find(|p| !killed.contains(*p)) {
-            if updating {
-                // Let the new incarnation live long enough not to count as an early death.
-                std::thread::sleep(Duration::from_millis(500));
-                kill(Pid::from_raw(pid), Signal::SIGKILL).unwrap();
-                killed.push(pid);
-            }
+        if let Some(&pid) = pids.iter().find(|p| !killed.contains(*p))
+            && updating
+        {
+            // Let the new incarnation live long enough not to count as an early death.
+            std::thread::sleep(Duration::from_millis(500));
+            kill(Pid::from_raw(pid), Signal::SIGKILL).unwrap();
+            killed.push(pid);
         }
         std::thread::sleep(Duration::from_millis(100));
     }
