@@ -15,6 +15,7 @@ use cocrit_protocol::services::clean_dead_nodes;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use std::collections::HashMap;
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::{ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -202,8 +203,9 @@ impl Supervisor {
             }
         };
         let log = append(&self.log_path(role))?;
-        // The learner draws the progress bar, so it keeps the terminal; the others log to files.
-        let stderr = if role == Role::Learner { Stdio::inherit() } else { Stdio::from(log.try_clone()?) };
+        // On a terminal the learner keeps it for its progress bar; otherwise, and for every
+        // other process, the log goes to the role's file.
+        let stderr = if role == Role::Learner && std::io::stderr().is_terminal() { Stdio::inherit() } else { Stdio::from(log.try_clone()?) };
         cmd.stdin(Stdio::null()).stdout(Stdio::from(log)).stderr(stderr).kill_on_drop(true);
         let mut child = cmd.spawn().with_context(|| format!("starting {}", role.log_name()))?;
         let pid = child.id().context("child has no pid")?;

@@ -22,17 +22,12 @@ pub fn fresh_run_dir(test: &str) -> PathBuf {
 
 /// Starts the launcher with `args` (plus `--run-dir`).
 pub fn launch(run_dir: &Path, args: &[&str]) -> Child {
-    launch_raw(&[args, &["--run-dir", run_dir.to_str().expect("utf-8 path")]].concat(), None)
+    launch_raw(&[args, &["--run-dir", run_dir.to_str().expect("utf-8 path")]].concat())
 }
 
-/// Starts the launcher with exactly `args`; its stderr (the learner's log too) goes to
-/// `stderr_to` if given.
-pub fn launch_raw(args: &[&str], stderr_to: Option<&Path>) -> Child {
-    let stderr = match stderr_to {
-        Some(path) => Stdio::from(std::fs::File::create(path).expect("creating the stderr file")),
-        None => Stdio::null(),
-    };
-    Command::new(bin_dir().join("cocrit-launch")).args(args).stdin(Stdio::null()).stdout(Stdio::null()).stderr(stderr).spawn().expect("starting the launcher")
+/// Starts the launcher with exactly `args` (the processes' logs are in the run's `logs/`).
+pub fn launch_raw(args: &[&str]) -> Child {
+    Command::new(bin_dir().join("cocrit-launch")).args(args).stdin(Stdio::null()).stdout(Stdio::null()).stderr(Stdio::null()).spawn().expect("starting the launcher")
 }
 
 /// Waits until `path` exists, at most `limit`.

@@ -82,10 +82,9 @@ fn resume_falls_back_from_a_truncated_checkpoint_and_says_so() {
     let bytes = std::fs::read(&state).unwrap();
     std::fs::write(&state, &bytes[..bytes.len() / 2]).unwrap();
 
-    let stderr = run_dir.with_extension("stderr");
-    let mut resumed = launch_raw(&["--resume", run_dir.to_str().unwrap()], Some(&stderr));
+    let mut resumed = launch_raw(&["--resume", run_dir.to_str().unwrap()]);
     assert!(wait_with_limit(&mut resumed, LIMIT).success());
-    let log = std::fs::read_to_string(&stderr).unwrap();
+    let log = std::fs::read_to_string(run_dir.join("logs/learner.log")).unwrap();
     assert!(log.contains("skipping damaged checkpoint") && log.contains("truncated"), "{log}");
     let resumes = std::fs::read_to_string(run_dir.join("resumes.jsonl")).unwrap();
     assert!(resumes.contains(older.as_str()), "resumed from the previous checkpoint: {resumes}");
@@ -95,7 +94,6 @@ fn resume_falls_back_from_a_truncated_checkpoint_and_says_so() {
     let steps = eval_steps(&run_dir);
     assert!(steps.windows(2).all(|w| w[0] < w[1]), "{steps:?}");
     std::fs::remove_dir_all(&run_dir).unwrap();
-    std::fs::remove_file(&stderr).unwrap();
 }
 
 #[test]
