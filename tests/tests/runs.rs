@@ -89,8 +89,11 @@ fn two_actor_run_finishes_with_complete_outputs() {
     for net in ["actor", "critic", "actor_target", "critic_target", "replay"] {
         assert!(run_dir.join("networks").join(format!("{net}.safetensors")).exists(), "{net}");
     }
+    // The end-of-run checkpoint holds the same actor as networks/, so scoring one against the
+    // other compares a network with itself.
+    let checkpoint = std::fs::read_dir(run_dir.join("checkpoints")).unwrap().map(|e| e.unwrap().path()).max().expect("a final checkpoint");
     let out = std::process::Command::new(cocrit_tests::bin_dir().join("cocrit-compat"))
-        .args(["--first", &format!("{}:actor", run_dir.display()), "--second", &format!("{}:actor", run_dir.display())])
+        .args(["--first", &format!("{}:actor", checkpoint.display()), "--second", &format!("{}:actor", run_dir.display())])
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

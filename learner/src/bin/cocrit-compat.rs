@@ -1,13 +1,17 @@
-//! `cocrit-compat`: CKA and NBS compatibility scores computed offline from networks a run
-//! saved (`RUN_DIR/networks/*.safetensors`), for any two networks: the actor against the
-//! critic of one run, or one network of two runs. The samples are the replay rows a run
-//! saved (`networks/replay.safetensors`). Prints one JSON object.
+//! `cocrit-compat`: CKA and NBS compatibility scores computed offline for any two saved
+//! networks: the actor against the critic of one run, or one network at two times. A
+//! network comes from a run dir (the final `networks/*.safetensors`) or from one of its
+//! checkpoints (`RUN_DIR/checkpoints/ckpt-N`). The samples are the replay rows of a run dir
+//! (`networks/replay.safetensors`) or of a checkpoint (its replay buffer). Prints one JSON
+//! object.
 //!
 //!   target/release/cocrit-compat --first RUN_DIR:actor --second RUN_DIR:critic
-//!   target/release/cocrit-compat --first runs/a:actor --second runs/b:actor --samples-from runs/a
+//!   target/release/cocrit-compat --first runs/a/checkpoints/ckpt-000000100000:actor \
+//!       --second runs/a:actor --samples-from runs/a
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
+use cocrit_learner::checkpoint;
 use cocrit_learner::compat::{self, CountSketch};
 use cocrit_learner::networks::{ActorNet, CriticNet};
 use cocrit_learner::replay::ReplayBuffer;
@@ -25,7 +29,7 @@ struct Args {
     /// Second network, same form.
     #[arg(long)]
     second: String,
-    /// Run dir whose saved replay rows are the samples [default: the first network's run]
+    /// Run dir or checkpoint whose replay rows are the samples [default: the first network's]
     #[arg(long)]
     samples_from: Option<PathBuf>,
     /// Samples drawn from those rows; 0 = all.
@@ -46,12 +50,13 @@ enum Network {
 
 impl Network {
     fn load(spec: &str) -> Result<(Self, RunConfig, PathBuf)> {
-        let (dir, name) = spec.rsplit_once(':').with_context(|| format!("'{spec}' is not RUN_DIR:NET (NET: actor, critic, actor_target, critic_target)"))?;
+        let (dir, name) = spec.rsplit_once(':').with_context(|| format!("'{spec}' is not DIR:NET (DIR a run dir or a checkpoint; NET: actor, critic, actor_target, critic_target)"))?;
         let dir = PathBuf::from(dir);
-        let config = RunConfig::from_file(&dir.join("config.toml"))?;
+        let (run_dir, networks) = locate(&dir);
+        let config = RunConfig::from_file(&run_dir.join("config.toml"))?;
         let env = cocrit_envs::spec(&config.run.env)?;
         let layout = ActorLayout { obs_dim: env.obs_dim, hidden: config.learner.hidden, act_dim: env.act_dim };
-        let path = dir.join("networks").join(format!("{name}.safetensors"));
+        let path = networks.join(format!("{name}.safetensors"));
         let network = match name {
             "actor" | "actor_target" => {
                 let mut a = ActorNet::new(Device::Cpu, layout);
@@ -76,7 +81,21 @@ impl Network {
     }
 }
 
-fn load_replay(dir: &Path, config: &RunConfig) -> Result<ReplayBuffer> {
+/// (run dir, folder of the network files) of a run dir or of a checkpoint folder.
+fn locate(dir: &Path) -> (PathBuf, PathBuf) {
+    if dir.join("state.bin").exists() {
+        let run_dir = dir.parent().and_then(Path::parent).map_or_else(|| dir.to_path_buf(), Path::to_path_buf);
+        (run_dir, dir.to_path_buf())
+    } else {
+        (dir.to_path_buf(), dir.join("networks"))
+    }
+}
+
+fn load_replay(dir: &Path) -> Result<ReplayBuffer> {
+    if dir.join("state.bin").exists() {
+        return Ok(checkpoint::read(dir)?.replay);
+    }
+    let config = RunConfig::from_file(&dir.join("config.toml"))?;
     let env = cocrit_envs::spec(&config.run.env)?;
     let path = dir.join("networks").join("replay.safetensors");
     let tensors = Tensor::read_safetensors(&path).map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;
@@ -92,7 +111,7 @@ fn main() -> Result<()> {
         bail!("the two networks come from different environments ({} and {})", config.run.env, second_config.run.env);
     }
     let samples_dir = args.samples_from.clone().unwrap_or(first_dir);
-    let replay = load_replay(&samples_dir, &RunConfig::from_file(&samples_dir.join("config.toml"))?)?;
+    let replay = load_replay(&samples_dir)?;
     let t0 = Instant::now();
     let rows = compat::sample_rows(&replay, args.samples, args.seed);
     let batch = replay.gather(&rows);
