@@ -1,8 +1,14 @@
 #!/usr/bin/env bash
 # The test command: does its own set-up on a fresh machine (torch into .venv), builds the
-# release binaries the multi-process tests start, and runs every test of the workspace.
+# release binaries the multi-process tests start, runs every test of the workspace, and ends
+# with one line adding up every test binary's counts.
 set -eo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/setup.sh"
 cd "$COCRIT_ROOT"
 cargo build --release --bins
-cargo test --release --workspace "$@"
+log="$(mktemp)"
+trap 'rm -f "$log"' EXIT
+status=0
+cargo test --release --workspace "$@" 2>&1 | tee "$log" || status=$?
+awk '/^test result:/ { passed += $4; failed += $6 } END { printf "workspace: %d passed, %d failed\n", passed, failed }' "$log"
+exit "$status"
