@@ -1,11 +1,12 @@
 //! `cocrit-bench-updates`: the learner's update rate alone (no IPC, no actors), per
-//! algorithm, and the cost of one compatibility score over a full buffer, on a replay buffer of random transitions of the given env's sizes. Compare with
+//! algorithm, the cost of one compatibility score and of one checkpoint over a full buffer, on a replay buffer of random transitions of the given env's sizes. Compare with
 //! a run's `updates_per_s` in train.csv to get the cost of ingesting and broadcasting.
 //!
 //!   target/release/cocrit-bench-updates [--env NAME] [--updates N] [--rounds R]
 
 use anyhow::Result;
 use clap::Parser;
+use cocrit_learner::checkpoint;
 use cocrit_learner::compat;
 use cocrit_learner::ddpg::Ddpg;
 use cocrit_learner::q_max::QMax;
@@ -29,6 +30,29 @@ struct Args {
     /// Timed rounds per algorithm (the median is reported).
     #[arg(long, default_value_t = 5)]
     rounds: usize,
+}
+
+/// A learner state around `replay` as the learner would checkpoint it.
+fn checkpoint_state(replay: ReplayBuffer, rng: ChaCha8Rng) -> checkpoint::LearnerState {
+    let empty = checkpoint::OptimizerState { step: 0, exp_avg: Vec::new(), exp_avg_sq: Vec::new() };
+    checkpoint::LearnerState {
+        counters: checkpoint::Counters { env_steps: replay.len() as u64, ..Default::default() },
+        epoch: 1,
+        wall_s: 0.0,
+        q_max: QMax::default(),
+        baseline: f64::NAN,
+        next_baseline_at: 0,
+        next_log_at: 0,
+        next_checkpoint_at: 0,
+        rng,
+        evaluations: cocrit_learner::evaluation::Evaluations::new(10_000),
+        overestimation: Default::default(),
+        last_compat: None,
+        actor_opt: empty.clone(),
+        critic_opt: empty,
+        replay,
+        network_crcs: Vec::new(),
+    }
 }
 
 fn main() -> Result<()> {
@@ -89,5 +113,18 @@ fn main() -> Result<()> {
     }
     seconds.sort_by(f64::total_cmp);
     println!("compatibility score (actor vs critic, {} samples, {} buckets, CKA and NBS over 9 layer pairs): {:.2} s (median of 3)", rows.len(), config.compat_buckets, seconds[1]);
+
+    let run_dir = std::env::temp_dir().join(format!("cocrit-bench-checkpoint-{}", std::process::id()));
+    std::fs::create_dir_all(&run_dir)?;
+    let mut state = checkpoint_state(replay, rng);
+    let t0 = Instant::now();
+    let dir = checkpoint::write(&run_dir, &learner, &mut state)?;
+    let write_s = t0.elapsed().as_secs_f64();
+    let bytes: u64 = std::fs::read_dir(&dir)?.filter_map(|e| e.ok()?.metadata().ok()).map(|m| m.len()).sum();
+    let t0 = Instant::now();
+    checkpoint::read(&dir)?;
+    let read_s = t0.elapsed().as_secs_f64();
+    std::fs::remove_dir_all(&run_dir)?;
+    println!("checkpoint with a full buffer ({} transitions): {:.1} MB, written (with fsync) in {write_s:.2} s, read and verified in {read_s:.2} s", state.replay.len(), bytes as f64 / 1e6);
     Ok(())
 }
