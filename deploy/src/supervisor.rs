@@ -232,11 +232,12 @@ impl Supervisor {
             Role::Learner => {
                 self.learner_restarts += 1;
                 self.learner_epoch += 1;
-                if let Ok(namespace) = RunNamespace::for_run_dir(&self.plan.run_dir) {
-                    let _ = clean_dead_nodes(&namespace);
-                }
             }
         }
+        // The dead process's iceoryx2 resources go before its successor opens the services.
+        let namespace = RunNamespace::for_run_dir(&self.plan.run_dir)?;
+        let cleaned = clean_dead_nodes(&namespace)?;
+        tracing::info!(role = ?role, cleaned, "cleaned the dead process's shared memory");
         self.write_counts()?;
         self.spawn(role)
     }

@@ -99,7 +99,13 @@ impl RunServices {
     pub fn new(namespace: RunNamespace, role: &str) -> Result<Self, ServiceError> {
         let name = format!("{}{role}", node_prefix(&namespace));
         let node_name = NodeName::new(&name).map_err(|e| ServiceError::Node { name: name.clone(), cause: format!("{e:?}") })?;
+        // iceoryx2 by default cleans every dead node of the machine whenever a node is created
+        // or dropped, other runs' included; a run cleans only its own (`clean_dead_nodes`).
+        let mut config = Config::global_config().clone();
+        config.global.node.cleanup_dead_nodes_on_creation = false;
+        config.global.node.cleanup_dead_nodes_on_destruction = false;
         let node = NodeBuilder::new()
+            .config(&config)
             .name(&node_name)
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<Ipc>()

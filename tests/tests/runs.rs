@@ -42,7 +42,8 @@ fn two_actor_run_finishes_with_complete_outputs() {
     assert_eq!(*steps.last().unwrap(), env_steps, "an evaluation runs at the end");
     assert!(evals.iter().all(|r| r["episodes"] == "2" && r["mean_return"].parse::<f64>().unwrap().is_finite()));
     let best = s["best_mean_test_return"].as_f64().unwrap();
-    assert_eq!(best, evals.iter().map(|r| r["mean_return"].parse::<f64>().unwrap()).fold(f64::MIN, f64::max));
+    let best_in_csv = evals.iter().map(|r| r["mean_return"].parse::<f64>().unwrap()).fold(f64::MIN, f64::max);
+    assert!((best - best_in_csv).abs() <= 1e-9 * best.abs().max(1.0), "{best} vs {best_in_csv}");
     // Swingup's reward is cos(theta) per step: a 1000-step test episode lies in [-1000, 1000].
     assert!((-1000.0..=1000.0).contains(&best));
 
@@ -82,7 +83,10 @@ fn two_actor_run_finishes_with_complete_outputs() {
             assert!((pairs - v).abs() < 1e-9, "the score is the sum of the pairs");
         }
     }
-    assert_eq!(s["cka"].as_f64(), compat.last().map(|r| r["cka"].parse().unwrap()));
+    let last_cka: f64 = compat.last().unwrap()["cka"].parse().unwrap();
+    // serde_json's default float parser may be one ulp off: compare with a tolerance.
+    let summary_cka = s["cka"].as_f64().expect("a finite cka in summary.json");
+    assert!((summary_cka - last_cka).abs() <= 1e-12 * last_cka.abs(), "summary {summary_cka} vs compat.csv {last_cka}");
 
     // The final networks are saved, and the offline tool scores them: an actor against itself
     // has 1 on the diagonal of its per-pair matrix.
