@@ -117,8 +117,10 @@ fn malformed_samples_from_a_foreign_publisher_are_rejected_and_counted() {
         (TransitionHeader { obs_dim: 6, ..good }, vec![0.5; 4 * width]), // foreign sizes
         (TransitionHeader { rows: 5, ..good }, vec![0.5; 4 * width]),    // row count lies
     ];
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
     for (header, rows) in batches {
         loop {
+            assert!(std::time::Instant::now() < deadline, "the learner never took the malformed batches");
             let mut sample = tx.loan_slice_uninit(rows.len()).unwrap();
             *sample.user_header_mut() = header;
             if sample.write_from_slice(&rows).send().unwrap_or(0) == 1 {
