@@ -1,8 +1,8 @@
 //! What PyBullet's Featherstone multibody does implicitly and rapier does not, rebuilt by hand
-//! for every environment: the per-link velocity drag, and the way a joint limit corrects a
-//! violation (`../shared/ENVS.md` §1, §4).
+//! for every environment: the per-link velocity drag, the way a joint limit corrects a
+//! violation (`../shared/ENVS.md` §1, §4), and the step settings of the cart-pole worlds.
 
-use rapier3d::prelude::SpringCoefficients;
+use rapier3d::prelude::{IntegrationParameters, PhysicsWorld, SpringCoefficients, Vector};
 
 /// btMultiBody's default linear and angular damping. Every link feels F = −m·v·(k + k|v|) and
 /// τ = −I·ω·(k + k|ω|) [M]: PyBullet's zero-action pendulum swing loses 20% of its energy in
@@ -39,4 +39,15 @@ pub(crate) fn limit_softness(violation: f32, substep_dt: f32) -> SpringCoefficie
 /// How far `q` lies outside `[lo, hi]` (negative inside).
 pub(crate) fn limit_violation(q: f32, [lo, hi]: [f32; 2]) -> f32 {
     (q - hi).max(lo - q)
+}
+
+/// The world of a cart-pole env: gravity `gravity` along −z and one rapier step of `dt` with a
+/// single substep. PyBullet runs 5 PGS iterations; the slider limit is the only constraint, a
+/// single row either solver solves exactly. No unbiased stabilization pass, so the limit's
+/// position correction stays in the velocity, as in Bullet, instead of being removed at the
+/// end of the step.
+pub(crate) fn pendulum_world(dt: f32, gravity: f32) -> PhysicsWorld {
+    let integration_parameters =
+        IntegrationParameters { dt, num_solver_iterations: 1, num_internal_stabilization_iterations: 0, ..IntegrationParameters::default() };
+    PhysicsWorld { gravity: Vector::new(0.0, 0.0, -gravity), integration_parameters, ..PhysicsWorld::default() }
 }

@@ -8,7 +8,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
-use crate::bullet::{drag_factor, limit_softness, limit_violation};
+use crate::bullet::{drag_factor, limit_softness, limit_violation, pendulum_world};
 use crate::world_copy::WorldCopy;
 use crate::{Env, EnvError, EnvSpec, StepOutcome};
 
@@ -96,20 +96,7 @@ impl InvertedDoublePendulum {
 
     /// Builds the pendulum. Call [`Env::reset`] before the first step.
     pub fn new() -> Self {
-        let integration_parameters = IntegrationParameters {
-            dt: TIMESTEP,
-            // One substep; PyBullet runs 5 PGS iterations. The slider limit is the only
-            // constraint, a single row either solver solves exactly.
-            num_solver_iterations: 1,
-            // Keep the limit's position correction in the velocity, as Bullet does.
-            num_internal_stabilization_iterations: 0,
-            ..IntegrationParameters::default()
-        };
-        let mut world = PhysicsWorld {
-            gravity: Vector::new(0.0, 0.0, -GRAVITY),
-            integration_parameters,
-            ..PhysicsWorld::default()
-        };
+        let mut world = pendulum_world(TIMESTEP, GRAVITY);
         // No colliders: nothing in this env touches anything (PyBullet: contype 0).
         let body = |world: &mut PhysicsWorld, z: f32, com: Vector, mass: f32, inertia: [f32; 3]| {
             world.insert_body(

@@ -7,7 +7,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
-use crate::bullet::{drag_factor, limit_softness, limit_violation};
+use crate::bullet::{drag_factor, limit_softness, limit_violation, pendulum_world};
 use crate::{Env, EnvError, EnvSpec, StepOutcome};
 
 /// Env step = one physics step (PyBullet: timestep 0.0165, frame_skip 1).
@@ -86,21 +86,7 @@ impl InvertedPendulumSwingup {
 
     /// Builds the cart-pole. Call [`Env::reset`] before the first step.
     pub fn new() -> Self {
-        let integration_parameters = IntegrationParameters {
-            dt: TIMESTEP,
-            // One substep, one velocity iteration; PyBullet runs 5 PGS iterations. The slider
-            // limit is the only constraint, a single row that either solver solves exactly.
-            num_solver_iterations: 1,
-            // No unbiased pass, so the limit's position correction stays in the velocity, as in
-            // Bullet, instead of being removed at the end of the step.
-            num_internal_stabilization_iterations: 0,
-            ..IntegrationParameters::default()
-        };
-        let mut world = PhysicsWorld {
-            gravity: Vector::new(0.0, 0.0, -GRAVITY),
-            integration_parameters,
-            ..PhysicsWorld::default()
-        };
+        let mut world = pendulum_world(TIMESTEP, GRAVITY);
 
         // No colliders: nothing in this env touches anything (PyBullet: contype 0).
         let rail = world.insert_body(RigidBodyBuilder::fixed());
