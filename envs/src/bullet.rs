@@ -1,6 +1,6 @@
 //! What PyBullet's Featherstone multibody does implicitly and rapier does not, rebuilt by hand
 //! for every environment: the per-link velocity drag, the way a joint limit corrects a
-//! violation (`../shared/ENVS.md` §1, §4), and the step settings of the cart-pole worlds.
+//! violation (`../shared/ENVS.md` §1, §4), and the Z-up worlds the envs are built in.
 
 use rapier3d::prelude::{IntegrationParameters, PhysicsWorld, SpringCoefficients, Vector};
 
@@ -47,7 +47,11 @@ pub(crate) fn limit_violation(q: f32, [lo, hi]: [f32; 2]) -> f32 {
 /// position correction stays in the velocity, as in Bullet, instead of being removed at the
 /// end of the step.
 pub(crate) fn pendulum_world(dt: f32, gravity: f32) -> PhysicsWorld {
-    let integration_parameters =
-        IntegrationParameters { dt, num_solver_iterations: 1, num_internal_stabilization_iterations: 0, ..IntegrationParameters::default() };
+    z_up_world(gravity, IntegrationParameters { dt, num_solver_iterations: 1, num_internal_stabilization_iterations: 0, ..IntegrationParameters::default() })
+}
+
+/// An empty world for the Z-up PyBullet models: gravity `gravity` along −z (rapier's default
+/// points along −y) and the given step settings.
+pub(crate) fn z_up_world(gravity: f32, integration_parameters: IntegrationParameters) -> PhysicsWorld {
     PhysicsWorld { gravity: Vector::new(0.0, 0.0, -gravity), integration_parameters, ..PhysicsWorld::default() }
 }

@@ -150,11 +150,7 @@ impl Kuka {
             max_ccd_substeps: 0,
             ..IntegrationParameters::default()
         };
-        let mut world = PhysicsWorld {
-            gravity: Vector::new(0.0, 0.0, -GRAVITY),
-            integration_parameters,
-            ..PhysicsWorld::default()
-        };
+        let mut world = crate::bullet::z_up_world(GRAVITY, integration_parameters);
         let statics =
             InteractionGroups::new(STATIC_GROUP, ROBOT_GROUP | BLOCK_GROUP, InteractionTestMode::And);
         let robot_groups =

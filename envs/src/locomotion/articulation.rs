@@ -107,11 +107,7 @@ impl Articulation {
             max_ccd_substeps: 0,
             ..IntegrationParameters::default()
         };
-        let mut world = PhysicsWorld {
-            gravity: Vector::new(0.0, 0.0, -GRAVITY),
-            integration_parameters,
-            ..PhysicsWorld::default()
-        };
+        let mut world = crate::bullet::z_up_world(GRAVITY, integration_parameters);
         let ground_body = world.insert_body(RigidBodyBuilder::fixed());
         let ground = world.insert_collider(
             ColliderBuilder::new(SharedShape::halfspace(Vector::Z))
