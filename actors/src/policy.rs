@@ -117,7 +117,7 @@ mod tests {
         let layout = ActorLayout { obs_dim: 3, hidden: 4, act_dim: 2 };
         let mut p = Policy::new(layout);
         let params = vec![0.5; layout.param_count()];
-        let good = WeightsHeader { version: 9, layout_hash: layout.layout_hash(), learner_epoch: 2, param_count: params.len() as u32 };
+        let good = WeightsHeader { version: 9, layout_hash: layout.layout_hash(), learner_epoch: 2, param_count: params.len() as u32, ..Default::default() };
         p.load(&good, &params).unwrap();
         assert_eq!((p.version, p.epoch), (9, 2));
         let foreign = WeightsHeader { layout_hash: 1, ..good };

@@ -6,14 +6,16 @@
 //! `actor.random_actions` it acts at random for the whole run (the paper's Fig. 3). A full transition
 //! queue at the learner makes `send` wait (the replay ratio's backpressure); the actor keeps
 //! its batch until it is delivered, so nothing is dropped while the learner is busy or absent.
+//! In a lockstep run (`run.lockstep`) the actor waits after each batch for the learner's
+//! acknowledgement, which carries the weights to act with next: the run becomes reproducible.
 
 use crate::noise::Noise;
 use crate::policy::Policy;
 use crate::returns::EpisodeRewards;
 use crate::seeds::{actor_rng_seed, training_episode_seed};
 use anyhow::{Context, Result};
-use cocrit_protocol::messages::{EpisodeSummary, TransitionHeader, TransitionRow};
-use cocrit_protocol::services::{self, Ipc, RunServices, SlicePublisher};
+use cocrit_protocol::messages::{EpisodeSummary, TransitionHeader, TransitionRow, WeightsHeader};
+use cocrit_protocol::services::{self, Ipc, RunServices, SlicePublisher, SliceSubscriber};
 use cocrit_protocol::{ActorLayout, RunConfig, RunNamespace};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::SendError;
@@ -64,7 +66,6 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
     let mut rng = ChaCha8Rng::seed_from_u64(actor_rng_seed(config.run.seed, id.actor_id, id.incarnation));
     let mut noise = Noise::new(&config.actor, act_dim);
     let mut policy = Policy::new(layout);
-    let mut have_weights = false;
     let mut report = ActorReport::default();
 
     let mut obs = vec![0.0f32; obs_dim];
@@ -76,30 +77,16 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
     let mut rewards = EpisodeRewards::default();
 
     let mut episode_index = 0u64;
+    let mut sequence = 0u32;
+    let mut weights_in = WeightsInbox::default();
     env.reset(training_episode_seed(config.run.seed, id.actor_id, id.incarnation, episode_index), &mut obs)?;
     noise.reset();
-    tracing::info!(env = spec.name, obs_dim, act_dim, "actor started");
+    tracing::info!(env = spec.name, obs_dim, act_dim, lockstep = config.run.lockstep, "actor started");
 
     loop {
-        while let Some(sample) = weights_rx.receive().context("receiving weights")? {
-            if have_weights && sample.user_header().learner_epoch < policy.epoch {
-                // Weights of a learner that has since been replaced: never act with them again.
-                report.weights_rejected += 1;
-                continue;
-            }
-            match policy.load(sample.user_header(), sample.payload()) {
-                Ok(()) => {
-                    have_weights = true;
-                    report.weights_loaded += 1;
-                }
-                Err(e) => {
-                    report.weights_rejected += 1;
-                    tracing::warn!(error = %e, "rejected weights");
-                }
-            }
-        }
-
-        if have_weights && !config.actor.random_actions {
+        weights_in.receive(&weights_rx, &mut policy, &mut report)?;
+        let acting = weights_in.have_weights && !config.actor.random_actions;
+        if acting {
             policy.act(&obs, &mut action);
             noise.perturb(&mut action, &mut rng);
         } else {
@@ -111,32 +98,15 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
 
         TransitionRow { obs: &obs, action: &action, reward: step.reward, next_obs: &next_obs, terminated: step.terminated }
             .append_to(&mut batch);
-        let version = if have_weights && !config.actor.random_actions { policy.version } else { 0 };
+        let version = if acting { policy.version } else { 0 };
         if version < batch_version {
             batch_version = version;
-            batch_epoch = if have_weights { policy.epoch } else { 0 };
+            batch_epoch = if weights_in.have_weights { policy.epoch } else { 0 };
         }
         std::mem::swap(&mut obs, &mut next_obs);
 
-        if batch.len() == rows_per_batch * width {
-            let header = TransitionHeader {
-                policy_version: batch_version,
-                learner_epoch: batch_epoch,
-                actor_id: id.actor_id,
-                rows: rows_per_batch as u32,
-                obs_dim: obs_dim as u32,
-                act_dim: act_dim as u32,
-                _reserved: 0,
-            };
-            if !send_batch(&tx, &header, &batch, &services)? {
-                break;
-            }
-            let _ = notifier.notify();
-            report.batches_sent += 1;
-            batch.clear();
-            batch_version = u64::MAX;
-        }
-
+        // The summary goes before the batch holding the episode's last step, so a learner
+        // has seen every summary of the steps it trains on (lockstep relies on it).
         if step.terminated || step.truncated {
             let summary = EpisodeSummary {
                 episode_return: rewards.total(),
@@ -160,6 +130,29 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
             noise.reset();
         }
 
+        if batch.len() == rows_per_batch * width {
+            sequence += 1;
+            let header = TransitionHeader {
+                policy_version: batch_version,
+                learner_epoch: batch_epoch,
+                actor_id: id.actor_id,
+                rows: rows_per_batch as u32,
+                obs_dim: obs_dim as u32,
+                act_dim: act_dim as u32,
+                sequence,
+            };
+            if !send_batch(&tx, &header, &batch, &services)? {
+                break;
+            }
+            let _ = notifier.notify();
+            report.batches_sent += 1;
+            batch.clear();
+            batch_version = u64::MAX;
+            if config.run.lockstep && !weights_in.wait_for_ack(sequence, &weights_rx, &mut policy, &mut report, &services)? {
+                break;
+            }
+        }
+
         if report.env_steps % 64 == 0 && services.termination_requested() {
             break;
         }
@@ -167,6 +160,68 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
     tracing::info!(?report, "actor stopping");
     Ok(report)
 }
+
+/// What the actor has taken from the weights service: whether it holds trained weights, the
+/// newest learner epoch it has heard from, and the newest lockstep acknowledgement.
+#[derive(Debug, Default)]
+struct WeightsInbox {
+    have_weights: bool,
+    newest_epoch: u32,
+    acked_sequence: u32,
+}
+
+impl WeightsInbox {
+    /// Takes every queued weights sample: weights from a learner epoch older than one already
+    /// heard from are rejected (a replaced learner's weights are never acted with again), and
+    /// version 0 is only an acknowledgement (no update yet: keep acting at random).
+    fn receive(&mut self, rx: &SliceSubscriber<WeightsHeader>, policy: &mut Policy, report: &mut ActorReport) -> Result<()> {
+        while let Some(sample) = rx.receive().context("receiving weights")? {
+            let header = *sample.user_header();
+            if header.learner_epoch < self.newest_epoch {
+                report.weights_rejected += 1;
+                continue;
+            }
+            if header.version == 0 {
+                self.newest_epoch = header.learner_epoch;
+                self.acked_sequence = header.acked_sequence;
+                continue;
+            }
+            match policy.load(&header, sample.payload()) {
+                Ok(()) => {
+                    self.have_weights = true;
+                    self.newest_epoch = header.learner_epoch;
+                    self.acked_sequence = header.acked_sequence;
+                    report.weights_loaded += 1;
+                }
+                Err(e) => {
+                    report.weights_rejected += 1;
+                    tracing::warn!(error = %e, "rejected weights");
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Lockstep: waits until the learner has acknowledged batch `sequence` (stored it and done
+    /// its updates), loading the weights that come with the acknowledgement. A restarted
+    /// learner acknowledges everything before it, so a lost batch never blocks the actor.
+    /// Returns false if termination was requested first.
+    fn wait_for_ack(&mut self, sequence: u32, rx: &SliceSubscriber<WeightsHeader>, policy: &mut Policy, report: &mut ActorReport, services: &RunServices) -> Result<bool> {
+        loop {
+            self.receive(rx, policy, report)?;
+            if self.acked_sequence >= sequence {
+                return Ok(true);
+            }
+            if services.termination_requested() {
+                return Ok(false);
+            }
+            std::thread::sleep(ACK_POLL);
+        }
+    }
+}
+
+/// How often a lockstep actor looks for the learner's acknowledgement.
+const ACK_POLL: Duration = Duration::from_micros(50);
 
 /// Sends one batch, retrying while the learner's queue is full or no learner is connected.
 /// Returns false if termination was requested before it was delivered.

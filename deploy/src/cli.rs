@@ -41,12 +41,16 @@ pub struct Args {
     /// Env steps between learner checkpoints (one is also written at the end) [default: 100000]
     #[arg(long)]
     pub checkpoint_every: Option<u64>,
+    /// Reproducible mode: one actor that waits for the learner after every batch, so a seed
+    /// gives identical evals.csv (implies --actors 1; slower) [default: off]
+    #[arg(long)]
+    pub lockstep: bool,
     /// TOML config with [run], [learner] and [actor] sections; flags override it
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Continue the run in RUN_DIR from its newest valid checkpoint (its config.toml is used;
     /// no other flag may be given)
-    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["env", "algo", "actors", "steps", "seed", "run_dir", "warmup", "eval_every", "eval_episodes", "checkpoint_every", "config"])]
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["env", "algo", "actors", "steps", "seed", "run_dir", "warmup", "eval_every", "eval_episodes", "checkpoint_every", "lockstep", "config"])]
     pub resume: Option<PathBuf>,
 }
 
@@ -82,6 +86,12 @@ impl Args {
         }
         if let Some(actors) = &self.actors {
             run.actors = ActorCount::parse(actors)?;
+        }
+        if self.lockstep {
+            run.lockstep = true;
+            if self.actors.is_none() {
+                run.actors = ActorCount::Fixed(1);
+            }
         }
         if let Some(v) = self.steps {
             run.steps = v;
@@ -170,6 +180,9 @@ mod tests {
         assert_eq!(plan.actors, 2);
         let written = RunConfig::from_file(&run_dir.join("config.toml")).unwrap();
         assert_eq!(written, plan.config);
+        let lockstep = args(&["--lockstep", "--run-dir", dir.join("lockstep").to_str().unwrap()]).resolve().unwrap();
+        assert!(lockstep.config.run.lockstep);
+        assert_eq!(lockstep.actors, 1, "--lockstep implies one actor");
         let again = args(&["--run-dir", run_dir.to_str().unwrap()]).resolve().unwrap_err().to_string();
         assert!(again.contains("already exists"), "{again}");
         std::fs::remove_dir_all(&dir).unwrap();
@@ -184,6 +197,8 @@ mod tests {
         assert!(e.contains("run.algo") && e.contains("ddpg"), "{e}");
         let e = args(&["--actors", "0", "--run-dir", dir.to_str().unwrap()]).resolve().unwrap_err().to_string();
         assert!(e.contains("run.actors"), "{e}");
+        let e = args(&["--lockstep", "--actors", "2", "--run-dir", dir.to_str().unwrap()]).resolve().unwrap_err().to_string();
+        assert!(e.contains("run.lockstep") && e.contains("actors = 1"), "{e}");
         assert!(!dir.exists(), "a refused run leaves no run dir behind");
     }
 }

@@ -23,7 +23,7 @@ use std::path::{Path, PathBuf};
 
 const MAGIC: &[u8; 8] = b"COCRITCK";
 /// Bumped whenever [`LearnerState`] changes shape.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 const NETWORKS: [&str; 4] = ["actor", "critic", "actor_target", "critic_target"];
 /// Checkpoints kept in a run dir.
 const KEEP: usize = 2;
@@ -103,13 +103,8 @@ pub fn write(run_dir: &Path, ddpg: &Ddpg, state: &mut LearnerState) -> Result<Pa
     }
     state.actor_opt = optimizer_state(&ddpg.actor_opt);
     state.critic_opt = optimizer_state(&ddpg.critic_opt);
-    let payload = bincode::serde::encode_to_vec(&*state, bincode::config::standard()).context("encoding the learner state")?;
     let mut file = File::create(tmp.join("state.bin"))?;
-    file.write_all(MAGIC)?;
-    file.write_all(&FORMAT_VERSION.to_le_bytes())?;
-    file.write_all(&(payload.len() as u64).to_le_bytes())?;
-    file.write_all(&payload)?;
-    file.write_all(&crc32fast::hash(&payload).to_le_bytes())?;
+    file.write_all(&encode_state(state)?)?;
     file.sync_all()?;
     let target = root.join(&name);
     if target.exists() {
@@ -142,21 +137,53 @@ pub fn list(run_dir: &Path) -> Result<Vec<PathBuf>> {
 pub fn read(dir: &Path) -> Result<LearnerState> {
     let path = dir.join("state.bin");
     let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-    ensure!(bytes.len() >= 24 && &bytes[..8] == MAGIC, "{} is not a cocrit checkpoint", path.display());
-    let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
-    ensure!(version == FORMAT_VERSION, "{} has format version {version}, this build reads {FORMAT_VERSION}", path.display());
-    let len = u64::from_le_bytes(bytes[12..20].try_into().expect("8 bytes")) as usize;
-    ensure!(bytes.len() == 20 + len.saturating_add(4) && len <= bytes.len(), "{} is truncated ({} bytes, header says {})", path.display(), bytes.len(), 24 + len);
-    let payload = &bytes[20..20 + len];
-    let crc = u32::from_le_bytes(bytes[20 + len..].try_into().expect("4 bytes"));
-    ensure!(crc32fast::hash(payload) == crc, "{} fails its checksum", path.display());
-    let (state, _): (LearnerState, usize) = bincode::serde::decode_from_slice(payload, bincode::config::standard()).with_context(|| format!("decoding {}", path.display()))?;
+    let state = decode_state(&bytes).map_err(|e| anyhow::anyhow!("{}: {e:#}", path.display()))?;
     for (file, expected) in &state.network_crcs {
         let net = dir.join(format!("{file}.safetensors"));
         let bytes = std::fs::read(&net).with_context(|| format!("reading {}", net.display()))?;
         ensure!(crc32fast::hash(&bytes) == *expected, "{} fails its checksum", net.display());
     }
-    ensure!(state.network_crcs.len() == NETWORKS.len(), "{} lists {} networks", path.display(), state.network_crcs.len());
+    Ok(state)
+}
+
+/// The bytes of `state.bin`: [`frame`] around [`encode_payload`].
+pub fn encode_state(state: &LearnerState) -> Result<Vec<u8>> {
+    Ok(frame(&encode_payload(state)?))
+}
+
+/// The bincode payload of `state.bin`.
+pub fn encode_payload(state: &LearnerState) -> Result<Vec<u8>> {
+    bincode::serde::encode_to_vec(state, bincode::config::standard()).context("encoding the learner state")
+}
+
+/// Frames a payload as `state.bin`: magic, format version, payload length (u64), the payload,
+/// its CRC-32 (all little-endian).
+pub fn frame(payload: &[u8]) -> Vec<u8> {
+    let mut bytes = Vec::with_capacity(HEADER + payload.len() + 4);
+    bytes.extend_from_slice(MAGIC);
+    bytes.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    bytes.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+    bytes.extend_from_slice(payload);
+    bytes.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
+    bytes
+}
+
+/// Magic, format version and payload length.
+const HEADER: usize = 8 + 4 + 8;
+
+/// Decodes the bytes of `state.bin` ([`encode_state`]'s inverse), checking magic, version,
+/// length, checksum and the list of networks.
+pub fn decode_state(bytes: &[u8]) -> Result<LearnerState> {
+    ensure!(bytes.len() >= 24 && &bytes[..8] == MAGIC, "not a cocrit checkpoint");
+    let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
+    ensure!(version == FORMAT_VERSION, "format version {version}, this build reads {FORMAT_VERSION}");
+    let len = u64::from_le_bytes(bytes[12..20].try_into().expect("8 bytes")) as usize;
+    ensure!(bytes.len() == 20 + len.saturating_add(4) && len <= bytes.len(), "truncated ({} bytes, header says {})", bytes.len(), 24 + len);
+    let payload = &bytes[20..20 + len];
+    let crc = u32::from_le_bytes(bytes[20 + len..].try_into().expect("4 bytes"));
+    ensure!(crc32fast::hash(payload) == crc, "fails its checksum");
+    let (state, _): (LearnerState, usize) = bincode::serde::decode_from_slice(payload, bincode::config::standard()).context("decoding the learner state")?;
+    ensure!(state.network_crcs.len() == NETWORKS.len(), "lists {} networks", state.network_crcs.len());
     Ok(state)
 }
 

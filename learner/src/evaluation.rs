@@ -11,7 +11,6 @@ use std::collections::BTreeMap;
 struct Pending {
     env_steps: u64,
     updates: u64,
-    wall_s: f64,
 }
 
 /// Evaluation cadence, pending requests and the history of answers.
@@ -41,10 +40,10 @@ impl Evaluations {
     }
 
     /// Registers a request for the weights at `env_steps`; returns its id.
-    pub fn request(&mut self, env_steps: u64, updates: u64, wall_s: f64) -> u64 {
+    pub fn request(&mut self, env_steps: u64, updates: u64) -> u64 {
         let id = self.next_id;
         self.next_id += 1;
-        self.pending.insert(id, Pending { env_steps, updates, wall_s });
+        self.pending.insert(id, Pending { env_steps, updates });
         self.last_requested_env_steps = Some(env_steps);
         self.next_at = (env_steps / self.every + 1) * self.every;
         id
@@ -57,7 +56,6 @@ impl Evaluations {
         let row = EvalRow {
             env_steps: pending.env_steps,
             updates: pending.updates,
-            wall_s: pending.wall_s,
             mean_return: result.mean_return,
             std_return: result.std_return,
             episodes: result.episodes,
@@ -97,9 +95,9 @@ mod tests {
         let mut e = Evaluations::new(100);
         assert!(!e.due(99));
         assert!(e.due(100));
-        let a = e.request(112, 50, 1.0);
+        let a = e.request(112, 50);
         assert!(!e.due(199) && e.due(200));
-        let b = e.request(230, 120, 2.0);
+        let b = e.request(230, 120);
         assert_eq!(e.pending(), 2);
         assert!(e.answer(&result(a, 5.0), None).is_some());
         assert!(e.answer(&result(a, 5.0), None).is_none(), "a repeated answer is ignored");

@@ -198,7 +198,24 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
     };
     let mut period = Period::start();
     let mut flat = vec![0.0f32; param_count];
-    let weights_header = |version: u64| WeightsHeader { version, layout_hash: layout.layout_hash(), learner_epoch: epoch, param_count: param_count as u32 };
+    let weights_header = |version: u64| WeightsHeader {
+        version,
+        layout_hash: layout.layout_hash(),
+        learner_epoch: epoch,
+        param_count: param_count as u32,
+        acked_sequence: 0,
+        _reserved: 0,
+    };
+    let lockstep = config.run.lockstep;
+    // Lockstep: the batch whose updates are being done, acknowledged once they are.
+    let mut ack_due: Option<u32> = None;
+    if lockstep || totals.counters.updates > 0 {
+        // A resumed learner serves its restored weights at once; in lockstep its first
+        // acknowledgement covers every batch sent before it (a waiting actor goes on).
+        let acked_sequence = if lockstep && resume { u32::MAX } else { 0 };
+        ddpg.actor.flatten_into(&mut flat);
+        publish(&weights_tx, WeightsHeader { acked_sequence, ..weights_header(totals.counters.updates) }, &flat)?;
+    }
     let updates_due = |env_steps: u64, stored: usize| -> u64 {
         if stored < lc.batch_size { 0 } else { (env_steps.saturating_sub(config.run.warmup) as f64 * lc.updates_per_step).floor() as u64 }
     };
@@ -236,7 +253,7 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
             totals.first_update.get_or_insert(t0);
             totals.last_update = Some(Instant::now());
             period.add_update(stats);
-            if totals.counters.updates % lc.broadcast_every == 0 {
+            if !lockstep && totals.counters.updates % lc.broadcast_every == 0 {
                 let t1 = Instant::now();
                 ddpg.actor.flatten_into(&mut flat);
                 publish(&weights_tx, weights_header(totals.counters.updates), &flat)?;
@@ -245,18 +262,27 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
             }
             continue;
         }
+        if let Some(sequence) = ack_due.take() {
+            ddpg.actor.flatten_into(&mut flat);
+            publish(&weights_tx, WeightsHeader { acked_sequence: sequence, ..weights_header(totals.counters.updates) }, &flat)?;
+            totals.broadcasts += 1;
+        }
         if totals.counters.env_steps >= config.run.steps {
             break;
         }
 
-        let rows = ingest_available(&transitions_rx, &mut replay, &mut totals, &mut period, obs_dim, act_dim, epoch)?;
+        let max_batches = if lockstep { 1 } else { MAX_BATCHES_PER_INGEST };
+        let (rows, last_sequence) = ingest_available(&transitions_rx, &mut replay, &mut totals, &mut period, obs_dim, act_dim, epoch, max_batches)?;
+        if lockstep {
+            ack_due = last_sequence;
+        }
         if rows == 0 {
             listener.timed_wait(|_| {}, IDLE_WAIT).map_err(|e| anyhow::anyhow!("waiting for actors: {e:?}"))?;
             continue;
         }
 
         if book.evals.due(totals.counters.env_steps) {
-            request_eval(&requests_tx, &mut book, &ddpg, &mut flat, weights_header(totals.counters.updates), &totals, started, config)?;
+            request_eval(&requests_tx, &mut book, &ddpg, &mut flat, weights_header(totals.counters.updates), &totals, config)?;
             if lc.compat_scores {
                 last_compat = Some(score_compat(&ddpg, &replay, &mut totals, &mut log, config)?);
             }
@@ -277,7 +303,7 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
 
     if !interrupted {
         if !book.evals.requested_at(totals.counters.env_steps) {
-            request_eval(&requests_tx, &mut book, &ddpg, &mut flat, weights_header(totals.counters.updates), &totals, started, config)?;
+            request_eval(&requests_tx, &mut book, &ddpg, &mut flat, weights_header(totals.counters.updates), &totals, config)?;
             if lc.compat_scores {
                 last_compat = Some(score_compat(&ddpg, &replay, &mut totals, &mut log, config)?);
             }
@@ -360,10 +386,13 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
 /// for the batches that blocked senders deliver meanwhile).
 const MAX_BATCHES_PER_INGEST: usize = 2 * cocrit_protocol::MAX_ACTORS * services::TRANSITION_QUEUE_DEPTH;
 
-/// Takes every queued transition batch into the replay buffer (validating each first) and
-/// returns the number of rows stored. Draining all queues, rather than one batch at a time,
-/// keeps the actors fair: iceoryx2's subscriber always serves the first publisher that has
-/// data, so a single `receive` per phase would starve all but the fastest actor.
+/// Takes up to `max_batches` queued transition batches into the replay buffer (validating
+/// each first); returns the number of rows stored and the sequence number of the last batch
+/// taken, stored or rejected. Draining all queues, rather than one batch at a time, keeps the
+/// actors fair: iceoryx2's subscriber always serves the first publisher that has data, so a
+/// single `receive` per phase would starve all but the fastest actor (lockstep has one actor
+/// and takes one batch at a time).
+#[allow(clippy::too_many_arguments)]
 fn ingest_available(
     rx: &services::SliceSubscriber<TransitionHeader>,
     replay: &mut ReplayBuffer,
@@ -372,14 +401,17 @@ fn ingest_available(
     obs_dim: usize,
     act_dim: usize,
     epoch: u32,
-) -> Result<u64> {
+    max_batches: usize,
+) -> Result<(u64, Option<u32>)> {
     let width = TransitionRow::width(obs_dim, act_dim);
     let mut stored = 0u64;
-    for _ in 0..MAX_BATCHES_PER_INGEST {
+    let mut last_sequence = None;
+    for _ in 0..max_batches {
         let Some(sample) = rx.receive().context("receiving transitions")? else {
             break;
         };
         let header: TransitionHeader = *sample.user_header();
+        last_sequence = Some(header.sequence);
         match header.validate(sample.payload(), obs_dim, act_dim) {
             Ok(rows) => {
                 replay.push_rows(sample.payload());
@@ -403,7 +435,7 @@ fn ingest_available(
             }
         }
     }
-    Ok(stored)
+    Ok((stored, last_sequence))
 }
 
 /// The checkpointable state of the learner (the replay buffer moves in and comes back out of
@@ -510,7 +542,6 @@ fn publish<H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Default>(tx: &
 
 /// Sends a snapshot of the current actor to the evaluator, keeping a snapshot of the critic
 /// to compare with the returns the test episodes will see.
-#[allow(clippy::too_many_arguments)]
 fn request_eval(
     tx: &SlicePublisher<EvalRequestHeader>,
     book: &mut EvalBook,
@@ -518,10 +549,9 @@ fn request_eval(
     flat: &mut [f32],
     weights: WeightsHeader,
     totals: &Totals,
-    started: Instant,
     config: &RunConfig,
 ) -> Result<()> {
-    let request_id = book.evals.request(totals.counters.env_steps, totals.counters.updates, started.elapsed().as_secs_f64());
+    let request_id = book.evals.request(totals.counters.env_steps, totals.counters.updates);
     book.critics.insert(request_id, ddpg.critic.duplicate());
     ddpg.actor.flatten_into(flat);
     let header = EvalRequestHeader {

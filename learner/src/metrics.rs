@@ -14,8 +14,6 @@ use std::path::Path;
 pub struct EvalRow {
     pub env_steps: u64,
     pub updates: u64,
-    /// Seconds since the learner started, when the evaluated weights were taken.
-    pub wall_s: f64,
     pub mean_return: f64,
     pub std_return: f64,
     pub episodes: u32,
@@ -29,8 +27,8 @@ pub struct EvalRow {
 
 impl EvalRow {
     /// The column names, in the order serde writes them.
-    pub const COLUMNS: [&'static str; 9] =
-        ["env_steps", "updates", "wall_s", "mean_return", "std_return", "episodes", "mean_q", "mean_discounted_return", "overestimation_ratio"];
+    pub const COLUMNS: [&'static str; 8] =
+        ["env_steps", "updates", "mean_return", "std_return", "episodes", "mean_q", "mean_discounted_return", "overestimation_ratio"];
 }
 
 /// One row of train.csv: averages over the logging period that ends at `env_steps`.

@@ -117,6 +117,15 @@ impl ActorCount {
 
 const ACTORS_ALLOWED: &str = "'auto' or an integer in 1..=32";
 
+impl fmt::Display for ActorCount {
+    fn fmt(&self, f: &mut fmt::Formatter) -> fmt::Result {
+        match self {
+            Self::Auto => f.write_str("auto"),
+            Self::Fixed(n) => write!(f, "{n}"),
+        }
+    }
+}
+
 impl Serialize for ActorCount {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         match self {
@@ -168,6 +177,11 @@ pub struct RunSection {
     pub eval_every: u64,
     /// Deterministic test episodes per evaluation (the paper: 10).
     pub eval_episodes: u32,
+    /// Reproducible mode (one actor only): after each batch the actor waits until the learner
+    /// has stored it and done the updates it owes, so which weights choose which action no
+    /// longer depends on process timing and a seed gives identical evals.csv. Slower: the
+    /// actor and the learner take turns. Default false.
+    pub lockstep: bool,
 }
 
 impl Default for RunSection {
@@ -181,6 +195,7 @@ impl Default for RunSection {
             warmup: 10_000,
             eval_every: 10_000,
             eval_episodes: 10,
+            lockstep: false,
         }
     }
 }
@@ -319,6 +334,9 @@ impl RunConfig {
         if let ActorCount::Fixed(n) = r.actors {
             check("run.actors", n as f64, (1..=crate::MAX_ACTORS).contains(&n), ACTORS_ALLOWED)?;
         }
+        if r.lockstep && r.actors != ActorCount::Fixed(1) {
+            return Err(ConfigError::Invalid { field: "run.lockstep", value: format!("true with actors = {}", r.actors), allowed: "true only with actors = 1" });
+        }
         check("run.steps", r.steps as f64, r.steps > 0, "an integer > 0")?;
         check("run.eval_every", r.eval_every as f64, r.eval_every > 0, "an integer > 0")?;
         check("run.eval_episodes", r.eval_episodes as f64, r.eval_episodes > 0, "an integer > 0")?;
@@ -410,6 +428,12 @@ mod tests {
         let mut c = RunConfig::default();
         c.learner.batch_size = 60_000;
         assert!(c.validate().unwrap_err().to_string().contains("learner.batch_size"));
+        let mut c = RunConfig::default();
+        c.run.lockstep = true;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("run.lockstep") && e.contains("actors = auto") && e.contains("actors = 1"), "{e}");
+        c.run.actors = ActorCount::Fixed(1);
+        c.validate().unwrap();
     }
 
     #[test]

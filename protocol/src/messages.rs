@@ -38,7 +38,9 @@ pub struct TransitionHeader {
     pub rows: u32,
     pub obs_dim: u32,
     pub act_dim: u32,
-    pub _reserved: u32,
+    /// The batch's number in its actor process (1, 2, ...): what a lockstep learner
+    /// acknowledges in [`WeightsHeader::acked_sequence`].
+    pub sequence: u32,
 }
 
 impl TransitionHeader {
@@ -136,6 +138,11 @@ pub struct WeightsHeader {
     pub layout_hash: u64,
     pub learner_epoch: u32,
     pub param_count: u32,
+    /// In a lockstep run, the [`TransitionHeader::sequence`] of the batch whose updates these
+    /// weights include (0 otherwise). Version 0 means no update yet: an acknowledgement during
+    /// the warm-up, not weights to act with.
+    pub acked_sequence: u32,
+    pub _reserved: u32,
 }
 
 impl WeightsHeader {
@@ -260,7 +267,7 @@ mod tests {
     #[test]
     fn weights_header_validation() {
         let w = vec![0.0f32; 10];
-        let h = WeightsHeader { version: 7, layout_hash: 42, learner_epoch: 1, param_count: 10 };
+        let h = WeightsHeader { version: 7, layout_hash: 42, learner_epoch: 1, param_count: 10, ..Default::default() };
         assert!(h.validate(&w, 42, 10).is_ok());
         assert!(matches!(h.validate(&w, 43, 10), Err(MessageError::Layout { .. })));
         assert!(matches!(h.validate(&w[..9], 42, 10), Err(MessageError::ParamCount { .. })));
@@ -291,8 +298,8 @@ mod tests {
         // repr(C) layouts: sizes equal the sum of the fields, so both sides read the same bytes.
         assert_eq!(std::mem::size_of::<TransitionHeader>(), 8 + 5 * 4 + 4);
         assert_eq!(std::mem::size_of::<EpisodeSummary>(), 3 * 8 + 2 * 4 + 8);
-        assert_eq!(std::mem::size_of::<WeightsHeader>(), 2 * 8 + 2 * 4);
-        assert_eq!(std::mem::size_of::<EvalRequestHeader>(), 3 * 8 + 24 + 8);
+        assert_eq!(std::mem::size_of::<WeightsHeader>(), 2 * 8 + 4 * 4);
+        assert_eq!(std::mem::size_of::<EvalRequestHeader>(), 3 * 8 + 32 + 8);
         assert_eq!(std::mem::size_of::<EvalResultHeader>(), 6 * 8 + 4 * 4);
     }
 }

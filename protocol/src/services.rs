@@ -350,7 +350,7 @@ mod tests {
         // The subscriber attaches to the connection at its first receive; before that a full
         // queue reads as "no receiver" and the send returns Ok(0) (the actor retries those too).
         assert!(rx.receive().unwrap().is_none());
-        let header = |k: u64| TransitionHeader { policy_version: k, learner_epoch: 4, actor_id: 7, rows: 2, obs_dim: 3, act_dim: 1, _reserved: 0 };
+        let header = |k: u64| TransitionHeader { policy_version: k, learner_epoch: 4, actor_id: 7, rows: 2, obs_dim: 3, act_dim: 1, sequence: 0 };
         let rows = |k: u64| (0..2 * width).map(|i| (k * 100 + i as u64) as f32).collect::<Vec<f32>>();
         for k in 0..TRANSITION_QUEUE_DEPTH as u64 {
             assert_eq!(send_rows(&tx, header(k), &rows(k)).unwrap(), 1);
@@ -377,7 +377,7 @@ mod tests {
         let tx = latest_slice_publisher(&learner.weights().unwrap(), 4).unwrap();
         for version in 1..=3u64 {
             let mut s = tx.loan_slice_uninit(4).unwrap();
-            *s.user_header_mut() = WeightsHeader { version, layout_hash: 5, learner_epoch: 1, param_count: 4 };
+            *s.user_header_mut() = WeightsHeader { version, layout_hash: 5, learner_epoch: 1, param_count: 4, ..Default::default() };
             s.write_from_slice(&[version as f32; 4]).send().unwrap();
         }
         let rx = slice_subscriber(&actor.weights().unwrap()).unwrap();

@@ -109,7 +109,7 @@ fn malformed_samples_from_a_foreign_publisher_are_rejected_and_counted() {
     let (obs, act) = (5usize, 1usize);
     let width = TransitionRow::width(obs, act);
     let tx = services::blocking_slice_publisher(&transitions, 4 * width).unwrap();
-    let good = TransitionHeader { policy_version: 0, learner_epoch: 0, actor_id: 99, rows: 4, obs_dim: obs as u32, act_dim: act as u32, _reserved: 0 };
+    let good = TransitionHeader { policy_version: 0, learner_epoch: 0, actor_id: 99, rows: 4, obs_dim: obs as u32, act_dim: act as u32, sequence: 0 };
     let mut nan = vec![0.5f32; 4 * width];
     nan[width + 2] = f32::NAN;
     let batches = [
