@@ -27,6 +27,7 @@ struct Args {
 fn main() -> Result<()> {
     let args = Args::parse();
     cocrit_protocol::logging::init();
+    cocrit_protocol::shm_fault::install().map_err(anyhow::Error::msg)?;
     let config = RunConfig::from_file(&args.run_dir.join("config.toml"))?;
     let namespace = RunNamespace::for_run_dir(&args.run_dir).with_context(|| format!("run dir {}", args.run_dir.display()))?;
     if args.evaluator {

@@ -7,11 +7,19 @@
 //! epoch go to `supervisor.json` in the run dir, where the learner reads them for its summary
 //! and a `--resume` continues them. A process that keeps dying right after its start stops
 //! the run instead of restarting forever.
+//!
+//! Deaths are noticed twice over: by the child's exit (which restarts it), and by a watchdog
+//! that asks iceoryx2's dead-node detection every second for the run's dead nodes and removes
+//! their resources, so that any number of deaths never exhausts a service's port slots; the
+//! restart path cleans the same way before the successor opens its services. Both count the
+//! nodes they removed (`dead_nodes_cleaned` in supervisor.json and summary.json).
 
 use crate::cli::Plan;
 use anyhow::{Context, Result, bail};
 use cocrit_protocol::RunNamespace;
 use cocrit_protocol::services::clean_dead_nodes;
+use cocrit_protocol::shm_fault;
+use std::os::unix::process::ExitStatusExt;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use std::collections::HashMap;
@@ -41,6 +49,9 @@ impl Role {
     }
 }
 
+/// How often the watchdog looks for the run's dead iceoryx2 nodes.
+const WATCHDOG_PERIOD: Duration = Duration::from_secs(1);
+
 /// A process that lived shorter than this counts as dying right after its start.
 const EARLY_DEATH: Duration = Duration::from_secs(3);
 /// Early deaths in a row after which the run is stopped.
@@ -65,6 +76,8 @@ struct Supervisor {
     evaluator_restarts: u64,
     learner_restarts: u64,
     learner_epoch: u32,
+    /// Dead iceoryx2 nodes of the run found and removed.
+    dead_nodes_cleaned: u64,
 }
 
 /// The restart counts and learner epoch kept in `supervisor.json`.
@@ -78,6 +91,8 @@ struct Counts {
     learner_restarts: u64,
     #[serde(default)]
     learner_epoch: u32,
+    #[serde(default)]
+    dead_nodes_cleaned: u64,
 }
 
 impl Counts {
@@ -97,8 +112,8 @@ pub async fn supervise(plan: Plan) -> Result<i32> {
     }
     let namespace = RunNamespace::for_run_dir(&plan.run_dir)?;
     let cleaned = clean_dead_nodes(&namespace)?;
-    if cleaned > 0 {
-        tracing::info!(cleaned, "removed stale shared memory of this run");
+    if !cleaned.is_empty() {
+        tracing::info!(?cleaned, "removed stale shared memory of this run");
     }
     tracing::info!(run_dir = %plan.run_dir.display(), env = %plan.config.run.env, algo = %plan.config.run.algo, actors = plan.actors, "starting run");
 
@@ -116,6 +131,7 @@ pub async fn supervise(plan: Plan) -> Result<i32> {
         evaluator_restarts: counts.evaluator_restarts,
         learner_restarts: counts.learner_restarts,
         learner_epoch: counts.learner_epoch + 1,
+        dead_nodes_cleaned: counts.dead_nodes_cleaned,
     };
     sup.write_counts()?;
     sup.spawn(Role::Learner)?;
@@ -125,8 +141,14 @@ pub async fn supervise(plan: Plan) -> Result<i32> {
     sup.spawn(Role::Evaluator)?;
 
     let mut sigterm = signal(SignalKind::terminate())?;
+    let mut watchdog = tokio::time::interval(WATCHDOG_PERIOD);
     let code = loop {
         tokio::select! {
+            _ = watchdog.tick() => {
+                if let Err(e) = sup.sweep_dead_nodes(&namespace) {
+                    tracing::warn!("looking for dead nodes: {e:#}");
+                }
+            }
             _ = tokio::signal::ctrl_c() => {
                 tracing::warn!("interrupted: stopping the run");
                 sup.stop_all(&mut rx).await;
@@ -140,6 +162,12 @@ pub async fn supervise(plan: Plan) -> Result<i32> {
             Some(exit) = rx.recv() => {
                 sup.live.remove(&exit.role);
                 let code = exit.status.as_ref().ok().and_then(|s| s.code());
+                let bus_error = exit.status.as_ref().ok().and_then(|s| s.signal()) == Some(Signal::SIGBUS as i32);
+                if code == Some(shm_fault::EXIT_SHM_EXHAUSTED) || bus_error {
+                    tracing::error!("{} ran out of shared memory (SIGBUS): {}", exit.role.log_name(), shm_fault::exhaustion_advice());
+                    sup.stop_all(&mut rx).await;
+                    break 1;
+                }
                 if exit.role == Role::Learner && code != Some(0) {
                     tracing::warn!(status = ?exit.status, "the learner died; restarting it from its newest checkpoint");
                     if let Err(e) = sup.restart(Role::Learner, exit.lived) {
@@ -167,7 +195,7 @@ pub async fn supervise(plan: Plan) -> Result<i32> {
         }
     };
     match clean_dead_nodes(&namespace) {
-        Ok(n) if n > 0 => tracing::info!(cleaned = n, "removed the shared memory of killed processes"),
+        Ok(cleaned) if !cleaned.is_empty() => tracing::info!(?cleaned, "removed the shared memory of killed processes"),
         Ok(_) => {}
         Err(e) => tracing::warn!("cleaning shared memory: {e}"),
     }
@@ -223,7 +251,9 @@ impl Supervisor {
         let early = self.early_deaths.entry(role).or_insert(0);
         *early = if lived < EARLY_DEATH { *early + 1 } else { 0 };
         if *early >= MAX_EARLY_DEATHS {
-            bail!("{} died {MAX_EARLY_DEATHS} times right after starting; see {}", role.log_name(), self.log_path(role).display());
+            let log = self.log_path(role);
+            let why = last_error(&log).map(|e| format!(": {e}")).unwrap_or_default();
+            bail!("{} died {MAX_EARLY_DEATHS} times right after starting{why} (see {})", role.log_name(), log.display());
         }
         *self.incarnations.entry(role).or_insert(0) += 1;
         match role {
@@ -237,9 +267,21 @@ impl Supervisor {
         // The dead process's iceoryx2 resources go before its successor opens the services.
         let namespace = RunNamespace::for_run_dir(&self.plan.run_dir)?;
         let cleaned = clean_dead_nodes(&namespace)?;
-        tracing::info!(role = ?role, cleaned, "cleaned the dead process's shared memory");
+        tracing::info!(role = ?role, ?cleaned, "cleaned the dead process's shared memory");
+        self.dead_nodes_cleaned += cleaned.len() as u64;
         self.write_counts()?;
         self.spawn(role)
+    }
+
+    /// The watchdog's round: removes the run's dead nodes and counts them.
+    fn sweep_dead_nodes(&mut self, namespace: &RunNamespace) -> Result<()> {
+        let cleaned = clean_dead_nodes(namespace)?;
+        if cleaned.is_empty() {
+            return Ok(());
+        }
+        tracing::warn!(?cleaned, "iceoryx2 reports dead nodes; removed their shared memory");
+        self.dead_nodes_cleaned += cleaned.len() as u64;
+        self.write_counts()
     }
 
     fn write_counts(&self) -> Result<()> {
@@ -250,6 +292,7 @@ impl Supervisor {
             "evaluator_restarts": self.evaluator_restarts,
             "learner_restarts": self.learner_restarts,
             "learner_epoch": self.learner_epoch,
+            "dead_nodes_cleaned": self.dead_nodes_cleaned,
         });
         std::fs::write(&tmp, text.to_string()).context("writing supervisor.json")?;
         std::fs::rename(&tmp, &path).context("renaming supervisor.json")?;
@@ -285,6 +328,12 @@ impl Supervisor {
             }
         }
     }
+}
+
+/// The last error a process reported in its log (`Error: ...`, as its `main` prints it).
+fn last_error(log: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(log).ok()?;
+    text.lines().rev().find_map(|l| l.strip_prefix("Error: ")).map(str::to_string)
 }
 
 fn append(path: &Path) -> Result<std::fs::File> {

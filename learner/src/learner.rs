@@ -353,6 +353,7 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
         actor_restarts: counts.actor_restarts,
         evaluator_restarts: counts.evaluator_restarts,
         learner_restarts: counts.learner_restarts,
+        dead_nodes_cleaned: counts.dead_nodes_cleaned,
         blown_up_episodes: totals.blown_up_episodes,
         learner_epoch: epoch,
         checkpoints_written: totals.checkpoints,

@@ -23,6 +23,7 @@ struct Args {
 fn main() -> Result<()> {
     let args = Args::parse();
     cocrit_protocol::logging::init();
+    cocrit_protocol::shm_fault::install().map_err(anyhow::Error::msg)?;
     let _span = tracing::info_span!("learner").entered();
     let config = RunConfig::from_file(&args.run_dir.join("config.toml"))?;
     config.validate()?;

@@ -128,6 +128,8 @@ pub struct Summary {
     pub evaluator_restarts: u64,
     /// Learner processes restarted by the launcher after a crash (each resumes a checkpoint).
     pub learner_restarts: u64,
+    /// Dead iceoryx2 nodes of the run (killed processes) found and removed by the launcher.
+    pub dead_nodes_cleaned: u64,
     /// Training episodes (of this learner process) that ended in a physics blow-up.
     pub blown_up_episodes: u64,
     pub learner_epoch: u32,
@@ -288,6 +290,8 @@ pub struct SupervisorCounts {
     pub evaluator_restarts: u64,
     #[serde(default)]
     pub learner_restarts: u64,
+    #[serde(default)]
+    pub dead_nodes_cleaned: u64,
 }
 
 impl SupervisorCounts {

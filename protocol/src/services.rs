@@ -70,28 +70,22 @@ fn node_prefix(namespace: &RunNamespace) -> String {
     format!("{}-", namespace.as_str().replace('/', "-"))
 }
 
-/// Removes the stale resources of this run's dead nodes (processes that died without cleaning
-/// up, e.g. by SIGKILL); nodes of other runs are left alone. Returns how many were removed.
-pub fn clean_dead_nodes(namespace: &RunNamespace) -> Result<usize, ServiceError> {
+/// Finds this run's dead nodes with iceoryx2's dead-node detection (processes that died
+/// without cleaning up, e.g. by SIGKILL) and removes their stale resources; nodes of other
+/// runs are left alone. Returns the roles (`actor-0`, `learner`, ...) of the nodes removed.
+pub fn clean_dead_nodes(namespace: &RunNamespace) -> Result<Vec<String>, ServiceError> {
     let prefix = node_prefix(namespace);
     let mut dead = Vec::new();
     Node::<Ipc>::list(Config::global_config(), |state| {
-        if let NodeState::Dead(view) = state {
-            let ours = view.details().as_ref().is_some_and(|d| d.name().as_str().starts_with(&prefix));
-            if ours {
-                dead.push(view);
-            }
+        if let NodeState::Dead(view) = state
+            && let Some(role) = view.details().as_ref().and_then(|d| d.name().as_str().strip_prefix(&prefix).map(str::to_string))
+        {
+            dead.push((role, view));
         }
         CallbackProgression::Continue
     })
     .map_err(|e| ServiceError::Node { name: prefix.clone(), cause: format!("listing nodes: {e:?}") })?;
-    let mut removed = 0;
-    for view in dead {
-        if view.try_remove_stale_resources().is_ok() {
-            removed += 1;
-        }
-    }
-    Ok(removed)
+    Ok(dead.into_iter().filter_map(|(role, view)| view.try_remove_stale_resources().is_ok().then_some(role)).collect())
 }
 
 impl RunServices {
@@ -419,6 +413,6 @@ mod tests {
 
     #[test]
     fn cleaning_dead_nodes_of_a_fresh_namespace_removes_nothing() {
-        assert_eq!(clean_dead_nodes(&namespace("clean")).unwrap(), 0);
+        assert!(clean_dead_nodes(&namespace("clean")).unwrap().is_empty());
     }
 }

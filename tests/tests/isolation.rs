@@ -31,9 +31,9 @@ fn cleaning_a_crashed_run_leaves_other_runs_dead_nodes_alone() {
     }
     let [a, b] = dirs.each_ref().map(|d| RunNamespace::for_run_dir(d).unwrap());
 
-    assert_eq!(clean_dead_nodes(&a).unwrap(), 1, "run a's dead actor node is removed");
-    assert_eq!(clean_dead_nodes(&a).unwrap(), 0, "and only once");
-    assert_eq!(clean_dead_nodes(&b).unwrap(), 1, "run b's dead node was left alone by a's cleanup");
+    assert_eq!(clean_dead_nodes(&a).unwrap(), ["actor-0"], "run a's dead actor node is found and removed");
+    assert!(clean_dead_nodes(&a).unwrap().is_empty(), "and only once");
+    assert_eq!(clean_dead_nodes(&b).unwrap().len(), 1, "run b's dead node was left alone by a's cleanup");
     for dir in &dirs {
         std::fs::remove_dir_all(dir).unwrap();
     }

@@ -145,6 +145,8 @@ fn run_survives_an_actor_killed_repeatedly_with_sigkill() {
     assert!(status.success(), "launcher failed after the kill: {status:?}");
     let s = summary(&run_dir);
     assert_eq!(s["actor_restarts"].as_u64().unwrap(), 3, "{s}");
+    // Each killed actor left a dead iceoryx2 node, found by dead-node detection and removed.
+    assert!(s["dead_nodes_cleaned"].as_u64().unwrap() >= 3, "{s}");
     assert_eq!(s["completed"], true);
     assert!(s["env_steps"].as_u64().unwrap() >= 5000);
     assert!(pids_matching(&["cocrit-actor", &run_dir_text]).is_empty(), "no process of the run outlives it");

@@ -1,0 +1,62 @@
+//! Shared-memory resources a run cannot get: a full /dev/shm and a service it cannot create
+//! each stop the run with an error that names the cause, instead of a crash loop.
+
+use cocrit_protocol::RunNamespace;
+use cocrit_tests::{bin_dir, fresh_run_dir};
+use iceoryx2::prelude::*;
+use std::process::{Command, Stdio};
+
+/// Runs the launcher on a small swingup run; returns its exit success and its stderr.
+fn launch_capturing(shell_prefix: Option<&str>, run_dir: &std::path::Path) -> (bool, String) {
+    let launcher = bin_dir().join("cocrit-launch");
+    let args = format!("{} --steps 2000 --warmup 500 --run-dir {}", launcher.display(), run_dir.display());
+    let mut cmd = match shell_prefix {
+        Some(prefix) => {
+            let mut c = Command::new("unshare");
+            c.args(["--mount", "--propagation", "private", "sh", "-c", &format!("{prefix} && exec {args}")]);
+            c
+        }
+        None => {
+            let mut c = Command::new(&launcher);
+            c.args(["--steps", "2000", "--warmup", "500", "--run-dir", run_dir.to_str().unwrap()]);
+            c
+        }
+    };
+    let out = cmd.stdin(Stdio::null()).output().expect("starting the launcher");
+    (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned())
+}
+
+#[test]
+fn a_full_dev_shm_stops_the_run_with_the_cause_named() {
+    // A private mount namespace with a 256 KiB /dev/shm: the run's shared memory cannot fit.
+    let probe = Command::new("unshare").args(["--mount", "--propagation", "private", "sh", "-c", "mount -t tmpfs -o size=256k tmpfs /dev/shm"]).output();
+    if !probe.is_ok_and(|o| o.status.success()) {
+        eprintln!("skipped: this test needs `unshare --mount` and tmpfs mounts (root)");
+        return;
+    }
+    let run_dir = fresh_run_dir("shm-full");
+    let (ok, stderr) = launch_capturing(Some("mount -t tmpfs -o size=256k tmpfs /dev/shm"), &run_dir);
+    assert!(!ok, "the run cannot succeed: {stderr}");
+    assert!(stderr.contains("ran out of shared memory") && stderr.contains("/dev/shm has") && stderr.contains("MiB free"), "{stderr}");
+    assert!(!stderr.contains("restarting it"), "no restart loop on a full /dev/shm: {stderr}");
+    std::fs::remove_dir_all(&run_dir).unwrap();
+}
+
+#[test]
+fn a_service_that_cannot_be_created_stops_the_run_with_its_name() {
+    let run_dir = fresh_run_dir("foreign-service");
+    std::fs::create_dir_all(&run_dir).unwrap();
+    let namespace = RunNamespace::for_run_dir(&run_dir).unwrap();
+    std::fs::remove_dir_all(&run_dir).unwrap();
+    set_log_level(LogLevel::Error);
+    // A foreign process holds the run's transitions service with another payload type.
+    let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
+    let name = ServiceName::new(&namespace.service("transitions")).unwrap();
+    let _foreign = node.service_builder(&name).publish_subscribe::<u64>().create().unwrap();
+
+    let (ok, stderr) = launch_capturing(None, &run_dir);
+    assert!(!ok, "{stderr}");
+    assert!(stderr.contains("died 5 times right after starting: ") && stderr.contains(&namespace.service("transitions")), "{stderr}");
+    assert!(stderr.contains("another protocol"), "the cause is named: {stderr}");
+    std::fs::remove_dir_all(&run_dir).unwrap();
+}
