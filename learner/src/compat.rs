@@ -29,10 +29,10 @@ use tch::{Device, Kind, Tensor};
 pub struct CountSketch {
     buckets: Tensor,
     signs: Tensor,
-    /// [M, C]: the samples of each bucket, padded with N (a zero row appended at use) up to C,
-    /// the largest bucket's size.
+    /// [M, C]: the samples of each bucket, padded with sample 0 up to C, the largest bucket's
+    /// size.
     members: Tensor,
-    /// [M, C, 1]: their signs, 0 for padding.
+    /// [M, C, 1]: their signs, 0 for padding (which so adds nothing).
     member_signs: Tensor,
     m: usize,
 }
@@ -52,13 +52,12 @@ impl CountSketch {
     }
 
     fn from_assignment(buckets: &[i64], signs: &[f32], m: usize) -> Self {
-        let n = buckets.len();
         let mut groups = vec![Vec::new(); m];
         for (i, &b) in buckets.iter().enumerate() {
             groups[b as usize].push(i);
         }
         let c = groups.iter().map(Vec::len).max().unwrap_or(0).max(1);
-        let mut members = vec![n as i64; m * c];
+        let mut members = vec![0i64; m * c];
         let mut member_signs = vec![0.0f32; m * c];
         for (p, group) in groups.iter().enumerate() {
             for (k, &i) in group.iter().enumerate() {
@@ -85,21 +84,22 @@ impl CountSketch {
 
     /// S U for U the rows f_i (Kronecker) g_i minus their mean, without forming U (N x d_f d_g):
     /// bucket p gets F_p^T diag(s_p) G_p - (sum of s_p) mean(U).
-    /// All buckets at once: one batched product of the padded [M, C, d] member blocks.
+    /// All buckets at once: one batched product of the padded [M, C, d] member blocks (padding
+    /// points at sample 0 with sign 0, so it adds nothing), then the centering as one in-place
+    /// rank-1 update.
     pub fn apply_kronecker_centered(&self, f: &Tensor, g: &Tensor) -> Tensor {
         let n = f.size()[0] as f64;
         let (df, dg) = (f.size()[1], g.size()[1]);
         let (m, c) = (self.m as i64, self.members.size()[1]);
-        let gather = |x: &Tensor, d: i64| {
-            let padded = Tensor::cat(&[x, &Tensor::zeros([1, d], (x.kind(), Device::Cpu))], 0);
-            padded.index_select(0, &self.members.flatten(0, -1)).view([m, c, d])
-        };
-        let fp = gather(f, df) * &self.member_signs;
-        let gp = gather(g, dg);
-        let blocks = fp.transpose(1, 2).bmm(&gp).view([m, df * dg]);
-        let mean = (f.transpose(0, 1).matmul(g) / n).view([1, df * dg]);
-        let counts = self.member_signs.sum_dim_intlist(1, false, Kind::Float).view([m, 1]);
-        blocks - counts * mean
+        let members = self.members.flatten(0, -1);
+        let mut fp = f.index_select(0, &members).view([m, c, df]);
+        fp *= &self.member_signs;
+        let gp = g.index_select(0, &members).view([m, c, dg]);
+        let mut blocks = fp.transpose(1, 2).bmm(&gp).view([m, df * dg]);
+        let mean = (f.transpose(0, 1).matmul(g) / n).view([df * dg]);
+        let counts = self.member_signs.sum_dim_intlist(1, false, Kind::Float).view([m]);
+        let _ = blocks.addr_(&counts.neg(), &mean);
+        blocks
     }
 
     /// The dense M x N matrix S (tests).
