@@ -172,19 +172,50 @@ pub fn frame(payload: &[u8]) -> Vec<u8> {
 const HEADER: usize = 8 + 4 + 8;
 
 /// Decodes the bytes of `state.bin` ([`encode_state`]'s inverse), checking magic, version,
-/// length, checksum and the list of networks.
+/// length, checksum and the list of networks. Any bytes give a state or an error: no panic,
+/// and no allocation beyond a small multiple of the bytes given.
 pub fn decode_state(bytes: &[u8]) -> Result<LearnerState> {
-    ensure!(bytes.len() >= 24 && &bytes[..8] == MAGIC, "not a cocrit checkpoint");
+    ensure!(bytes.len() >= HEADER + 4 && &bytes[..8] == MAGIC, "not a cocrit checkpoint");
     let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
     ensure!(version == FORMAT_VERSION, "format version {version}, this build reads {FORMAT_VERSION}");
-    let len = u64::from_le_bytes(bytes[12..20].try_into().expect("8 bytes")) as usize;
-    ensure!(bytes.len() == 20 + len.saturating_add(4) && len <= bytes.len(), "truncated ({} bytes, header says {})", bytes.len(), 24 + len);
-    let payload = &bytes[20..20 + len];
-    let crc = u32::from_le_bytes(bytes[20 + len..].try_into().expect("4 bytes"));
-    ensure!(crc32fast::hash(payload) == crc, "fails its checksum");
-    let (state, _): (LearnerState, usize) = bincode::serde::decode_from_slice(payload, bincode::config::standard()).context("decoding the learner state")?;
+    let len = u64::from_le_bytes(bytes[12..HEADER].try_into().expect("8 bytes"));
+    let (payload, crc) = bytes[HEADER..].split_at(bytes.len() - HEADER - 4);
+    ensure!(len == payload.len() as u64, "truncated ({} bytes, header says {})", bytes.len(), len.saturating_add(HEADER as u64 + 4));
+    ensure!(crc32fast::hash(payload) == u32::from_le_bytes(crc.try_into().expect("4 bytes")), "fails its checksum");
+    let state = decode_payload(payload).context("decoding the learner state")?;
     ensure!(state.network_crcs.len() == NETWORKS.len(), "lists {} networks", state.network_crcs.len());
+    // The names become file names in `read`: only the four known ones, each once.
+    for name in NETWORKS {
+        ensure!(state.network_crcs.iter().filter(|(n, _)| n == name).count() == 1, "does not list network {name} exactly once");
+    }
     Ok(state)
+}
+
+/// bincode with a byte limit, so that a forged length inside the payload (of a string, say)
+/// is an error instead of an allocation of that size. The limit is a constant of bincode's
+/// config type: take the smallest of a few that covers what a valid payload of this size
+/// claims (bincode claims up to 16 bytes per byte it reads: a varint counts as its integer's
+/// full width), so a forged length can ask for at most 256 times the payload's size.
+fn decode_payload(payload: &[u8]) -> Result<LearnerState> {
+    fn limited<const LIMIT: usize>(payload: &[u8]) -> Result<LearnerState> {
+        let config = bincode::config::standard().with_limit::<LIMIT>();
+        match bincode::serde::decode_from_slice(payload, config) {
+            Ok((state, _)) => Ok(state),
+            Err(bincode::error::DecodeError::LimitExceeded) => {
+                anyhow::bail!("a length inside the payload asks for more bytes than a payload of {} bytes can hold", payload.len())
+            }
+            Err(e) => Err(e.into()),
+        }
+    }
+    match payload.len().saturating_mul(16) {
+        n if n <= 1 << 20 => limited::<{ 1 << 20 }>(payload),
+        n if n <= 1 << 24 => limited::<{ 1 << 24 }>(payload),
+        n if n <= 1 << 28 => limited::<{ 1 << 28 }>(payload),
+        n if n <= 1 << 32 => limited::<{ 1 << 32 }>(payload),
+        n if n <= 1 << 36 => limited::<{ 1 << 36 }>(payload),
+        n if n <= 1 << 40 => limited::<{ 1 << 40 }>(payload),
+        _ => anyhow::bail!("a payload of {} bytes is larger than any checkpoint", payload.len()),
+    }
 }
 
 /// The newest valid checkpoint, skipping (and reporting) damaged ones.
@@ -342,5 +373,49 @@ mod tests {
         std::fs::write(third.join("state.bin"), &other).unwrap();
         assert!(read(&third).unwrap_err().to_string().contains("format version 99"));
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Found by fuzz/fuzz_targets/checkpoint.rs: bincode allocates a string of the length the
+    /// payload announces before reading it, so a forged length aborted the process.
+    #[test]
+    fn a_forged_string_length_in_the_payload_is_an_error_not_an_allocation() {
+        // A minimal state (counters 0, Q_max +inf at 28..30, next evaluation id 1 at 77, replay
+        // width 2 at 92) whose network list (at 97) holds one name announcing 2^62 bytes
+        // (varint tag 253: a u64 follows).
+        #[rustfmt::skip]
+        let payload: [u8; 107] = [
+            0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 240, 127,
+            0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
+            0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
+            0, 0, 2, 0, 0, 0, 0,
+            1, 253, 0, 0, 0, 0, 0, 0, 0, 64,
+        ];
+        let mut no_networks = payload[..97].to_vec();
+        no_networks.push(0);
+        let e = format!("{:#}", decode_state(&frame(&no_networks)).unwrap_err());
+        assert!(e.contains("lists 0 networks"), "the literal no longer fits LearnerState's layout, rebuild it: {e}");
+        let e = format!("{:#}", decode_state(&frame(&payload)).unwrap_err());
+        assert!(e.contains("a length inside the payload asks for more bytes"), "{e}");
+    }
+
+    /// A payload length near u64::MAX overflowed the length check: a panic where overflow is
+    /// checked (debug and fuzz builds), a wrapped figure in the message otherwise.
+    #[test]
+    fn a_payload_length_near_u64_max_is_refused_as_truncated() {
+        let bytes = [MAGIC.as_slice(), &FORMAT_VERSION.to_le_bytes(), &[0xff; 8], &[0; 4]].concat();
+        let e = decode_state(&bytes).unwrap_err().to_string();
+        assert_eq!(e, "truncated (24 bytes, header says 18446744073709551615)");
+    }
+
+    /// The network names in state.bin become file names: a name outside the four known ones
+    /// (a path, say) is refused before any file is opened.
+    #[test]
+    fn network_names_other_than_the_four_known_ones_are_refused() {
+        let mut s = state(10, ReplayBuffer::new(4, 3, 1));
+        s.network_crcs = NETWORKS.iter().map(|n| (n.to_string(), 0)).collect();
+        decode_state(&encode_state(&s).unwrap()).unwrap();
+        s.network_crcs[1].0 = "../../etc/passwd".into();
+        let e = decode_state(&encode_state(&s).unwrap()).unwrap_err().to_string();
+        assert!(e.contains("does not list network critic exactly once"), "{e}");
     }
 }

@@ -22,6 +22,10 @@ pub enum MessageError {
     ParamCount { announced: u32, len: usize, expected: usize },
     #[error("weights parameter {index} is not finite")]
     NonFiniteWeights { index: usize },
+    #[error("evaluation result {request_id} announces {episodes} episodes and {probe_rows} probe rows of {width} floats but carries {len} floats")]
+    ProbeLength { request_id: u64, episodes: u32, probe_rows: u32, width: usize, len: usize },
+    #[error("evaluation result {request_id} holds a non-finite value at float {index}")]
+    NonFiniteProbe { request_id: u64, index: usize },
 }
 
 /// Header of one batch of transitions; the payload is `rows` rows of
@@ -204,10 +208,10 @@ impl EvalResultHeader {
         let episodes = 2 * self.episodes as usize;
         let expected = (self.probe_rows as usize).checked_mul(width).and_then(|n| n.checked_add(episodes));
         if expected != Some(payload.len()) {
-            return Err(MessageError::RowCount { actor_id: u32::MAX, rows: self.probe_rows, width, len: payload.len() });
+            return Err(MessageError::ProbeLength { request_id: self.request_id, episodes: self.episodes, probe_rows: self.probe_rows, width, len: payload.len() });
         }
-        if let Some(i) = payload.iter().position(|v| !v.is_finite()) {
-            return Err(MessageError::NonFinite { actor_id: u32::MAX, row: i });
+        if let Some(index) = payload.iter().position(|v| !v.is_finite()) {
+            return Err(MessageError::NonFiniteProbe { request_id: self.request_id, index });
         }
         Ok(&payload[episodes..])
     }
