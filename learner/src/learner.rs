@@ -263,8 +263,10 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
             continue;
         }
         if let Some(sequence) = ack_due.take() {
+            let t1 = Instant::now();
             ddpg.actor.flatten_into(&mut flat);
             publish(&weights_tx, WeightsHeader { acked_sequence: sequence, ..weights_header(totals.counters.updates) }, &flat)?;
+            totals.broadcast_time += t1.elapsed();
             totals.broadcasts += 1;
         }
         if totals.counters.env_steps >= config.run.steps {
