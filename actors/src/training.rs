@@ -182,6 +182,9 @@ impl WeightsInbox {
                 continue;
             }
             if header.version == 0 {
+                // A learner restarted before its first update has no weights to act with: the
+                // older epoch's weights are not acted with again either.
+                self.have_weights &= header.learner_epoch == self.newest_epoch;
                 self.newest_epoch = header.learner_epoch;
                 self.acked_sequence = header.acked_sequence;
                 continue;
