@@ -308,6 +308,7 @@ impl InvertedDoublePendulum {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rollout::trajectory_bits;
     use crate::{Policy, registry, rollout_stats};
 
     const ENV: &str = InvertedDoublePendulum::SPEC.name;
@@ -324,20 +325,8 @@ mod tests {
         (0..n).map(|_| rng.random_range(-1.0..1.0)).collect()
     }
 
-    /// Steps until the episode ends, returning the observations' and rewards' bits.
-    fn rollout(env: &mut InvertedDoublePendulum, actions: &[f32]) -> Vec<[u32; 10]> {
-        let mut obs = [0.0; 9];
-        let mut trace = Vec::new();
-        for &a in actions {
-            let outcome = env.step(&[a], &mut obs).expect("step");
-            let mut bits = [outcome.reward.to_bits(); 10];
-            bits[..9].copy_from_slice(&obs.map(f32::to_bits));
-            trace.push(bits);
-            if outcome.terminated || outcome.truncated {
-                break;
-            }
-        }
-        trace
+    fn rollout(env: &mut InvertedDoublePendulum, actions: &[f32]) -> Vec<Vec<u32>> {
+        trajectory_bits(env, actions.iter().map(std::slice::from_ref))
     }
 
     #[test]

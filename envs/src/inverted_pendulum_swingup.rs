@@ -333,6 +333,7 @@ mod tests {
     use super::*;
     use crate::bullet::DRAG;
     use crate::registry;
+    use crate::rollout::trajectory_bits;
 
     const ENV: &str = InvertedPendulumSwingup::SPEC.name;
 
@@ -350,19 +351,8 @@ mod tests {
         env
     }
 
-    /// Steps `env` with each action, returning the observations' bits.
-    fn rollout(
-        env: &mut InvertedPendulumSwingup,
-        actions: impl IntoIterator<Item = f32>,
-    ) -> Vec<[u32; 5]> {
-        let mut obs = [0.0; 5];
-        actions
-            .into_iter()
-            .map(|a| {
-                env.step(&[a], &mut obs).expect("step");
-                obs.map(f32::to_bits)
-            })
-            .collect()
+    fn rollout(env: &mut InvertedPendulumSwingup, actions: impl IntoIterator<Item = f32>) -> Vec<Vec<u32>> {
+        trajectory_bits(env, actions.into_iter().map(|a| [a]))
     }
 
     fn random_actions(seed: u64, n: usize) -> Vec<f32> {

@@ -124,3 +124,19 @@ pub fn rollout_stats(
         .collect();
     Ok(stats)
 }
+/// The bits of every observation and reward of `env` stepped with `actions` until the episode
+/// ends: what the bit-determinism tests of every env compare.
+#[cfg(test)]
+pub(crate) fn trajectory_bits<A: AsRef<[f32]>>(env: &mut dyn Env, actions: impl IntoIterator<Item = A>) -> Vec<Vec<u32>> {
+    let mut obs = vec![0.0; env.spec().obs_dim];
+    let mut trace = Vec::new();
+    for action in actions {
+        let outcome = env.step(action.as_ref(), &mut obs).expect("step");
+        trace.push(obs.iter().chain([&outcome.reward]).map(|v| v.to_bits()).collect());
+        if outcome.terminated || outcome.truncated {
+            break;
+        }
+    }
+    trace
+}
+

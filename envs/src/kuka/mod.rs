@@ -618,6 +618,7 @@ impl Kuka {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rollout::trajectory_bits;
     use crate::{Policy, registry, rollout_stats};
 
     const ENV: &str = Kuka::SPEC.name;
@@ -640,20 +641,8 @@ mod tests {
         (0..n).map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0))).collect()
     }
 
-    /// Steps until the episode ends, returning the observations' and rewards' bits.
-    fn rollout(env: &mut Kuka, actions: &[[f32; 3]]) -> Vec<[u32; 10]> {
-        let mut obs = [0.0; 9];
-        let mut trace = Vec::new();
-        for action in actions {
-            let outcome = env.step(action, &mut obs).expect("step");
-            let mut bits = [outcome.reward.to_bits(); 10];
-            bits[..9].copy_from_slice(&obs.map(f32::to_bits));
-            trace.push(bits);
-            if outcome.terminated || outcome.truncated {
-                break;
-            }
-        }
-        trace
+    fn rollout(env: &mut Kuka, actions: &[[f32; 3]]) -> Vec<Vec<u32>> {
+        trajectory_bits(env, actions)
     }
 
     #[test]

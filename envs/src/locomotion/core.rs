@@ -294,6 +294,7 @@ mod tests {
     use super::*;
     use crate::locomotion::robot::Hinge;
     use crate::locomotion::robots;
+    use crate::rollout::trajectory_bits;
     use crate::{Policy, registry, rollout_stats};
 
     fn all_robots() -> [Robot; 4] {
@@ -312,21 +313,8 @@ mod tests {
         (0..steps).map(|_| (0..act_dim).map(|_| rng.random_range(-1.0..1.0)).collect()).collect()
     }
 
-    /// Steps `env` with each action until the episode ends, returning the observations' and
-    /// rewards' bits.
     fn rollout(env: &mut LocomotionEnv, actions: &[Vec<f32>]) -> Vec<Vec<u32>> {
-        let mut obs = vec![0.0; env.spec().obs_dim];
-        let mut trace = Vec::new();
-        for action in actions {
-            let outcome = env.step(action, &mut obs).expect("step");
-            let mut bits: Vec<u32> = obs.iter().map(|v| v.to_bits()).collect();
-            bits.push(outcome.reward.to_bits());
-            trace.push(bits);
-            if outcome.terminated || outcome.truncated {
-                break;
-            }
-        }
-        trace
+        trajectory_bits(env, actions)
     }
 
     /// Steps `env` with zero action until the episode ends; returns the steps taken and the
