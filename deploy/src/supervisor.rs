@@ -67,6 +67,8 @@ struct Exit {
 
 struct Supervisor {
     plan: Plan,
+    /// The run namespace of `plan.run_dir`.
+    namespace: RunNamespace,
     bin_dir: PathBuf,
     exits: mpsc::UnboundedSender<Exit>,
     live: HashMap<Role, u32>,
@@ -122,6 +124,7 @@ pub async fn supervise(plan: Plan) -> Result<i32> {
     let counts = if plan.resume { Counts::read(&plan.run_dir) } else { Counts::default() };
     let mut sup = Supervisor {
         plan,
+        namespace: namespace.clone(),
         bin_dir,
         exits: tx,
         live: HashMap::new(),
@@ -145,7 +148,7 @@ pub async fn supervise(plan: Plan) -> Result<i32> {
     let code = loop {
         tokio::select! {
             _ = watchdog.tick() => {
-                if let Err(e) = sup.sweep_dead_nodes(&namespace) {
+                if let Err(e) = sup.sweep_dead_nodes() {
                     tracing::warn!("looking for dead nodes: {e:#}");
                 }
             }
@@ -265,23 +268,27 @@ impl Supervisor {
             }
         }
         // The dead process's iceoryx2 resources go before its successor opens the services.
-        let namespace = RunNamespace::for_run_dir(&self.plan.run_dir)?;
-        let cleaned = clean_dead_nodes(&namespace)?;
+        let cleaned = self.clean_dead_nodes()?;
         tracing::info!(role = ?role, ?cleaned, "cleaned the dead process's shared memory");
-        self.dead_nodes_cleaned += cleaned.len() as u64;
         self.write_counts()?;
         self.spawn(role)
     }
 
     /// The watchdog's round: removes the run's dead nodes and counts them.
-    fn sweep_dead_nodes(&mut self, namespace: &RunNamespace) -> Result<()> {
-        let cleaned = clean_dead_nodes(namespace)?;
+    fn sweep_dead_nodes(&mut self) -> Result<()> {
+        let cleaned = self.clean_dead_nodes()?;
         if cleaned.is_empty() {
             return Ok(());
         }
         tracing::warn!(?cleaned, "iceoryx2 reports dead nodes; removed their shared memory");
-        self.dead_nodes_cleaned += cleaned.len() as u64;
         self.write_counts()
+    }
+
+    /// Removes the run's dead nodes (iceoryx2's dead-node detection) and counts them.
+    fn clean_dead_nodes(&mut self) -> Result<Vec<String>> {
+        let cleaned = clean_dead_nodes(&self.namespace)?;
+        self.dead_nodes_cleaned += cleaned.len() as u64;
+        Ok(cleaned)
     }
 
     fn write_counts(&self) -> Result<()> {

@@ -213,8 +213,7 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
         // A resumed learner serves its restored weights at once; in lockstep its first
         // acknowledgement covers every batch sent before it (a waiting actor goes on).
         let acked_sequence = if lockstep && resume { u32::MAX } else { 0 };
-        ddpg.actor.flatten_into(&mut flat);
-        publish(&weights_tx, WeightsHeader { acked_sequence, ..weights_header(totals.counters.updates) }, &flat)?;
+        broadcast_weights(&weights_tx, &ddpg, &mut flat, WeightsHeader { acked_sequence, ..weights_header(totals.counters.updates) }, &mut totals)?;
     }
     let updates_due = |env_steps: u64, stored: usize| -> u64 {
         if stored < lc.batch_size { 0 } else { (env_steps.saturating_sub(config.run.warmup) as f64 * lc.updates_per_step).floor() as u64 }
@@ -254,20 +253,12 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
             totals.last_update = Some(Instant::now());
             period.add_update(stats);
             if !lockstep && totals.counters.updates % lc.broadcast_every == 0 {
-                let t1 = Instant::now();
-                ddpg.actor.flatten_into(&mut flat);
-                publish(&weights_tx, weights_header(totals.counters.updates), &flat)?;
-                totals.broadcast_time += t1.elapsed();
-                totals.broadcasts += 1;
+                broadcast_weights(&weights_tx, &ddpg, &mut flat, weights_header(totals.counters.updates), &mut totals)?;
             }
             continue;
         }
         if let Some(sequence) = ack_due.take() {
-            let t1 = Instant::now();
-            ddpg.actor.flatten_into(&mut flat);
-            publish(&weights_tx, WeightsHeader { acked_sequence: sequence, ..weights_header(totals.counters.updates) }, &flat)?;
-            totals.broadcast_time += t1.elapsed();
-            totals.broadcasts += 1;
+            broadcast_weights(&weights_tx, &ddpg, &mut flat, WeightsHeader { acked_sequence: sequence, ..weights_header(totals.counters.updates) }, &mut totals)?;
         }
         if totals.counters.env_steps >= config.run.steps {
             break;
@@ -532,6 +523,16 @@ fn save_networks(run_dir: &Path, ddpg: &Ddpg, replay: &ReplayBuffer) -> Result<(
     ddpg.critic_target.mlp.save(&dir.join("critic_target.safetensors"))?;
     let path = dir.join("replay.safetensors");
     tch::Tensor::write_safetensors(&[("rows", replay.rows_tensor())], &path).map_err(|e| anyhow::anyhow!("saving {}: {e}", path.display()))?;
+    Ok(())
+}
+
+/// Sends the current actor's weights to the actors behind `header`, timed and counted.
+fn broadcast_weights(tx: &SlicePublisher<WeightsHeader>, ddpg: &Ddpg, flat: &mut [f32], header: WeightsHeader, totals: &mut Totals) -> Result<()> {
+    let t0 = Instant::now();
+    ddpg.actor.flatten_into(flat);
+    publish(tx, header, flat)?;
+    totals.broadcast_time += t0.elapsed();
+    totals.broadcasts += 1;
     Ok(())
 }
 
