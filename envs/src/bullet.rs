@@ -2,7 +2,7 @@
 //! for every environment: the per-link velocity drag, the way a joint limit corrects a
 //! violation (`../shared/ENVS.md` §1, §4), and the Z-up worlds the envs are built in.
 
-use rapier3d::prelude::{IntegrationParameters, PhysicsWorld, SpringCoefficients, Vector};
+use rapier3d::prelude::{IntegrationParameters, PhysicsWorld, Pose, SpringCoefficients, Vector};
 
 /// btMultiBody's default linear and angular damping. Every link feels F = −m·v·(k + k|v|) and
 /// τ = −I·ω·(k + k|ω|) [M]: PyBullet's zero-action pendulum swing loses 20% of its energy in
@@ -48,6 +48,17 @@ pub(crate) fn limit_violation(q: f32, [lo, hi]: [f32; 2]) -> f32 {
 /// end of the step.
 pub(crate) fn pendulum_world(dt: f32, gravity: f32) -> PhysicsWorld {
     z_up_world(gravity, IntegrationParameters { dt, num_solver_iterations: 1, num_internal_stabilization_iterations: 0, ..IntegrationParameters::default() })
+}
+
+/// The cart of both cart-poles (`cart.urdf`'s 0.2 m capsule along x, radius 0.1) at `pose`,
+/// drawn by the renderer (their worlds have no colliders to read shapes from).
+pub(crate) fn cart_capsule(pose: &Pose) -> crate::Shape {
+    const CART_HALF_LENGTH: f32 = 0.1;
+    crate::Shape::Capsule {
+        a: (pose * Vector::new(-CART_HALF_LENGTH, 0.0, 0.0)).to_array(),
+        b: (pose * Vector::new(CART_HALF_LENGTH, 0.0, 0.0)).to_array(),
+        radius: 0.1,
+    }
 }
 
 /// An empty world for the Z-up PyBullet models: gravity `gravity` along −z (rapier's default

@@ -287,15 +287,9 @@ impl Env for InvertedDoublePendulum {
 impl InvertedDoublePendulum {
     /// The cart and the two pole capsules at the bodies' poses (this world has no colliders).
     fn shapes_from_body_poses(&self) -> Vec<crate::Shape> {
-        const CART_HALF_LENGTH: f32 = 0.1;
-        const CART_RADIUS: f32 = 0.1;
         const POLE_RADIUS: f32 = 0.045;
         let [cart, poles @ ..] = self.bodies.map(|handle| *self.world.bodies[handle].position());
-        let cart_shape = crate::Shape::Capsule {
-            a: (cart * Vector::new(-CART_HALF_LENGTH, 0.0, 0.0)).to_array(),
-            b: (cart * Vector::new(CART_HALF_LENGTH, 0.0, 0.0)).to_array(),
-            radius: CART_RADIUS,
-        };
+        let cart_shape = crate::bullet::cart_capsule(&cart);
         let pole_shapes = poles.map(|pole| crate::Shape::Capsule {
             a: pole.translation.to_array(),
             b: (pole * Vector::new(0.0, 0.0, POLE_LENGTH)).to_array(),

@@ -305,18 +305,12 @@ impl Env for InvertedPendulumSwingup {
 impl InvertedPendulumSwingup {
     /// The cart and pole capsules at the bodies' poses (this world has no colliders to read).
     fn shapes_from_body_poses(&self) -> Vec<crate::Shape> {
-        const CART_HALF_LENGTH: f32 = 0.1;
-        const CART_RADIUS: f32 = 0.1;
         const POLE_TOP: [f32; 3] = [0.001, 0.0, 0.6];
         const POLE_RADIUS: f32 = 0.049;
         let cart = self.world.bodies[self.cart].position();
         let pole = self.world.bodies[self.pole].position();
         vec![
-            crate::Shape::Capsule {
-                a: (cart * Vector::new(-CART_HALF_LENGTH, 0.0, 0.0)).to_array(),
-                b: (cart * Vector::new(CART_HALF_LENGTH, 0.0, 0.0)).to_array(),
-                radius: CART_RADIUS,
-            },
+            crate::bullet::cart_capsule(cart),
             crate::Shape::Capsule {
                 a: pole.translation.to_array(),
                 b: (pole * Vector::from_array(POLE_TOP)).to_array(),
