@@ -18,7 +18,7 @@ if [[ ! -x "$venv/bin/python" ]]; then
 fi
 if ! "$venv/bin/python" -c "import pybullet, gym, numpy; assert gym.__version__ == '0.26.2'" 2>/dev/null; then
     echo "pybullet_venv: installing pybullet==3.2.7 gym==0.26.2 numpy==1.26.4 into $venv" >&2
-    "$venv/bin/pip" install "${pip_quiet[@]}" pybullet==3.2.7 gym==0.26.2 numpy==1.26.4 >&2
+    "$venv/bin/python" -m pip install "${pip_quiet[@]}" pybullet==3.2.7 gym==0.26.2 numpy==1.26.4 >&2
 fi
 
 torch_site="$("$COCRIT_VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
@@ -29,9 +29,9 @@ if [[ "$(cat "$venv_site/cocrit_torch.pth" 2>/dev/null)" != "$torch_site" ]]; th
 fi
 if ! "$venv/bin/python" -c "import stable_baselines3, gymnasium, cloudpickle, pandas, safetensors, torch" 2>/dev/null; then
     echo "pybullet_venv: installing stable-baselines3==2.9.2 (no deps), gymnasium, cloudpickle, pandas, safetensors into $venv" >&2
-    "$venv/bin/pip" install "${pip_quiet[@]}" --no-deps stable-baselines3==2.9.2 >&2
+    "$venv/bin/python" -m pip install "${pip_quiet[@]}" --no-deps stable-baselines3==2.9.2 >&2
     # numpy pinned again so that no dependency moves it.
-    "$venv/bin/pip" install "${pip_quiet[@]}" numpy==1.26.4 gymnasium==1.4.0 cloudpickle==3.1.3 pandas==3.0.6 \
+    "$venv/bin/python" -m pip install "${pip_quiet[@]}" numpy==1.26.4 gymnasium==1.4.0 cloudpickle==3.1.3 pandas==3.0.6 \
         safetensors==0.8.0 >&2
 fi
 echo "$venv/bin/python"
