@@ -229,7 +229,7 @@ pub fn actor_critic_scores(actor: &ActorNet, critic: &CriticNet, replay: &Replay
 #[cfg(test)]
 mod tests {
     use super::*;
-    use cocrit_protocol::ActorLayout;
+    use cocrit_protocol::{ActorLayout, NetworkInit};
 
     fn randn(rows: i64, cols: i64) -> Tensor {
         Tensor::randn([rows, cols], (Kind::Double, Device::Cpu))
@@ -310,7 +310,7 @@ mod tests {
         // On a tiny critic, K_g of layer 2 must be the Gram of dQ/dh2, checked by finite
         // differences of Q through the last layer.
         tch::manual_seed(5);
-        let critic = CriticNet::new(Device::Cpu, 2, 1, 3);
+        let critic = CriticNet::new(Device::Cpu, 2, 1, 3, NetworkInit::Pytorch);
         let obs = Tensor::randn([4, 2], (Kind::Float, Device::Cpu));
         let act = Tensor::randn([4, 1], (Kind::Float, Device::Cpu));
         let outputs = critic.layer_outputs(&obs, &act);
@@ -336,8 +336,8 @@ mod tests {
         // N = 1000 keeps the exact eigen decompositions quick.
         tch::manual_seed(6);
         let layout = ActorLayout { obs_dim: 5, hidden: 64, act_dim: 1 };
-        let actor = ActorNet::new(Device::Cpu, layout);
-        let critic = CriticNet::new(Device::Cpu, 5, 1, 64);
+        let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
+        let critic = CriticNet::new(Device::Cpu, 5, 1, 64, NetworkInit::Pytorch);
         let n = 1000;
         let obs = Tensor::randn([n, 5], (Kind::Float, Device::Cpu));
         let act = Tensor::rand([n, 1], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;

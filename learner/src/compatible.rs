@@ -86,7 +86,7 @@ impl RateStats {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use cocrit_protocol::ActorLayout;
+    use cocrit_protocol::{ActorLayout, NetworkInit};
     use cocrit_protocol::messages::TransitionRow;
     use tch::Device;
 
@@ -132,7 +132,7 @@ mod tests {
     fn at_convergence_every_energy_is_two_and_every_rate_is_one() {
         tch::manual_seed(5);
         let layout = ActorLayout { obs_dim: 4, hidden: 32, act_dim: 3 };
-        let actor = ActorNet::new(Device::Cpu, layout);
+        let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         let target = actor.duplicate();
         let replay = buffer_with_policy_actions(&actor, 300);
         let batch = replay.gather(&(0..300).collect::<Vec<_>>());
@@ -148,8 +148,8 @@ mod tests {
     fn baseline_equals_the_brute_force_mean_and_rates_stay_in_bounds() {
         tch::manual_seed(6);
         let layout = ActorLayout { obs_dim: 3, hidden: 16, act_dim: 2 };
-        let actor = ActorNet::new(Device::Cpu, layout);
-        let target = ActorNet::new(Device::Cpu, layout);
+        let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
+        let target = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         // Random actions, a buffer larger than one chunk and not a multiple of it.
         let n = 2 * BASELINE_CHUNK + 123;
         let mut replay = ReplayBuffer::new(n, 3, 2);

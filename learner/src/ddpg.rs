@@ -71,8 +71,8 @@ pub struct Ddpg {
 
 impl Ddpg {
     pub fn new(device: Device, layout: ActorLayout, config: &LearnerSection, algo: Algo) -> Result<Self> {
-        let actor = ActorNet::new(device, layout);
-        let critic = CriticNet::new(device, layout.obs_dim, layout.act_dim, layout.hidden);
+        let actor = ActorNet::new(device, layout, config.init);
+        let critic = CriticNet::new(device, layout.obs_dim, layout.act_dim, layout.hidden, config.init);
         let params = |ps: Vec<&Tensor>| ps.into_iter().map(Tensor::shallow_clone).collect();
         let actor_opt = Adam::new(params(actor.mlp.parameters()), config.actor_lr);
         let critic_opt = Adam::new(params(critic.mlp.parameters()), config.critic_lr);

@@ -3,8 +3,12 @@
 //!
 //! Actor: Linear(obs, h) ReLU, Linear(h, h) Tanh, Linear(h, act) Tanh.
 //! Critic: Linear(obs + act, h) ReLU, Linear(h, h) Tanh, Linear(h, 1).
+//!
+//! Every layer starts as `learner.init` says: PyTorch's `nn.Linear` default (weights and
+//! biases U(+-1/sqrt(fan_in)), the paper's framework) or tch's (weights Kaiming-uniform with
+//! the ReLU gain, U(+-sqrt(6/fan_in)); biases as PyTorch's).
 
-use cocrit_protocol::ActorLayout;
+use cocrit_protocol::{ActorLayout, NetworkInit};
 use tch::nn::{self, Module};
 use tch::{Device, Tensor};
 
@@ -26,23 +30,32 @@ impl Activation {
     }
 }
 
+/// The configuration of one linear layer of `fan_in` inputs under `init`.
+fn linear_config(init: NetworkInit, fan_in: i64) -> nn::LinearConfig {
+    let bound = 1.0 / (fan_in as f64).sqrt();
+    let pytorch = nn::Init::Uniform { lo: -bound, up: bound };
+    let ws_init = match init {
+        NetworkInit::Pytorch => pytorch,
+        NetworkInit::Kaiming => nn::init::DEFAULT_KAIMING_UNIFORM,
+    };
+    nn::LinearConfig { ws_init, bs_init: Some(pytorch), bias: true }
+}
+
 /// Three linear layers and the variables they live in.
 #[derive(Debug)]
 pub struct Mlp {
     pub vs: nn::VarStore,
     layers: [nn::Linear; 3],
+    init: NetworkInit,
 }
 
 impl Mlp {
-    fn new(device: Device, sizes: [i64; 4]) -> Self {
+    fn new(device: Device, sizes: [i64; 4], init: NetworkInit) -> Self {
         let vs = nn::VarStore::new(device);
         let root = vs.root();
-        let layers = [
-            nn::linear(&root / "l1", sizes[0], sizes[1], Default::default()),
-            nn::linear(&root / "l2", sizes[1], sizes[2], Default::default()),
-            nn::linear(&root / "l3", sizes[2], sizes[3], Default::default()),
-        ];
-        Self { vs, layers }
+        let layer = |name: &str, k: usize| nn::linear(&root / name, sizes[k], sizes[k + 1], linear_config(init, sizes[k]));
+        let layers = [layer("l1", 0), layer("l2", 1), layer("l3", 2)];
+        Self { vs, layers, init }
     }
 
     /// The three layers' outputs after their activations (the last one is the network's output).
@@ -65,7 +78,7 @@ impl Mlp {
 
     /// A network of the same shape with the same values (a target network).
     pub fn duplicate(&self, sizes: [i64; 4]) -> Self {
-        let mut copy = Self::new(self.vs.device(), sizes);
+        let mut copy = Self::new(self.vs.device(), sizes, self.init);
         copy.vs.copy(&self.vs).expect("same shapes by construction");
         copy
     }
@@ -100,8 +113,8 @@ pub struct ActorNet {
 }
 
 impl ActorNet {
-    pub fn new(device: Device, layout: ActorLayout) -> Self {
-        Self { mlp: Mlp::new(device, Self::sizes(layout)), layout }
+    pub fn new(device: Device, layout: ActorLayout, init: NetworkInit) -> Self {
+        Self { mlp: Mlp::new(device, Self::sizes(layout), init), layout }
     }
 
     fn sizes(l: ActorLayout) -> [i64; 4] {
@@ -152,9 +165,9 @@ pub struct CriticNet {
 }
 
 impl CriticNet {
-    pub fn new(device: Device, obs_dim: usize, act_dim: usize, hidden: usize) -> Self {
+    pub fn new(device: Device, obs_dim: usize, act_dim: usize, hidden: usize, init: NetworkInit) -> Self {
         let sizes = [(obs_dim + act_dim) as i64, hidden as i64, hidden as i64, 1];
-        Self { mlp: Mlp::new(device, sizes), sizes }
+        Self { mlp: Mlp::new(device, sizes, init), sizes }
     }
 
     pub const ACTIVATIONS: [Activation; 3] = [Activation::Relu, Activation::Tanh, Activation::Identity];
@@ -183,7 +196,7 @@ mod tests {
     fn rust_forward_equals_tch_forward_on_random_inputs() {
         tch::manual_seed(3);
         for layout in [ActorLayout { obs_dim: 5, hidden: 256, act_dim: 1 }, ActorLayout { obs_dim: 28, hidden: 64, act_dim: 8 }] {
-            let net = ActorNet::new(Device::Cpu, layout);
+            let net = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
             let mut policy = Policy::new(layout);
             policy.load_params(&net.flatten());
             let obs = Tensor::randn([64, layout.obs_dim as i64], (tch::Kind::Float, Device::Cpu)) * 2.0;
@@ -199,12 +212,55 @@ mod tests {
         }
     }
 
+    /// Bounds and variance of one layer's weights and biases: uniform in +-bound has
+    /// variance bound^2 / 3.
+    fn assert_uniform(values: &Tensor, bound: f64, what: &str) {
+        let n = values.numel() as f64;
+        let (lo, hi) = (values.min().double_value(&[]), values.max().double_value(&[]));
+        assert!(lo >= -bound && hi <= bound, "{what}: [{lo}, {hi}] outside +-{bound}");
+        if n >= 200.0 {
+            assert!(hi > 0.9 * bound && lo < -0.9 * bound, "{what}: [{lo}, {hi}] does not fill +-{bound}");
+        }
+        let var = values.to_kind(tch::Kind::Double).square().mean(tch::Kind::Double).double_value(&[]);
+        let expected = bound * bound / 3.0;
+        // The variance of U^2 is (4/45) bound^4: five standard errors of the mean of n draws.
+        let tolerance = 5.0 * (4.0 / 45.0f64).sqrt() * bound * bound / n.sqrt();
+        assert!((var - expected).abs() < tolerance, "{what}: variance {var}, expected {expected} +- {tolerance}");
+    }
+
+    #[test]
+    fn layers_start_as_pytorch_or_kaiming_says_with_their_bounds_and_variance() {
+        tch::manual_seed(4);
+        let layout = ActorLayout { obs_dim: 26, hidden: 256, act_dim: 6 };
+        for init in [NetworkInit::Pytorch, NetworkInit::Kaiming] {
+            let actor = ActorNet::new(Device::Cpu, layout, init);
+            let critic = CriticNet::new(Device::Cpu, 26, 6, 256, init);
+            for (net, mlp) in [("actor", &actor.mlp), ("critic", &critic.mlp)] {
+                for (k, layer) in mlp.layers().iter().enumerate() {
+                    let fan_in = layer.ws.size()[1] as f64;
+                    let weight_bound = match init {
+                        NetworkInit::Pytorch => 1.0 / fan_in.sqrt(),
+                        NetworkInit::Kaiming => (6.0 / fan_in).sqrt(),
+                    };
+                    assert_uniform(&layer.ws, weight_bound, &format!("{init:?} {net} l{} weight", k + 1));
+                    // A bias of one unit (the critic's output layer) has nothing to measure.
+                    let bias = layer.bs.as_ref().unwrap();
+                    if bias.numel() > 1 {
+                        assert_uniform(bias, 1.0 / fan_in.sqrt(), &format!("{init:?} {net} l{} bias", k + 1));
+                    } else {
+                        assert!(bias.abs().double_value(&[0]) <= 1.0 / fan_in.sqrt());
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn soft_update_is_the_convex_combination() {
         tch::manual_seed(0);
         let layout = ActorLayout { obs_dim: 3, hidden: 4, act_dim: 2 };
-        let online = ActorNet::new(Device::Cpu, layout);
-        let target = ActorNet::new(Device::Cpu, layout);
+        let online = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
+        let target = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         let (a, b) = (online.flatten(), target.flatten());
         target.mlp.soft_update_from(&online.mlp, 0.1);
         let after = target.flatten();

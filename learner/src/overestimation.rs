@@ -69,6 +69,7 @@ impl Overestimation {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use cocrit_protocol::NetworkInit;
     use tch::Device;
 
     #[test]
@@ -82,7 +83,7 @@ mod tests {
     #[test]
     fn measure_on_a_hand_made_batch_equals_the_closed_form() {
         tch::manual_seed(9);
-        let critic = CriticNet::new(Device::Cpu, 2, 1, 8);
+        let critic = CriticNet::new(Device::Cpu, 2, 1, 8, NetworkInit::Pytorch);
         let rows = [0.1f32, 0.2, 0.3, 4.0, -0.5, 0.0, 1.0, 6.0, 0.9, -0.9, -1.0, 2.0];
         let obs = Tensor::from_slice(&[0.1f32, 0.2, -0.5, 0.0, 0.9, -0.9]).view([3, 2]);
         let act = Tensor::from_slice(&[0.3f32, 1.0, -1.0]).view([3, 1]);

@@ -71,6 +71,18 @@ pub enum EnergyReduction {
     Sum,
 }
 
+/// How every linear layer of actor and critic is initialized.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum NetworkInit {
+    /// PyTorch's `nn.Linear` default, the paper's framework (and SB3's and CleanRL's): weights
+    /// and biases uniform in +-1/sqrt(fan_in).
+    Pytorch,
+    /// tch's `nn::linear` default: weights Kaiming-uniform with the ReLU gain,
+    /// +-sqrt(6/fan_in) (2.45x PyTorch's), biases uniform in +-1/sqrt(fan_in).
+    Kaiming,
+}
+
 impl fmt::Display for Algo {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.name())
@@ -206,6 +218,10 @@ impl Default for RunSection {
 pub struct LearnerSection {
     /// Units of both hidden layers of actor and critic (the paper: 256).
     pub hidden: usize,
+    /// Initialization of every linear layer: `pytorch` (default, the paper's framework:
+    /// weights and biases U(+-1/sqrt(fan_in))) or `kaiming` (tch's default, weights
+    /// U(+-sqrt(6/fan_in))).
+    pub init: NetworkInit,
     /// Minibatch size (the paper: 128).
     pub batch_size: usize,
     /// Discount factor (the paper: 0.95).
@@ -251,6 +267,7 @@ impl Default for LearnerSection {
     fn default() -> Self {
         Self {
             hidden: 256,
+            init: NetworkInit::Pytorch,
             batch_size: 128,
             gamma: 0.95,
             tau: 0.005,
@@ -382,6 +399,7 @@ mod tests {
         assert_eq!(c.learner.replay_capacity, 50_000);
         assert_eq!(c.run.eval_every, 10_000);
         assert_eq!(c.run.eval_episodes, 10);
+        assert_eq!(c.learner.init, NetworkInit::Pytorch);
     }
 
     #[test]

@@ -59,12 +59,12 @@ impl Network {
         let path = networks.join(format!("{name}.safetensors"));
         let network = match name {
             "actor" | "actor_target" => {
-                let mut a = ActorNet::new(Device::Cpu, layout);
+                let mut a = ActorNet::new(Device::Cpu, layout, config.learner.init);
                 a.mlp.load(&path)?;
                 Network::Actor(a)
             }
             "critic" | "critic_target" => {
-                let mut c = CriticNet::new(Device::Cpu, env.obs_dim, env.act_dim, config.learner.hidden);
+                let mut c = CriticNet::new(Device::Cpu, env.obs_dim, env.act_dim, config.learner.hidden, config.learner.init);
                 c.mlp.load(&path)?;
                 Network::Critic(c)
             }
