@@ -8,12 +8,17 @@
 //! its batch until it is delivered, so nothing is dropped while the learner is busy or absent.
 //! In a lockstep run (`run.lockstep`) the actor waits after each batch for the learner's
 //! acknowledgement, which carries the weights to act with next: the run becomes reproducible.
+//!
+//! A physics blow-up is no terminal state of the task: the step into it is dropped (not stored,
+//! its reward not counted) and the episode ends as truncated, so the last stored transition
+//! bootstraps as at a time limit; the summary still flags the blow-up.
 
 use crate::noise::Noise;
 use crate::policy::Policy;
 use crate::returns::EpisodeRewards;
 use crate::seeds::{actor_rng_seed, training_episode_seed};
 use anyhow::{Context, Result};
+use cocrit_envs::Env;
 use cocrit_protocol::messages::{EpisodeSummary, TransitionHeader, TransitionRow, WeightsHeader};
 use cocrit_protocol::services::{self, Ipc, RunServices, SlicePublisher, SliceSubscriber};
 use cocrit_protocol::{ActorLayout, RunConfig, RunNamespace};
@@ -92,14 +97,10 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
         } else {
             action.iter_mut().for_each(|a| *a = rng.random_range(-1.0..=1.0));
         }
-        let step = env.step(&action, &mut next_obs)?;
+        let recorded = record_step(env.as_mut(), &obs, &action, &mut next_obs, &mut rewards, &mut batch)?;
         report.env_steps += 1;
-        rewards.push(step.reward);
-
-        TransitionRow { obs: &obs, action: &action, reward: step.reward, next_obs: &next_obs, terminated: step.terminated }
-            .append_to(&mut batch);
         let version = if acting { policy.version } else { 0 };
-        if version < batch_version {
+        if recorded.stored && version < batch_version {
             batch_version = version;
             batch_epoch = if weights_in.have_weights { policy.epoch } else { 0 };
         }
@@ -107,16 +108,16 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
 
         // The summary goes before the batch holding the episode's last step, so a learner
         // has seen every summary of the steps it trains on (lockstep relies on it).
-        if step.terminated || step.truncated {
+        if let Some(end) = recorded.end {
             let summary = EpisodeSummary {
                 episode_return: rewards.total(),
                 max_discounted_return: rewards.max_return_to_go(config.learner.gamma),
                 policy_version: version,
                 actor_id: id.actor_id,
                 length: rewards.len() as u32,
-                terminated: u8::from(step.terminated),
-                truncated: u8::from(step.truncated),
-                blew_up: u8::from(env.blew_up()),
+                terminated: u8::from(end.terminated),
+                truncated: u8::from(end.truncated),
+                blew_up: u8::from(end.blew_up),
                 _reserved: [0; 5],
             };
             if !send_summary(&episode_tx, summary, &services)? {
@@ -159,6 +160,41 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
     }
     tracing::info!(?report, "actor stopping");
     Ok(report)
+}
+
+/// How a step ended its episode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EpisodeEnd {
+    /// A terminal state of the task: its transition is stored as terminal.
+    pub terminated: bool,
+    /// Cut by the time limit or by a blow-up: the last stored transition bootstraps.
+    pub truncated: bool,
+    /// The physics blew up (then also `truncated`, never `terminated`).
+    pub blew_up: bool,
+}
+
+/// What one env step left behind.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RecordedStep {
+    /// Whether its transition went into the batch (a step into a blown-up state does not).
+    pub stored: bool,
+    /// How it ended the episode, if it did.
+    pub end: Option<EpisodeEnd>,
+}
+
+/// Steps `env` from `obs` with `action` into `next_obs`, and appends the transition to `batch`
+/// and its reward to `rewards`, unless the physics blew up: the state such a step leads to is
+/// neither a terminal state of the task nor one to bootstrap from, so the step is dropped and
+/// the episode ends as truncated (the transition before it, already stored, bootstraps).
+pub fn record_step(env: &mut dyn Env, obs: &[f32], action: &[f32], next_obs: &mut [f32], rewards: &mut EpisodeRewards, batch: &mut Vec<f32>) -> Result<RecordedStep> {
+    let step = env.step(action, next_obs)?;
+    if env.blew_up() {
+        return Ok(RecordedStep { stored: false, end: Some(EpisodeEnd { terminated: false, truncated: true, blew_up: true }) });
+    }
+    rewards.push(step.reward);
+    TransitionRow { obs, action, reward: step.reward, next_obs, terminated: step.terminated }.append_to(batch);
+    let end = (step.terminated || step.truncated).then_some(EpisodeEnd { terminated: step.terminated, truncated: step.truncated, blew_up: false });
+    Ok(RecordedStep { stored: true, end })
 }
 
 /// What the actor has taken from the weights service: whether it holds trained weights, the
@@ -264,5 +300,82 @@ fn delivered(result: Result<usize, SendError>) -> Result<bool> {
         Ok(_) => Ok(true),
         Err(SendError::UnableToDeliver) => Ok(false),
         Err(e) => Err(anyhow::anyhow!("sending to the learner failed: {e:?}")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cocrit_envs::{EnvError, EnvSpec, StepOutcome};
+
+    /// A one-dimensional walk that blows up at step `blow_up_at` (as the rapier envs do: zeros
+    /// for the observation, reward 0, terminated) or reaches its goal at step `goal_at`.
+    struct Walk {
+        steps: usize,
+        blow_up_at: usize,
+        goal_at: usize,
+        blew_up: bool,
+    }
+
+    impl Env for Walk {
+        fn spec(&self) -> EnvSpec {
+            EnvSpec { name: "walk", obs_dim: 1, act_dim: 1, max_episode_steps: 1000 }
+        }
+        fn reset(&mut self, _seed: u64, obs: &mut [f32]) -> Result<(), EnvError> {
+            (self.steps, self.blew_up) = (0, false);
+            obs[0] = 0.0;
+            Ok(())
+        }
+        fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
+            self.steps += 1;
+            if self.steps == self.blow_up_at {
+                self.blew_up = true;
+                obs[0] = 0.0;
+                return Ok(StepOutcome { reward: 0.0, terminated: true, truncated: false });
+            }
+            obs[0] = self.steps as f32 + action[0];
+            Ok(StepOutcome { reward: 1.0, terminated: self.steps == self.goal_at, truncated: false })
+        }
+        fn blew_up(&self) -> bool {
+            self.blew_up
+        }
+    }
+
+    /// Runs one episode through `record_step`; returns the batch it filled and how it ended.
+    fn episode(env: &mut Walk) -> (Vec<f32>, EpisodeRewards, EpisodeEnd) {
+        let (mut obs, mut next, mut rewards, mut batch) = ([0.0f32], [0.0f32], EpisodeRewards::default(), Vec::new());
+        env.reset(0, &mut obs).unwrap();
+        loop {
+            let recorded = record_step(env, &obs, &[0.5], &mut next, &mut rewards, &mut batch).unwrap();
+            assert_eq!(recorded.stored, !env.blew_up());
+            obs = next;
+            if let Some(end) = recorded.end {
+                return (batch, rewards, end);
+            }
+        }
+    }
+
+    fn rows(batch: &[f32]) -> Vec<TransitionRow<'_>> {
+        batch.chunks_exact(TransitionRow::width(1, 1)).map(|r| TransitionRow::parse(r, 1, 1)).collect()
+    }
+
+    #[test]
+    fn a_blow_up_is_never_stored_as_terminal_and_ends_the_episode_as_truncated() {
+        let (batch, rewards, end) = episode(&mut Walk { steps: 0, blow_up_at: 4, goal_at: 100, blew_up: false });
+        let rows = rows(&batch);
+        assert_eq!(end, EpisodeEnd { terminated: false, truncated: true, blew_up: true });
+        assert_eq!(rows.len(), 3, "the step into the blown-up state is dropped");
+        assert!(rows.iter().all(|r| !r.terminated));
+        assert_eq!(rows[2].next_obs, &[3.5], "the last stored row leads to the last sound state");
+        assert_eq!((rewards.len(), rewards.total()), (3, 3.0), "the blow-up's reward is not counted");
+    }
+
+    #[test]
+    fn a_terminal_state_of_the_task_is_stored_as_terminal() {
+        let (batch, rewards, end) = episode(&mut Walk { steps: 0, blow_up_at: 100, goal_at: 3, blew_up: false });
+        let rows = rows(&batch);
+        assert_eq!(end, EpisodeEnd { terminated: true, truncated: false, blew_up: false });
+        assert_eq!(rows.iter().map(|r| r.terminated).collect::<Vec<_>>(), [false, false, true]);
+        assert_eq!(rewards.total(), 3.0);
     }
 }

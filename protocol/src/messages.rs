@@ -123,10 +123,11 @@ pub struct EpisodeSummary {
     pub length: u32,
     /// 1 if the episode ended in a terminal state.
     pub terminated: u8,
-    /// 1 if the time limit cut it.
+    /// 1 if the time limit or a blow-up cut it.
     pub truncated: u8,
-    /// 1 if the physics blew up (non-finite state, a body far outside the arena); such an
-    /// episode also counts as terminated.
+    /// 1 if the physics blew up (non-finite state, a body far outside the arena): the step
+    /// into the blown-up state was dropped and the episode counts as truncated, never as
+    /// terminated.
     pub blew_up: u8,
     pub _reserved: [u8; 5],
 }
