@@ -65,6 +65,10 @@ pub enum EnvError {
     NonFiniteAction { env: &'static str, index: usize, value: f32, step: usize },
     #[error("{env}: observation buffer has {got} slots, expected {expected}")]
     ObsSize { env: &'static str, got: usize, expected: usize },
+    #[error("{env}: {got} joint positions given, the robot has {expected} actuated joints")]
+    JointCount { env: &'static str, got: usize, expected: usize },
+    #[error("{env}: non-finite joint position {index} = {value}")]
+    NonFiniteJointPosition { env: &'static str, index: usize, value: f32 },
     #[error("{env}: step called after the episode ended; call reset first")]
     EpisodeOver { env: &'static str },
 }

@@ -21,4 +21,4 @@ pub use rollout::{Policy, RolloutStats, rollout_stats};
 pub use inverted_double_pendulum::InvertedDoublePendulum;
 pub use inverted_pendulum_swingup::InvertedPendulumSwingup;
 pub use kuka::Kuka;
-pub use locomotion::LocomotionEnv;
+pub use locomotion::{LocomotionEnv, WalkerReadings};

@@ -1,6 +1,7 @@
 //! `cocrit-env` (run it as `deploy/env.sh`): the environment commands. `list` the registry,
 //! `rollout` episodes as JSON lines, `render` an episode to a GIF, `bench` steps per second
-//! (beside PyBullet 3.2.7 with `--with-pybullet`). The work is in `cocrit_actors::env_tools`.
+//! (beside PyBullet 3.2.7 with `--with-pybullet`), `replay` a recorded PyBullet episode open-loop.
+//! The work is in `cocrit_actors::env_tools`.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -10,7 +11,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use cocrit_actors::env_tools::render::{RenderSettings, render_episode};
 use cocrit_actors::env_tools::speed::{PybulletRunner, measure, speed_table};
-use cocrit_actors::env_tools::{PolicyChoice, listing, rollout};
+use cocrit_actors::env_tools::{PolicyChoice, listing, rollout, trajectory};
 
 /// Where `deploy/env.sh` puts the interpreter of its throwaway PyBullet venv.
 const PYBULLET_PYTHON_VAR: &str = "COCRIT_PYBULLET_PYTHON";
@@ -37,6 +38,20 @@ enum Command {
         /// `random`, `zero`, or a run dir (its trained actor, acting without noise).
         #[arg(long, default_value = "random")]
         policy: PolicyChoice,
+        /// Walkers: start one episode from each recorded state of this file (a reference
+        /// policy's pybullet.json, or rollout JSON lines) instead of --episodes seeded resets.
+        #[arg(long)]
+        initial_states: Option<PathBuf>,
+    },
+    /// Replays a recorded PyBullet walker episode open-loop on ours (same state, same actions)
+    /// and prints, as one JSON object, how many steps each quantity stays within tolerance.
+    Replay {
+        /// The trajectory file (`deploy/bench/reference_policies.sh record-trajectory`).
+        #[arg(long)]
+        trajectory: PathBuf,
+        /// Also print every step, ours beside PyBullet's.
+        #[arg(long)]
+        per_step: bool,
     },
     /// One episode drawn to an animated GIF.
     Render {
@@ -82,7 +97,18 @@ fn run(command: Command) -> anyhow::Result<()> {
     let mut stdout = std::io::stdout().lock();
     match command {
         Command::List => write!(stdout, "{}", listing::env_table()?)?,
-        Command::Rollout { env, episodes, seed, policy } => rollout::rollout(&env, episodes, seed, &policy, &mut stdout)?,
+        Command::Rollout { env, episodes, seed, policy, initial_states: None } => {
+            rollout::rollout(&env, episodes, seed, &policy, &mut stdout)?
+        }
+        Command::Rollout { env, policy, initial_states: Some(path), .. } => {
+            let starts = rollout::read_episode_starts(&path)?;
+            rollout::rollout_from(&env, &starts, &policy, &mut stdout)?
+        }
+        Command::Replay { trajectory, per_step } => {
+            let recorded = trajectory::RecordedTrajectory::from_file(&trajectory)?;
+            let report = trajectory::replay(&recorded, per_step)?;
+            writeln!(stdout, "{}", serde_json::to_string_pretty(&report)?)?;
+        }
         Command::Render { env, policy, seed, steps, out } => {
             let rendered = render_episode(&env, &policy, seed, steps, &out, RenderSettings::default())?;
             let record = &rendered.record;

@@ -42,6 +42,23 @@ struct TorsoReading {
     parts_xy: [f64; 2],
 }
 
+/// The physical quantities the open-loop comparison with PyBullet reads after a step (the
+/// observation aside), as PyBullet's robot objects report them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WalkerReadings {
+    /// Torso COM height (`robot_body.pose().xyz()[2]`).
+    pub torso_z: f32,
+    /// Torso pitch from the quaternion (`robot_body.pose().rpy()[1]`).
+    pub pitch: f32,
+    /// World x velocity of the torso COM (`robot_body.speed()[0]`).
+    pub forward_velocity: f32,
+    /// Hinge angles (rad) and rates (rad/s), in action order.
+    pub joint_positions: Vec<f32>,
+    pub joint_velocities: Vec<f32>,
+    /// Per foot, 1 if it touched the ground in the last step (`robot.feet_contact`).
+    pub feet_contact: Vec<f32>,
+}
+
 /// One of PyBullet's locomotion environments, given by its [`Robot`].
 pub struct LocomotionEnv {
     robot: Robot,
@@ -101,6 +118,53 @@ impl LocomotionEnv {
     /// The robot this env runs.
     pub fn robot(&self) -> &Robot {
         &self.robot
+    }
+
+    /// Starts an episode from the hinge angles `joint_positions` (action order, radians, at
+    /// rest) instead of drawing them from a seed: PyBullet's reset state, to replay its episodes.
+    pub fn reset_to(&mut self, joint_positions: &[f32], obs: &mut [f32]) -> Result<(), EnvError> {
+        self.robot.spec.check_obs(obs)?;
+        let name = self.robot.spec.name;
+        if joint_positions.len() != self.state.q.len() {
+            return Err(EnvError::JointCount { env: name, got: joint_positions.len(), expected: self.state.q.len() });
+        }
+        if let Some((index, &value)) = joint_positions.iter().enumerate().find(|(_, q)| !q.is_finite()) {
+            return Err(EnvError::NonFiniteJointPosition { env: name, index, value });
+        }
+        self.start_episode(joint_positions, obs);
+        Ok(())
+    }
+
+    fn start_episode(&mut self, joint_positions: &[f32], obs: &mut [f32]) {
+        self.physics.reset(joint_positions);
+        self.physics.read_state(&mut self.state);
+        self.feet_contact.fill(0.0);
+        self.initial_z = self.torso_height();
+        let reading = self.calc_state(obs);
+        self.potential = Self::potential(reading.parts_xy);
+        self.steps = 0;
+        self.episode_over = false;
+        self.blew_up = false;
+        self.reward_terms = REWARD_TERMS.map(|name| (name, 0.0));
+    }
+
+    /// The hinge angles now (action order, radians).
+    pub fn joint_positions(&self) -> &[f32] {
+        &self.state.q
+    }
+
+    /// What PyBullet's robot objects would report now.
+    pub fn readings(&self) -> WalkerReadings {
+        let torso = &self.state.bodies[self.physics.body_of_link(0)];
+        let com = self.torso_com();
+        WalkerReadings {
+            torso_z: com.z,
+            pitch: euler_from_quaternion(torso.pose.rotation).1,
+            forward_velocity: torso.point_velocity(com).x,
+            joint_positions: self.state.q.clone(),
+            joint_velocities: self.state.q_dot.clone(),
+            feet_contact: self.feet_contact.clone(),
+        }
     }
 
     /// Height of the torso's centre of mass now.
@@ -224,16 +288,7 @@ impl Env for LocomotionEnv {
         self.robot.spec.check_obs(obs)?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let q: Vec<f32> = self.robot.hinges().map(|_| rng.random_range(-RESET_NOISE..RESET_NOISE)).collect();
-        self.physics.reset(&q);
-        self.physics.read_state(&mut self.state);
-        self.feet_contact.fill(0.0);
-        self.initial_z = self.torso_height();
-        let reading = self.calc_state(obs);
-        self.potential = Self::potential(reading.parts_xy);
-        self.steps = 0;
-        self.episode_over = false;
-        self.blew_up = false;
-        self.reward_terms = REWARD_TERMS.map(|name| (name, 0.0));
+        self.start_episode(&q, obs);
         Ok(())
     }
 
@@ -410,6 +465,57 @@ mod tests {
                 "{}",
                 fresh.spec().name
             );
+        }
+    }
+
+    #[test]
+    fn reset_to_the_seeded_hinge_angles_is_the_seeded_reset() {
+        for robot in all_robots() {
+            let name = robot.spec.name;
+            let actions = random_actions(4, 100, robot.spec.act_dim);
+            let (mut seeded, seeded_obs) = reset_env(robot.clone(), 13);
+            let q = seeded.joint_positions().to_vec();
+            let (mut replayed, _) = reset_env(robot, 2);
+            rollout(&mut replayed, &actions);
+            let mut obs = vec![0.0; seeded_obs.len()];
+            replayed.reset_to(&q, &mut obs).expect("reset_to");
+            assert_eq!(obs, seeded_obs, "{name}");
+            assert_eq!(replayed.readings(), seeded.readings(), "{name}");
+            assert_eq!(rollout(&mut replayed, &actions), rollout(&mut seeded, &actions), "{name}");
+        }
+    }
+
+    #[test]
+    fn reset_to_refuses_wrong_counts_and_non_finite_angles() {
+        let (mut env, mut obs) = reset_env(robots::hopper(), 0);
+        assert_eq!(
+            env.reset_to(&[0.0; 4], &mut obs),
+            Err(EnvError::JointCount { env: "hopper", got: 4, expected: 3 })
+        );
+        let error = env.reset_to(&[0.0, f32::NAN, 0.0], &mut obs).expect_err("NaN");
+        assert!(matches!(error, EnvError::NonFiniteJointPosition { index: 1, .. }), "{error:?}");
+        assert!(error.to_string().contains("hopper"), "{error}");
+    }
+
+    #[test]
+    fn readings_follow_the_state() {
+        let (mut env, mut obs) = reset_env(robots::half_cheetah(), 1);
+        let at_rest = env.readings();
+        assert_eq!((at_rest.forward_velocity, at_rest.pitch), (0.0, 0.0));
+        assert_eq!(at_rest.joint_positions, env.joint_positions());
+        for action in random_actions(2, 30, 6) {
+            env.step(&action, &mut obs).expect("step");
+        }
+        let readings = env.readings();
+        assert_eq!(readings.torso_z, env.torso_height());
+        assert!((readings.pitch - obs[7]).abs() < 1e-6, "pitch is observation entry 7");
+        assert!((0.3 * readings.forward_velocity - obs[3]).abs() < 1e-5, "planar: no yaw");
+        assert_eq!(readings.feet_contact, env.feet_contact);
+        for (index, (&q, &rate)) in readings.joint_positions.iter().zip(&readings.joint_velocities).enumerate() {
+            let [lo, hi] = env.robot.hinges().nth(index).expect("hinge").range;
+            let scaled = (2.0 * (q - 0.5 * (lo + hi)) / (hi - lo)).clamp(-5.0, 5.0);
+            assert!((obs[8 + 2 * index] - scaled).abs() < 1e-5);
+            assert!((obs[9 + 2 * index] - (0.1 * rate).clamp(-5.0, 5.0)).abs() < 1e-5);
         }
     }
 

@@ -7,4 +7,4 @@ mod core;
 pub mod robot;
 pub mod robots;
 
-pub use self::core::LocomotionEnv;
+pub use self::core::{LocomotionEnv, WalkerReadings};

@@ -16,7 +16,7 @@ use anyhow::{Context, bail};
 use self::camera::{Camera, Staging};
 use self::geometry::Solid;
 use self::shading::{Scene, palette};
-use super::rollout::{EnvInstance, EpisodeRecord, run_episode};
+use super::rollout::{EnvInstance, EpisodeRecord, EpisodeStart, run_episode};
 use super::{ActionSource, PolicyChoice};
 
 /// Image size and how many env steps each frame stands for.
@@ -60,7 +60,7 @@ pub fn render_episode(
     let record = run_episode(
         &mut instance,
         &mut source,
-        seed,
+        &EpisodeStart::seeded(seed),
         step_limit.unwrap_or(spec.max_episode_steps),
         |env| poses.push(env.shapes().into_iter().map(Solid::new).collect()),
     )?;
@@ -133,7 +133,7 @@ mod tests {
             let mut instance = EnvInstance::make(name).expect("registered");
             let mut source = ActionSource::new(&PolicyChoice::Zero, &env.spec()).expect("zero");
             let mut counts = Vec::new();
-            run_episode(&mut instance, &mut source, 0, 1, |env| counts.push(env.shapes().len())).expect("steps");
+            run_episode(&mut instance, &mut source, &EpisodeStart::seeded(0), 1, |env| counts.push(env.shapes().len())).expect("steps");
             assert!(counts.iter().all(|&count| count > 0), "{name} draws nothing");
         }
     }
