@@ -17,7 +17,8 @@ dependencies. Envs are named as ours; the PyBullet classes and reward-term names
     record-trajectory --env half_cheetah --policy DIR --seed 0 [--steps 200] --out FILE.json
         One PyBullet episode, step by step (actions, observations, torso, joints, contacts), for
         open-loop replay on ours. Floats are rounded to 6 significant digits, except the initial
-        joint positions (full precision, so that ours can start from the very same state).
+        joint positions (full precision) and the actions (9 digits: the exact f32 values), so
+        that a replay starts from the very same state and applies the very same torques.
 
 Reset seed s means `env.seed(s); env.reset()`; the policy is deterministic (no noise).
 PyBullet prints a few lines (`argv[0]=`) when it connects: they go to stderr here.
@@ -407,7 +408,7 @@ def record_trajectory(args):
         body = robot.robot_body
         states = [j.current_position() for j in robot.ordered_joints]
         record["steps"].append({
-            "action": sig6(action),
+            "action": [float(f"{a:.9g}") for a in action],  # exact f32: replayed as applied
             "obs": sig6(obs),
             "reward": sig6(reward),
             "reward_components": {k: sig6(v) for k, v in step_components(env, args.env).items()},
