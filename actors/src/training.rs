@@ -97,7 +97,8 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
         } else {
             action.iter_mut().for_each(|a| *a = rng.random_range(-1.0..=1.0));
         }
-        let recorded = record_step(env.as_mut(), &obs, &action, &mut next_obs, &mut rewards, &mut batch)?;
+        let from_warmup = !weights_in.have_weights;
+        let recorded = record_step(env.as_mut(), &obs, &action, from_warmup, &mut next_obs, &mut rewards, &mut batch)?;
         report.env_steps += 1;
         let version = if acting { policy.version } else { 0 };
         if recorded.stored && version < batch_version {
@@ -182,17 +183,18 @@ pub struct RecordedStep {
     pub end: Option<EpisodeEnd>,
 }
 
-/// Steps `env` from `obs` with `action` into `next_obs`, and appends the transition to `batch`
-/// and its reward to `rewards`, unless the physics blew up: the state such a step leads to is
+/// Steps `env` from `obs` with `action` into `next_obs`, and appends the transition (flagged
+/// `from_warmup` if the action was the warm-up's) to `batch` and its reward to `rewards`,
+/// unless the physics blew up: the state such a step leads to is
 /// neither a terminal state of the task nor one to bootstrap from, so the step is dropped and
 /// the episode ends as truncated (the transition before it, already stored, bootstraps).
-pub fn record_step(env: &mut dyn Env, obs: &[f32], action: &[f32], next_obs: &mut [f32], rewards: &mut EpisodeRewards, batch: &mut Vec<f32>) -> Result<RecordedStep> {
+pub fn record_step(env: &mut dyn Env, obs: &[f32], action: &[f32], from_warmup: bool, next_obs: &mut [f32], rewards: &mut EpisodeRewards, batch: &mut Vec<f32>) -> Result<RecordedStep> {
     let step = env.step(action, next_obs)?;
     if env.blew_up() {
         return Ok(RecordedStep { stored: false, end: Some(EpisodeEnd { terminated: false, truncated: true, blew_up: true }) });
     }
     rewards.push(step.reward);
-    TransitionRow { obs, action, reward: step.reward, next_obs, terminated: step.terminated }.append_to(batch);
+    TransitionRow { obs, action, reward: step.reward, next_obs, terminated: step.terminated, from_warmup }.append_to(batch);
     let end = (step.terminated || step.truncated).then_some(EpisodeEnd { terminated: step.terminated, truncated: step.truncated, blew_up: false });
     Ok(RecordedStep { stored: true, end })
 }
@@ -346,7 +348,8 @@ mod tests {
         let (mut obs, mut next, mut rewards, mut batch) = ([0.0f32], [0.0f32], EpisodeRewards::default(), Vec::new());
         env.reset(0, &mut obs).unwrap();
         loop {
-            let recorded = record_step(env, &obs, &[0.5], &mut next, &mut rewards, &mut batch).unwrap();
+            let from_warmup = env.steps < 2;
+            let recorded = record_step(env, &obs, &[0.5], from_warmup, &mut next, &mut rewards, &mut batch).unwrap();
             assert_eq!(recorded.stored, !env.blew_up());
             obs = next;
             if let Some(end) = recorded.end {
@@ -376,6 +379,7 @@ mod tests {
         let rows = rows(&batch);
         assert_eq!(end, EpisodeEnd { terminated: true, truncated: false, blew_up: false });
         assert_eq!(rows.iter().map(|r| r.terminated).collect::<Vec<_>>(), [false, false, true]);
+        assert_eq!(rows.iter().map(|r| r.from_warmup).collect::<Vec<_>>(), [true, true, false], "the flag travels with each row");
         assert_eq!(rewards.total(), 3.0);
     }
 }

@@ -34,7 +34,7 @@ fn valid_state() -> LearnerState {
     for k in 0..3 {
         row.clear();
         let x = k as f32 * 0.5;
-        TransitionRow { obs: &[x, -x], action: &[0.25], reward: x, next_obs: &[x, 1.0], terminated: k == 2 }.append_to(&mut row);
+        TransitionRow { obs: &[x, -x], action: &[0.25], reward: x, next_obs: &[x, 1.0], terminated: k == 2, from_warmup: k == 0 }.append_to(&mut row);
         replay.push_row(&row);
     }
     let mut q_max = QMax::default();

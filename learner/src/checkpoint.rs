@@ -22,8 +22,8 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 const MAGIC: &[u8; 8] = b"COCRITCK";
-/// Bumped whenever [`LearnerState`] changes shape.
-pub const FORMAT_VERSION: u32 = 2;
+/// Bumped whenever [`LearnerState`] changes shape (3: replay rows carry the warm-up flag).
+pub const FORMAT_VERSION: u32 = 3;
 const NETWORKS: [&str; 4] = ["actor", "critic", "actor_target", "critic_target"];
 /// Checkpoints kept in a run dir.
 const KEEP: usize = 2;
@@ -177,7 +177,10 @@ const HEADER: usize = 8 + 4 + 8;
 pub fn decode_state(bytes: &[u8]) -> Result<LearnerState> {
     ensure!(bytes.len() >= HEADER + 4 && &bytes[..8] == MAGIC, "not a cocrit checkpoint");
     let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
-    ensure!(version == FORMAT_VERSION, "format version {version}, this build reads {FORMAT_VERSION}");
+    ensure!(
+        version == FORMAT_VERSION,
+        "format version {version}, this build reads only {FORMAT_VERSION}: resume it with the build that wrote it, or start a new run"
+    );
     let len = u64::from_le_bytes(bytes[12..HEADER].try_into().expect("8 bytes"));
     let (payload, crc) = bytes[HEADER..].split_at(bytes.len() - HEADER - 4);
     ensure!(len == payload.len() as u64, "truncated ({} bytes, header says {})", bytes.len(), len.saturating_add(HEADER as u64 + 4));
@@ -291,7 +294,7 @@ mod tests {
         for k in 0..40 {
             row.clear();
             let x = k as f32 / 40.0;
-            TransitionRow { obs: &[x, 1.0, -x], action: &[x], reward: x, next_obs: &[x, 0.0, 0.0], terminated: false }.append_to(&mut row);
+            TransitionRow { obs: &[x, 1.0, -x], action: &[x], reward: x, next_obs: &[x, 0.0, 0.0], terminated: false, from_warmup: k < 10 }.append_to(&mut row);
             replay.push_row(&row);
         }
         ddpg.recompute_baseline(&replay);

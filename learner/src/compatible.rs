@@ -1,26 +1,57 @@
 //! The compatible critic (eq. 22-24 of the paper).
 //!
-//!   e_i    = exp(d(a_i, mu(s_i))) + exp(d(mu(s_i), mu'(s_i)))      d: squared distance,
-//!                                                                  reduced over action dims
-//!   b      = mean_j e_j over the whole replay buffer                (every f env steps)
+//!   e_i    = exp(d(a_i, mu(s_i))) + exp(d(mu(s_i), mu'(s_i)))      d: squared distance
+//!   b      = mean_j e_j over the replay buffer                      (every f env steps)
 //!   rate_i = clip(e_i / b, 1 - lambda, 1 + lambda)                  (a constant in the loss)
 //!   L      = mean_i rate_i (y_i - Q(s_i, a_i))^2
 //!
-//! With lambda = 0 every rate is 1 and L is DDPG's loss; when mu = mu' and a = mu(s), e = 2.
+//! `energy_reduction` says what d is: the squared distance's mean or sum over action
+//! dimensions (one energy per row), or `elementwise`, eq. 22 read literally in PyTorch: one
+//! energy e_ij = exp((a_ij - mu_ij)^2) + exp((mu_ij - mu'_ij)^2) per action dimension j, the
+//! baseline the mean over every element, the rate clipped per element. A row's TD error is one
+//! number, so the element-wise loss `(rate * (y - Q)^2).mean()` (PyTorch broadcasting a [B, A]
+//! rate against a [B, 1] error) is L = mean_i mean_j rate_ij (y_i - Q_i)^2
+//! = mean_i (mean_j rate_ij) (y_i - Q_i)^2: each TD error weighs the mean of its row's rates.
+//!
+//! With `warmup_rows_in_baseline = false` the warm-up's uniformly random rows are left out of
+//! the baseline's mean and weigh 1; with no other rows in the buffer there is no baseline
+//! (NaN) and every row weighs 1. With lambda = 0 every rate is 1 and L is DDPG's loss; when
+//! mu = mu' and a = mu(s), e = 2 per row (per element).
 
 use crate::networks::ActorNet;
-use crate::replay::ReplayBuffer;
+use crate::replay::{Batch, ReplayBuffer};
 use cocrit_protocol::EnergyReduction;
+use cocrit_protocol::config::LearnerSection;
 use tch::{Kind, Tensor};
 
 /// Transitions per forward pass of the baseline computation.
 const BASELINE_CHUNK: usize = 4096;
 
-/// Energy of each transition, shape [B, 1], without gradient.
+/// How the compatible critic weighs a batch.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Weighting {
+    pub lambda: f64,
+    pub reduction: EnergyReduction,
+    pub warmup_rows_in_baseline: bool,
+}
+
+impl Weighting {
+    pub fn of(config: &LearnerSection) -> Self {
+        Self { lambda: config.compat_lambda, reduction: config.energy_reduction, warmup_rows_in_baseline: config.warmup_rows_in_baseline }
+    }
+
+    /// Which rows of a batch get rates and count in the baseline, [B, 1] (bool).
+    fn weighed_rows(&self, from_warmup: &Tensor) -> Tensor {
+        if self.warmup_rows_in_baseline { from_warmup.ones_like().to_kind(Kind::Bool) } else { from_warmup.eq(0.0) }
+    }
+}
+
+/// Energies without gradient: [B, 1] for `mean` and `sum`, [B, act] for `elementwise`.
 pub fn energy(action: &Tensor, mu: &Tensor, mu_target: &Tensor, reduction: EnergyReduction) -> Tensor {
     let reduce = |d: Tensor| match reduction {
         EnergyReduction::Mean => d.mean_dim(1, true, Kind::Float),
         EnergyReduction::Sum => d.sum_dim_intlist(1, true, Kind::Float),
+        EnergyReduction::Elementwise => d,
     };
     let policy_gap = reduce((action - mu).square());
     let target_gap = reduce((mu - mu_target).square());
@@ -32,31 +63,55 @@ pub fn batch_energy(obs: &Tensor, action: &Tensor, actor: &ActorNet, actor_targe
     tch::no_grad(|| energy(action, &actor.forward(obs), &actor_target.forward(obs), reduction))
 }
 
-/// rate = clip(e / baseline, 1 - lambda, 1 + lambda).
-pub fn rates(energy: &Tensor, baseline: f64, lambda: f64) -> Tensor {
-    (energy / baseline).clamp(1.0 - lambda, 1.0 + lambda)
-}
-
-/// mean rate (y - q)^2.
+/// mean rate (y - q)^2, a [B, A] rate broadcast against the [B, 1] squared error.
 pub fn weighted_critic_loss(q: &Tensor, target: &Tensor, rates: &Tensor) -> Tensor {
     (rates * (q - target).square()).mean(Kind::Float)
 }
 
-/// The baseline: mean energy over every transition in the buffer, in batched forward passes
-/// without gradients.
-pub fn baseline(replay: &ReplayBuffer, actor: &ActorNet, actor_target: &ActorNet, reduction: EnergyReduction) -> f64 {
-    let mut sum = 0.0;
+/// The baseline: mean energy over every element of the buffer's weighed rows (all rows, or
+/// those not from the warm-up), in batched forward passes without gradients. NaN when no row
+/// is weighed.
+pub fn baseline(replay: &ReplayBuffer, actor: &ActorNet, actor_target: &ActorNet, weighting: &Weighting) -> f64 {
+    let (mut sum, mut elements) = (0.0, 0.0);
     let mut start = 0;
     while start < replay.len() {
         let end = (start + BASELINE_CHUNK).min(replay.len());
         let batch = replay.gather(&(start..end).collect::<Vec<_>>());
-        sum += batch_energy(&batch.obs, &batch.action, actor, actor_target, reduction).sum(Kind::Double).double_value(&[]);
+        let e = batch_energy(&batch.obs, &batch.action, actor, actor_target, weighting.reduction);
+        let weighed = weighting.weighed_rows(&batch.from_warmup).to_kind(Kind::Float);
+        sum += (&e * &weighed).sum(Kind::Double).double_value(&[]);
+        elements += weighed.sum(Kind::Double).double_value(&[]) * e.size()[1] as f64;
         start = end;
     }
-    sum / replay.len().max(1) as f64
+    if elements > 0.0 { sum / elements } else { f64::NAN }
 }
 
-/// Statistics of one batch's rates.
+/// A batch's rates and what they look like.
+#[derive(Debug)]
+pub struct Rates {
+    /// [B, 1] or [B, act]: clip(e / baseline, 1 - lambda, 1 + lambda) for weighed rows, 1 for
+    /// the others.
+    pub rates: Tensor,
+    /// Statistics over the weighed rows' rates (None when the batch has none, or there is no
+    /// baseline).
+    pub stats: Option<RateStats>,
+}
+
+/// The rates of a batch under `baseline`.
+pub fn batch_rates(batch: &Batch, actor: &ActorNet, actor_target: &ActorNet, baseline: f64, weighting: &Weighting) -> Rates {
+    if !baseline.is_finite() {
+        return Rates { rates: batch.reward.ones_like(), stats: None };
+    }
+    let lambda = weighting.lambda;
+    let raw = batch_energy(&batch.obs, &batch.action, actor, actor_target, weighting.reduction) / baseline;
+    let weighed = weighting.weighed_rows(&batch.from_warmup).expand_as(&raw);
+    let rates = raw.clamp(1.0 - lambda, 1.0 + lambda).where_self(&weighed, &raw.ones_like());
+    let weighed_raw = raw.masked_select(&weighed);
+    let stats = (weighed_raw.numel() > 0).then(|| RateStats::of(&weighed_raw, lambda));
+    Rates { rates, stats }
+}
+
+/// Statistics of one batch's rates (per element with `elementwise`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RateStats {
     pub mean: f64,
@@ -86,43 +141,69 @@ impl RateStats {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use cocrit_protocol::{ActorLayout, NetworkInit};
     use cocrit_protocol::messages::TransitionRow;
+    use cocrit_protocol::{ActorLayout, NetworkInit};
     use tch::Device;
+
+    const REDUCTIONS: [EnergyReduction; 3] = [EnergyReduction::Mean, EnergyReduction::Sum, EnergyReduction::Elementwise];
 
     fn t(values: &[f32], cols: i64) -> Tensor {
         Tensor::from_slice(values).view([-1, cols])
     }
 
+    fn values(x: &Tensor) -> Vec<f32> {
+        Vec::<f32>::try_from(x.flatten(0, -1)).unwrap()
+    }
+
+    fn weighting(lambda: f64, reduction: EnergyReduction, warmup_rows_in_baseline: bool) -> Weighting {
+        Weighting { lambda, reduction, warmup_rows_in_baseline }
+    }
+
     #[test]
-    fn energy_closed_form_for_both_reductions() {
+    fn energy_closed_form_for_every_reduction() {
         let a = t(&[0.0, 0.0, 1.0, -1.0], 2);
         let mu = t(&[0.5, 0.5, 1.0, 1.0], 2);
         let mu_t = t(&[0.5, -0.5, 0.0, 1.0], 2);
-        let mean = Vec::<f32>::try_from(energy(&a, &mu, &mu_t, EnergyReduction::Mean).flatten(0, -1)).unwrap();
-        let sum = Vec::<f32>::try_from(energy(&a, &mu, &mu_t, EnergyReduction::Sum).flatten(0, -1)).unwrap();
-        // row 0: d(a, mu) = (0.25 + 0.25), d(mu, mu') = (0 + 1); row 1: (0 + 4), (1 + 0)
-        let expected_mean = [0.25f32.exp() + 0.5f32.exp(), 2.0f32.exp() + 0.5f32.exp()];
-        let expected_sum = [0.5f32.exp() + 1.0f32.exp(), 4.0f32.exp() + 1.0f32.exp()];
-        for i in 0..2 {
-            assert!((mean[i] - expected_mean[i]).abs() < 1e-5);
-            assert!((sum[i] - expected_sum[i]).abs() < 1e-4);
-        }
+        let e = |r| values(&energy(&a, &mu, &mu_t, r));
+        // (a - mu)^2: row 0 [0.25, 0.25], row 1 [0, 4]; (mu - mu')^2: row 0 [0, 1], row 1 [1, 0].
+        let exp = f32::exp;
+        let expected_mean = [exp(0.25) + exp(0.5), exp(2.0) + exp(0.5)];
+        let expected_sum = [exp(0.5) + exp(1.0), exp(4.0) + exp(1.0)];
+        let expected_elementwise = [exp(0.25) + exp(0.0), exp(0.25) + exp(1.0), exp(0.0) + exp(1.0), exp(4.0) + exp(0.0)];
+        let close = |got: Vec<f32>, want: &[f32]| {
+            assert_eq!(got.len(), want.len());
+            assert!(got.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-5 * w), "{got:?} vs {want:?}");
+        };
+        close(e(EnergyReduction::Mean), &expected_mean);
+        close(e(EnergyReduction::Sum), &expected_sum);
+        close(e(EnergyReduction::Elementwise), &expected_elementwise);
+        assert_eq!(energy(&a, &mu, &mu_t, EnergyReduction::Elementwise).size(), vec![2, 2], "one energy per action dimension");
     }
 
-    fn buffer_with_policy_actions(actor: &ActorNet, n: usize) -> ReplayBuffer {
+    #[test]
+    fn the_elementwise_loss_weighs_each_td_error_by_the_mean_of_its_rows_rates() {
+        let q = t(&[1.0, 2.0], 1);
+        let y = t(&[3.0, 1.0], 1);
+        let rates = t(&[0.5, 1.5, 1.2, 0.4], 2);
+        // mean_i mean_j rate_ij (y_i - q_i)^2 = ((0.5 + 1.5) / 2 * 4 + (1.2 + 0.4) / 2 * 1) / 2
+        let expected = (1.0 * 4.0 + 0.8 * 1.0) / 2.0;
+        assert!((weighted_critic_loss(&q, &y, &rates).double_value(&[]) - expected).abs() < 1e-6);
+    }
+
+    /// A buffer of `n` rows: obs ~ N(0, 1), and actions either the actor's own (`policy`
+    /// rows) or uniform in [-1, 1]; every `warmup_every`-th row (from 0) is a warm-up row.
+    fn buffer(actor: &ActorNet, n: usize, policy: bool, warmup_every: usize) -> ReplayBuffer {
         let layout = actor.layout;
         let mut replay = ReplayBuffer::new(n, layout.obs_dim, layout.act_dim);
         let obs = Tensor::randn([n as i64, layout.obs_dim as i64], (Kind::Float, Device::Cpu));
-        let actions = tch::no_grad(|| actor.forward(&obs));
-        let obs_v = Vec::<f32>::try_from(obs.flatten(0, -1)).unwrap();
-        let act_v = Vec::<f32>::try_from(actions.flatten(0, -1)).unwrap();
+        let actions = if policy { tch::no_grad(|| actor.forward(&obs)) } else { Tensor::rand([n as i64, layout.act_dim as i64], (Kind::Float, Device::Cpu)) * 2.0 - 1.0 };
+        let (obs_v, act_v) = (values(&obs), values(&actions));
         let mut row = Vec::new();
         for i in 0..n {
             row.clear();
             let o = &obs_v[i * layout.obs_dim..(i + 1) * layout.obs_dim];
             let a = &act_v[i * layout.act_dim..(i + 1) * layout.act_dim];
-            TransitionRow { obs: o, action: a, reward: 0.5, next_obs: o, terminated: false }.append_to(&mut row);
+            TransitionRow { obs: o, action: a, reward: 0.5, next_obs: o, terminated: false, from_warmup: i % warmup_every == 0 }.append_to(&mut row);
             replay.push_row(&row);
         }
         replay
@@ -134,59 +215,117 @@ mod tests {
         let layout = ActorLayout { obs_dim: 4, hidden: 32, act_dim: 3 };
         let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         let target = actor.duplicate();
-        let replay = buffer_with_policy_actions(&actor, 300);
+        let replay = buffer(&actor, 300, true, 7);
         let batch = replay.gather(&(0..300).collect::<Vec<_>>());
-        let e = batch_energy(&batch.obs, &batch.action, &actor, &target, EnergyReduction::Mean);
-        assert!(f64::try_from((&e - 2.0).abs().max()).unwrap() < 1e-6);
-        let b = baseline(&replay, &actor, &target, EnergyReduction::Mean);
-        assert!((b - 2.0).abs() < 1e-6, "{b}");
-        let r = rates(&e, b, 0.7);
-        assert!(f64::try_from((&r - 1.0).abs().max()).unwrap() < 1e-6);
+        for reduction in REDUCTIONS {
+            for warmup_in in [true, false] {
+                let w = weighting(0.7, reduction, warmup_in);
+                let e = batch_energy(&batch.obs, &batch.action, &actor, &target, reduction);
+                assert!(f64::try_from((&e - 2.0).abs().max()).unwrap() < 1e-6);
+                let b = baseline(&replay, &actor, &target, &w);
+                assert!((b - 2.0).abs() < 1e-6, "{reduction:?}: {b}");
+                let r = batch_rates(&batch, &actor, &target, b, &w);
+                assert!(f64::try_from((&r.rates - 1.0).abs().max()).unwrap() < 1e-6);
+            }
+        }
+    }
+
+    /// The brute-force baseline of `replay`: the mean over the counted rows' elements.
+    fn brute_baseline(replay: &ReplayBuffer, actor: &ActorNet, target: &ActorNet, reduction: EnergyReduction, warmup_in: bool) -> f64 {
+        let act_dim = actor.layout.act_dim;
+        let (mut sum, mut count) = (0.0f64, 0usize);
+        for i in 0..replay.len() {
+            let r = replay.get(i);
+            if r.from_warmup && !warmup_in {
+                continue;
+            }
+            let obs = Tensor::from_slice(r.obs).view([1, -1]);
+            let mu = values(&tch::no_grad(|| actor.forward(&obs)));
+            let mu_t = values(&tch::no_grad(|| target.forward(&obs)));
+            let gaps: Vec<(f64, f64)> = (0..act_dim).map(|j| (f64::from(r.action[j] - mu[j]).powi(2), f64::from(mu[j] - mu_t[j]).powi(2))).collect();
+            let reduce = |f: &dyn Fn(&(f64, f64)) -> f64| gaps.iter().map(f).sum::<f64>();
+            match reduction {
+                EnergyReduction::Mean => {
+                    sum += (reduce(&|g| g.0) / act_dim as f64).exp() + (reduce(&|g| g.1) / act_dim as f64).exp();
+                    count += 1;
+                }
+                EnergyReduction::Sum => {
+                    sum += reduce(&|g| g.0).exp() + reduce(&|g| g.1).exp();
+                    count += 1;
+                }
+                EnergyReduction::Elementwise => {
+                    sum += reduce(&|g| g.0.exp() + g.1.exp());
+                    count += act_dim;
+                }
+            }
+        }
+        sum / count as f64
     }
 
     #[test]
-    fn baseline_equals_the_brute_force_mean_and_rates_stay_in_bounds() {
+    fn baseline_equals_the_brute_force_mean_and_rates_stay_in_bounds_per_element() {
         tch::manual_seed(6);
         let layout = ActorLayout { obs_dim: 3, hidden: 16, act_dim: 2 };
         let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         let target = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         // Random actions, a buffer larger than one chunk and not a multiple of it.
         let n = 2 * BASELINE_CHUNK + 123;
-        let mut replay = ReplayBuffer::new(n, 3, 2);
-        let data = Vec::<f32>::try_from(Tensor::rand([n as i64, 5], (Kind::Float, Device::Cpu)).flatten(0, -1)).unwrap();
-        let mut row = Vec::new();
-        for x in data.chunks_exact(5) {
-            row.clear();
-            let a = [2.0 * x[3] - 1.0, 2.0 * x[4] - 1.0];
-            TransitionRow { obs: &x[..3], action: &a, reward: 0.0, next_obs: &x[..3], terminated: false }.append_to(&mut row);
-            replay.push_row(&row);
-        }
-        let mut brute = 0.0f64;
-        for i in 0..n {
-            let r = replay.get(i);
-            let obs = Tensor::from_slice(r.obs).view([1, 3]);
-            let mu = Vec::<f32>::try_from(tch::no_grad(|| actor.forward(&obs)).flatten(0, -1)).unwrap();
-            let mu_t = Vec::<f32>::try_from(tch::no_grad(|| target.forward(&obs)).flatten(0, -1)).unwrap();
-            let d1: f64 = r.action.iter().zip(&mu).map(|(a, m)| f64::from(a - m).powi(2)).sum::<f64>() / 2.0;
-            let d2: f64 = mu.iter().zip(&mu_t).map(|(a, m)| f64::from(a - m).powi(2)).sum::<f64>() / 2.0;
-            brute += d1.exp() + d2.exp();
-        }
-        brute /= n as f64;
-        let b = baseline(&replay, &actor, &target, EnergyReduction::Mean);
-        assert!((b - brute).abs() < 1e-5 * brute, "{b} vs {brute}");
-
+        let replay = buffer(&actor, n, false, 3);
         let batch = replay.gather(&(0..n).collect::<Vec<_>>());
-        let e = batch_energy(&batch.obs, &batch.action, &actor, &target, EnergyReduction::Mean);
-        for lambda in [0.0, 0.1, 0.4, 0.7, 1.0] {
-            let r = rates(&e, b * 1.3, lambda);
-            let (lo, hi) = (r.min().double_value(&[]), r.max().double_value(&[]));
-            assert!(lo >= 1.0 - lambda - 1e-6 && hi <= 1.0 + lambda + 1e-6, "lambda {lambda}: [{lo}, {hi}]");
-            let stats = RateStats::of(&(&e / (b * 1.3)), lambda);
-            assert!(stats.min >= 1.0 - lambda - 1e-6 && stats.max <= 1.0 + lambda + 1e-6);
-            assert!((0.0..=1.0).contains(&stats.clipped_low) && (0.0..=1.0).contains(&stats.clipped_high));
+        for reduction in REDUCTIONS {
+            for warmup_in in [true, false] {
+                let brute = brute_baseline(&replay, &actor, &target, reduction, warmup_in);
+                let b = baseline(&replay, &actor, &target, &weighting(0.7, reduction, warmup_in));
+                assert!((b - brute).abs() < 1e-5 * brute, "{reduction:?} {warmup_in}: {b} vs {brute}");
+                for lambda in [0.0, 0.1, 0.4, 0.7, 1.0] {
+                    let w = weighting(lambda, reduction, warmup_in);
+                    let r = batch_rates(&batch, &actor, &target, b * 1.3, &w);
+                    let width = if reduction == EnergyReduction::Elementwise { 2 } else { 1 };
+                    assert_eq!(r.rates.size(), vec![n as i64, width]);
+                    let (lo, hi) = (r.rates.min().double_value(&[]), r.rates.max().double_value(&[]));
+                    assert!(lo >= 1.0 - lambda - 1e-6 && hi <= 1.0 + lambda + 1e-6, "lambda {lambda}: [{lo}, {hi}]");
+                    let stats = r.stats.unwrap();
+                    assert!(stats.min >= 1.0 - lambda - 1e-6 && stats.max <= 1.0 + lambda + 1e-6);
+                    assert!((0.0..=1.0).contains(&stats.clipped_low) && (0.0..=1.0).contains(&stats.clipped_high));
+                    if lambda == 0.0 {
+                        assert_eq!(f64::try_from((&r.rates - 1.0).abs().max()).unwrap(), 0.0, "with lambda = 0 every rate is exactly 1");
+                    }
+                }
+            }
         }
-        // With lambda = 0 every rate is exactly 1.
-        let r0 = rates(&e, b, 0.0);
-        assert_eq!(f64::try_from((&r0 - 1.0).abs().max()).unwrap(), 0.0);
+    }
+
+    #[test]
+    fn warmup_rows_left_out_weigh_one_and_without_other_rows_there_is_no_baseline() {
+        tch::manual_seed(7);
+        let layout = ActorLayout { obs_dim: 3, hidden: 16, act_dim: 2 };
+        let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
+        let target = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
+        let replay = buffer(&actor, 600, false, 2);
+        let batch = replay.gather(&(0..600).collect::<Vec<_>>());
+        let w = weighting(0.4, EnergyReduction::Elementwise, false);
+        let b = baseline(&replay, &actor, &target, &w);
+        let r = batch_rates(&batch, &actor, &target, b, &w);
+        let warmup = values(&batch.from_warmup);
+        let rates = values(&r.rates);
+        for (i, &flag) in warmup.iter().enumerate() {
+            let row = &rates[2 * i..2 * i + 2];
+            if flag == 1.0 {
+                assert_eq!(row, [1.0, 1.0], "warm-up row {i}");
+            }
+        }
+        assert!(rates.iter().skip(2).step_by(4).any(|&v| v != 1.0), "policy rows (odd) get rates of their own");
+        // The stats describe the weighed rows only: half of the rows, every element.
+        let e = batch_energy(&batch.obs, &batch.action, &actor, &target, w.reduction) / b;
+        let policy_rows = Tensor::from_slice(&(0..300).map(|k| 2 * k + 1).collect::<Vec<i64>>());
+        assert_eq!(r.stats, Some(RateStats::of(&e.index_select(0, &policy_rows), 0.4)));
+
+        // Only warm-up rows: no baseline, every rate 1, nothing to describe.
+        let only_warmup = buffer(&actor, 50, false, 1);
+        let b = baseline(&only_warmup, &actor, &target, &w);
+        assert!(b.is_nan());
+        let r = batch_rates(&only_warmup.gather(&(0..50).collect::<Vec<_>>()), &actor, &target, b, &w);
+        assert_eq!(f64::try_from((&r.rates - 1.0).abs().max()).unwrap(), 0.0);
+        assert!(r.stats.is_none());
     }
 }

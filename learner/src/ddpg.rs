@@ -5,19 +5,20 @@
 //!   y      = min(y, Q_max)                                        (DDPG-OS, DDPG-COS; eq. 27)
 //!   L_Q    = mean (y - Q(s, a))^2                                 (DDPG, DDPG-OS)
 //!   L_Q    = mean rate (y - Q(s, a))^2                            (DDPG-C, DDPG-COS; eq. 24)
+//!            (rate per row, or per action dimension: see `compatible`)
 //!   L_mu   = -mean Q(s, mu(s))
 //!   theta' <- tau theta + (1 - tau) theta'                        (both targets)
 //!
 //! Time-limit truncation is not termination: those rows carry terminated = 0 and bootstrap.
 
 use crate::adam::Adam;
-use crate::compatible::{self, RateStats};
+use crate::compatible::{self, RateStats, Weighting};
 use crate::networks::{ActorNet, CriticNet};
 use crate::q_max::QMax;
 use crate::replay::{Batch, ReplayBuffer};
 use anyhow::Result;
 use cocrit_protocol::config::LearnerSection;
-use cocrit_protocol::{ActorLayout, Algo, EnergyReduction};
+use cocrit_protocol::{ActorLayout, Algo};
 use tch::{Device, Kind, Tensor};
 
 /// Figures of one update.
@@ -32,6 +33,8 @@ pub struct UpdateStats {
     pub rates: Option<RateStats>,
     /// Share of the last critic batch's targets clipped to Q_max.
     pub target_clipped_share: f64,
+    /// Share of the last critic batch's rows that came from the warm-up.
+    pub warmup_share: f64,
 }
 
 /// The TD target y = r + gamma (1 - terminated) q_next.
@@ -63,9 +66,9 @@ pub struct Ddpg {
     gamma: f64,
     tau: f64,
     algo: Algo,
-    lambda: f64,
-    reduction: EnergyReduction,
-    /// The compatible critic's baseline: NaN until first computed.
+    weighting: Weighting,
+    /// The compatible critic's baseline: NaN until first computed, and while the buffer holds
+    /// no row it weighs (then every rate is 1).
     pub baseline: f64,
 }
 
@@ -86,8 +89,7 @@ impl Ddpg {
             gamma: config.gamma,
             tau: config.tau,
             algo,
-            lambda: config.compat_lambda,
-            reduction: config.energy_reduction,
+            weighting: Weighting::of(config),
             baseline: f64::NAN,
         })
     }
@@ -101,7 +103,7 @@ impl Ddpg {
     pub fn recompute_baseline(&mut self, replay: &ReplayBuffer) -> std::time::Duration {
         let t0 = std::time::Instant::now();
         if self.algo.compatible_critic() {
-            self.baseline = compatible::baseline(replay, &self.actor, &self.actor_target, self.reduction);
+            self.baseline = compatible::baseline(replay, &self.actor, &self.actor_target, &self.weighting);
         }
         t0.elapsed()
     }
@@ -123,12 +125,9 @@ impl Ddpg {
         if !self.algo.compatible_critic() {
             return CriticLoss { loss: critic_loss(&q, &y), q, rates: None, target_clipped_share };
         }
-        assert!(self.baseline.is_finite(), "the compatible critic's baseline is computed before the first update");
-        let e = compatible::batch_energy(&batch.obs, &batch.action, &self.actor, &self.actor_target, self.reduction);
-        let raw = e / self.baseline;
-        let rates = raw.clamp(1.0 - self.lambda, 1.0 + self.lambda);
-        let loss = compatible::weighted_critic_loss(&q, &y, &rates);
-        CriticLoss { loss, q, rates: Some(RateStats::of(&raw, self.lambda)), target_clipped_share }
+        let rates = compatible::batch_rates(batch, &self.actor, &self.actor_target, self.baseline, &self.weighting);
+        let loss = compatible::weighted_critic_loss(&q, &y, &rates.rates);
+        CriticLoss { loss, q, rates: rates.stats, target_clipped_share }
     }
 
     /// The critic loss of a batch as the variant defines it (tests and tools).
@@ -147,6 +146,7 @@ impl Ddpg {
             stats.mean_q = c.q.mean(Kind::Float).double_value(&[]);
             stats.rates = c.rates;
             stats.target_clipped_share = c.target_clipped_share;
+            stats.warmup_share = batch.warmup_share();
         }
         let batch = critic_batches.last().expect("at least one batch per update");
         let loss_mu = -self.critic.forward(&batch.obs, &self.actor.forward(&batch.obs)).mean(Kind::Float);
@@ -173,7 +173,7 @@ mod tests {
         for (i, x) in data.chunks_exact(width).enumerate() {
             row.clear();
             let action: Vec<f32> = x[obs_dim..obs_dim + act_dim].iter().map(|v| 2.0 * v - 1.0).collect();
-            TransitionRow { obs: &x[..obs_dim], action: &action, reward: 10.0 * x[obs_dim + act_dim], next_obs: &x[obs_dim + act_dim + 1..], terminated: i % 7 == 0 }
+            TransitionRow { obs: &x[..obs_dim], action: &action, reward: 10.0 * x[obs_dim + act_dim], next_obs: &x[obs_dim + act_dim + 1..], terminated: i % 7 == 0, from_warmup: i % 3 == 0 }
                 .append_to(&mut row);
             buf.push_row(&row);
         }
@@ -182,25 +182,31 @@ mod tests {
 
     #[test]
     fn with_lambda_zero_the_compatible_loss_is_ddpgs() {
+        use cocrit_protocol::EnergyReduction;
         let layout = ActorLayout { obs_dim: 4, hidden: 32, act_dim: 2 };
-        let config = LearnerSection { compat_lambda: 0.0, ..Default::default() };
         let buf = random_buffer(500, 4, 2, 11);
         let batch = buf.gather(&(0..128).collect::<Vec<_>>());
-        tch::manual_seed(12);
-        let plain = Ddpg::new(Device::Cpu, layout, &config, Algo::Ddpg).unwrap();
-        tch::manual_seed(12);
-        let mut compat = Ddpg::new(Device::Cpu, layout, &config, Algo::DdpgC).unwrap();
-        compat.recompute_baseline(&buf);
-        assert!(compat.baseline > 2.0, "random actions are far from mu: {}", compat.baseline);
         let q_max = QMax::default();
-        let (a, b) = (plain.critic_loss_of(&batch, &q_max), compat.critic_loss_of(&batch, &q_max));
-        assert!((a - b).abs() <= 1e-6 * a.abs(), "{a} vs {b}");
-        // With lambda 0.7 the rates differ from 1, and so does the loss.
-        let config = LearnerSection { compat_lambda: 0.7, ..Default::default() };
         tch::manual_seed(12);
-        let mut compat7 = Ddpg::new(Device::Cpu, layout, &config, Algo::DdpgC).unwrap();
-        compat7.recompute_baseline(&buf);
-        assert!((compat7.critic_loss_of(&batch, &q_max) - a).abs() > 1e-4 * a.abs());
+        let plain = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), Algo::Ddpg).unwrap();
+        let ddpg_loss = plain.critic_loss_of(&batch, &q_max);
+        for energy_reduction in [EnergyReduction::Mean, EnergyReduction::Sum, EnergyReduction::Elementwise] {
+            for warmup_rows_in_baseline in [true, false] {
+                let compat_with = |compat_lambda: f64| {
+                    let config = LearnerSection { compat_lambda, energy_reduction, warmup_rows_in_baseline, ..Default::default() };
+                    tch::manual_seed(12);
+                    let mut compat = Ddpg::new(Device::Cpu, layout, &config, Algo::DdpgC).unwrap();
+                    compat.recompute_baseline(&buf);
+                    assert!(compat.baseline > 2.0, "random actions are far from mu: {}", compat.baseline);
+                    compat.critic_loss_of(&batch, &q_max)
+                };
+                let case = format!("{energy_reduction:?}, warm-up rows in the baseline: {warmup_rows_in_baseline}");
+                let zero = compat_with(0.0);
+                assert!((zero - ddpg_loss).abs() <= 1e-6 * ddpg_loss.abs(), "{case}: {zero} vs {ddpg_loss}");
+                // With lambda 0.7 the rates differ from 1, and so does the loss.
+                assert!((compat_with(0.7) - ddpg_loss).abs() > 1e-4 * ddpg_loss.abs(), "{case}");
+            }
+        }
     }
 
     #[test]
@@ -274,7 +280,7 @@ mod tests {
         for k in 0..64 {
             row.clear();
             let x = k as f32 / 64.0;
-            TransitionRow { obs: &[x, -x, 0.5], action: &[x, 0.1], reward: x, next_obs: &[x, x, 0.0], terminated: k % 5 == 0 }.append_to(&mut row);
+            TransitionRow { obs: &[x, -x, 0.5], action: &[x, 0.1], reward: x, next_obs: &[x, x, 0.0], terminated: k % 5 == 0, from_warmup: false }.append_to(&mut row);
             buf.push_row(&row);
         }
         let batch = buf.gather(&(0..64).collect::<Vec<_>>());
@@ -304,7 +310,7 @@ mod tests {
         for k in 0..256 {
             row.clear();
             let x = (k as f32 / 128.0) - 1.0;
-            TransitionRow { obs: &[x, 1.0], action: &[-x], reward: 1.0, next_obs: &[0.0, 0.0], terminated: true }.append_to(&mut row);
+            TransitionRow { obs: &[x, 1.0], action: &[-x], reward: 1.0, next_obs: &[0.0, 0.0], terminated: true, from_warmup: false }.append_to(&mut row);
             buf.push_row(&row);
         }
         let batch = buf.gather(&(0..256).collect::<Vec<_>>());

@@ -51,6 +51,7 @@ struct Period {
     rate_clipped_low: f64,
     rate_clipped_high: f64,
     target_clipped_share: f64,
+    warmup_share: f64,
 }
 
 impl Period {
@@ -64,6 +65,7 @@ impl Period {
         self.stats.actor_loss += s.actor_loss;
         self.stats.mean_q += s.mean_q;
         self.target_clipped_share += s.target_clipped_share;
+        self.warmup_share += s.warmup_share;
         if let Some(r) = s.rates {
             self.rate_updates += 1;
             self.rate_mean += r.mean;
@@ -242,7 +244,10 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
             if totals.counters.env_steps >= next_baseline_at {
                 totals.baseline_time += ddpg.recompute_baseline(&replay);
                 totals.baselines += 1;
-                next_baseline_at = totals.counters.env_steps + lc.baseline_every;
+                // Without a row to weigh (warm-up rows left out, no other rows yet) there is no
+                // baseline: look again once new rows are in rather than f steps later.
+                let wait = if ddpg.algo().compatible_critic() && ddpg.baseline.is_nan() { 1 } else { lc.baseline_every };
+                next_baseline_at = totals.counters.env_steps + wait;
             }
             let t0 = Instant::now();
             let batches: Vec<_> = (0..lc.critic_steps_per_update).map(|_| replay.sample(lc.batch_size, &mut rng)).collect();
@@ -594,6 +599,7 @@ fn train_row(period: &mut Period, totals: &Totals, replay_size: usize, started: 
         rate_max: if period.rate_updates > 0 { period.rate_max } else { f64::NAN },
         rate_clipped_low: rate_average(period.rate_clipped_low),
         rate_clipped_high: rate_average(period.rate_clipped_high),
+        warmup_share: if period.updates > 0 { period.warmup_share / n } else { f64::NAN },
         q_max,
         target_clipped_share: period.target_clipped_share / n,
     };

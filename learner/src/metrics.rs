@@ -51,13 +51,18 @@ pub struct TrainRow {
     pub rejected_transitions: u64,
     /// Compatible critic baseline (mean energy over the buffer); NaN for other variants.
     pub baseline: f64,
-    /// Rate statistics over the period's updates (NaN without the compatible critic).
+    /// Rate statistics over the period's updates, of the rows that get rates (every row, or
+    /// those not from the warm-up; per element with `elementwise`). NaN without the
+    /// compatible critic or while there is no baseline.
     pub rate_mean: f64,
     pub rate_min: f64,
     pub rate_max: f64,
     /// Mean share of a batch's rates at 1 - lambda, and at 1 + lambda.
     pub rate_clipped_low: f64,
     pub rate_clipped_high: f64,
+    /// Mean share of the sampled critic batches' rows that came from the warm-up (NaN without
+    /// updates in the period).
+    pub warmup_share: f64,
     /// Q_max (inf until the first episode ends).
     pub q_max: f64,
     /// Mean share of a batch's TD targets clipped to Q_max.

@@ -18,7 +18,7 @@ pub struct ReplayBuffer {
 }
 
 /// A minibatch as tensors: obs [B, obs], action [B, act], reward [B, 1], next_obs [B, obs],
-/// terminated [B, 1] (1.0 for terminal).
+/// terminated [B, 1] (1.0 for terminal), from_warmup [B, 1] (1.0 for a warm-up row).
 #[derive(Debug)]
 pub struct Batch {
     pub obs: Tensor,
@@ -26,6 +26,14 @@ pub struct Batch {
     pub reward: Tensor,
     pub next_obs: Tensor,
     pub terminated: Tensor,
+    pub from_warmup: Tensor,
+}
+
+impl Batch {
+    /// Share of the batch's rows that came from the warm-up.
+    pub fn warmup_share(&self) -> f64 {
+        self.from_warmup.mean(tch::Kind::Float).double_value(&[])
+    }
 }
 
 impl ReplayBuffer {
@@ -120,13 +128,16 @@ impl ReplayBuffer {
         let mut reward = Vec::with_capacity(b);
         let mut next_obs = Vec::with_capacity(b * o);
         let mut terminated = Vec::with_capacity(b);
+        let mut from_warmup = Vec::with_capacity(b);
+        let flag = |f: bool| if f { 1.0f32 } else { 0.0 };
         for &i in indices {
             let row = self.get(i);
             obs.extend_from_slice(row.obs);
             action.extend_from_slice(row.action);
             reward.push(row.reward);
             next_obs.extend_from_slice(row.next_obs);
-            terminated.push(if row.terminated { 1.0 } else { 0.0 });
+            terminated.push(flag(row.terminated));
+            from_warmup.push(flag(row.from_warmup));
         }
         let (b, o, a) = (b as i64, o as i64, a as i64);
         Batch {
@@ -135,6 +146,7 @@ impl ReplayBuffer {
             reward: Tensor::from_slice(&reward).view([b, 1]),
             next_obs: Tensor::from_slice(&next_obs).view([b, o]),
             terminated: Tensor::from_slice(&terminated).view([b, 1]),
+            from_warmup: Tensor::from_slice(&from_warmup).view([b, 1]),
         }
     }
 }
@@ -147,7 +159,7 @@ mod tests {
 
     fn row(k: f32) -> Vec<f32> {
         let mut out = Vec::new();
-        TransitionRow { obs: &[k, k + 0.1], action: &[-k], reward: k * 10.0, next_obs: &[k + 1.0, k + 1.1], terminated: k as i32 % 3 == 0 }
+        TransitionRow { obs: &[k, k + 0.1], action: &[-k], reward: k * 10.0, next_obs: &[k + 1.0, k + 1.1], terminated: k as i32 % 3 == 0, from_warmup: k < 2.0 }
             .append_to(&mut out);
         out
     }
@@ -179,6 +191,8 @@ mod tests {
         assert_eq!(Vec::<f32>::try_from(batch.action.flatten(0, -1)).unwrap(), vec![-4.0, 0.0, -3.0]);
         assert_eq!(Vec::<f32>::try_from(batch.next_obs.flatten(0, -1)).unwrap(), vec![5.0, 5.1, 1.0, 1.1, 4.0, 4.1]);
         assert_eq!(Vec::<f32>::try_from(batch.terminated.flatten(0, -1)).unwrap(), vec![0.0, 1.0, 1.0]);
+        assert_eq!(Vec::<f32>::try_from(batch.from_warmup.flatten(0, -1)).unwrap(), vec![0.0, 1.0, 0.0]);
+        assert!((batch.warmup_share() - 1.0 / 3.0).abs() < 1e-7);
     }
 
     #[test]

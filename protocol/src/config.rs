@@ -69,6 +69,9 @@ pub enum EnergyReduction {
     Mean,
     /// Sum over dimensions.
     Sum,
+    /// Not reduced: eq. 22 read literally in PyTorch, one energy and one clipped rate per
+    /// action dimension, the baseline the mean over every element.
+    Elementwise,
 }
 
 /// How every linear layer of actor and critic is initialized.
@@ -250,8 +253,15 @@ pub struct LearnerSection {
     /// Compatible critic: env steps between baseline recomputations over the whole replay
     /// buffer, f in the paper (3000); also computed once before the first update.
     pub baseline_every: u64,
-    /// Compatible critic: reduction of the energy's squared distance over action dimensions.
+    /// Compatible critic: reduction of the energy's squared distance over action dimensions:
+    /// `elementwise` (default; eq. 22 literally: a rate per action dimension, the loss weighs
+    /// each TD error by the mean of its row's rates), `mean` or `sum`.
     pub energy_reduction: EnergyReduction,
+    /// Compatible critic: whether the warm-up's uniformly random rows enter the baseline and
+    /// get rates. Default false, as in the paper, whose actor acts from step 1 and has no
+    /// warm-up rows: they are left out of the baseline's mean and weigh 1 (with no other rows
+    /// in the buffer yet there is no baseline and every row weighs 1).
+    pub warmup_rows_in_baseline: bool,
     /// Compute the CKA and NBS compatibility scores of actor and critic at every evaluation
     /// (compat.csv). Default true.
     pub compat_scores: bool,
@@ -281,7 +291,8 @@ impl Default for LearnerSection {
             critic_steps_per_update: 1,
             compat_lambda: 0.7,
             baseline_every: 3_000,
-            energy_reduction: EnergyReduction::Mean,
+            energy_reduction: EnergyReduction::Elementwise,
+            warmup_rows_in_baseline: false,
             compat_scores: true,
             compat_buckets: 256,
             compat_samples: 0,
@@ -298,9 +309,9 @@ pub struct ActorSection {
     pub noise: NoiseKind,
     /// Standard deviation of the Gaussian noise. Default 0.1.
     pub noise_sigma: f64,
-    /// Ornstein-Uhlenbeck mean reversion. Default 0.15.
+    /// Ornstein-Uhlenbeck mean reversion. Default 0.15 (DDPG's, Lillicrap et al.).
     pub ou_theta: f64,
-    /// Ornstein-Uhlenbeck volatility. Default 0.2.
+    /// Ornstein-Uhlenbeck volatility, per unit time step (one env step). Default 0.2 (DDPG's).
     pub ou_sigma: f64,
     /// Transitions per published batch. Default 16.
     pub batch_rows: usize,
@@ -400,6 +411,8 @@ mod tests {
         assert_eq!(c.run.eval_every, 10_000);
         assert_eq!(c.run.eval_episodes, 10);
         assert_eq!(c.learner.init, NetworkInit::Pytorch);
+        assert_eq!((c.learner.energy_reduction, c.learner.warmup_rows_in_baseline), (EnergyReduction::Elementwise, false));
+        assert_eq!((c.actor.noise, c.actor.noise_sigma, c.actor.ou_theta, c.actor.ou_sigma), (NoiseKind::Gaussian, 0.1, 0.15, 0.2));
     }
 
     #[test]
@@ -464,6 +477,12 @@ mod tests {
         assert!(e.contains("ddpg-cos"), "{e}");
         let e = RunConfig::from_toml("[run]\nactors = \"many\"\n", "cfg.toml").unwrap_err().to_string();
         assert!(e.contains("auto"), "{e}");
+        let e = RunConfig::from_toml("[learner]\nenergy_reduction = \"max\"\n", "cfg.toml").unwrap_err().to_string();
+        assert!(e.contains("energy_reduction") && e.contains("elementwise"), "{e}");
+        let e = RunConfig::from_toml("[learner]\ninit = \"xavier\"\n", "cfg.toml").unwrap_err().to_string();
+        assert!(e.contains("init") && e.contains("pytorch") && e.contains("kaiming"), "{e}");
+        let c = RunConfig::from_toml("[learner]\nenergy_reduction = \"elementwise\"\nwarmup_rows_in_baseline = true\n", "x").unwrap();
+        assert_eq!((c.learner.energy_reduction, c.learner.warmup_rows_in_baseline), (EnergyReduction::Elementwise, true));
     }
 
     #[test]

@@ -72,9 +72,10 @@ impl TransitionHeader {
     }
 }
 
-/// One transition (s, a, r, s', terminated) as a view into a row of floats:
-/// `[obs (obs_dim), action (act_dim), reward, next_obs (obs_dim), terminated (0 or 1)]`.
-/// Truncation is not stored: a time-limit cut is bootstrapped like any other step.
+/// One transition (s, a, r, s', terminated) and where its action came from, as a view into a
+/// row of floats: `[obs (obs_dim), action (act_dim), reward, next_obs (obs_dim), terminated
+/// (0 or 1), from_warmup (0 or 1)]`. Truncation is not stored: a time-limit cut is
+/// bootstrapped like any other step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TransitionRow<'a> {
     pub obs: &'a [f32],
@@ -82,12 +83,15 @@ pub struct TransitionRow<'a> {
     pub reward: f32,
     pub next_obs: &'a [f32],
     pub terminated: bool,
+    /// The action was drawn uniformly at random before the actor had any learner weights
+    /// (the warm-up), not chosen by a policy.
+    pub from_warmup: bool,
 }
 
 impl<'a> TransitionRow<'a> {
     /// Floats per row.
     pub const fn width(obs_dim: usize, act_dim: usize) -> usize {
-        2 * obs_dim + act_dim + 2
+        2 * obs_dim + act_dim + 3
     }
 
     /// Reads a row of exactly [`Self::width`] floats.
@@ -96,17 +100,19 @@ impl<'a> TransitionRow<'a> {
         let (obs, rest) = row.split_at(obs_dim);
         let (action, rest) = rest.split_at(act_dim);
         let (reward, rest) = rest.split_at(1);
-        let (next_obs, terminated) = rest.split_at(obs_dim);
-        Self { obs, action, reward: reward[0], next_obs, terminated: terminated[0] != 0.0 }
+        let (next_obs, flags) = rest.split_at(obs_dim);
+        Self { obs, action, reward: reward[0], next_obs, terminated: flags[0] != 0.0, from_warmup: flags[1] != 0.0 }
     }
 
     /// Appends this transition's floats to `out`.
     pub fn append_to(&self, out: &mut Vec<f32>) {
+        let flag = |b: bool| if b { 1.0 } else { 0.0 };
         out.extend_from_slice(self.obs);
         out.extend_from_slice(self.action);
         out.push(self.reward);
         out.extend_from_slice(self.next_obs);
-        out.push(if self.terminated { 1.0 } else { 0.0 });
+        out.push(flag(self.terminated));
+        out.push(flag(self.from_warmup));
     }
 }
 
@@ -228,7 +234,7 @@ mod tests {
             let obs: Vec<f32> = (0..obs_dim).map(|i| (r * 10 + i) as f32).collect();
             let next: Vec<f32> = obs.iter().map(|v| v + 0.5).collect();
             let action: Vec<f32> = (0..act_dim).map(|i| -(i as f32) / 10.0).collect();
-            TransitionRow { obs: &obs, action: &action, reward: r as f32, next_obs: &next, terminated: r % 2 == 1 }
+            TransitionRow { obs: &obs, action: &action, reward: r as f32, next_obs: &next, terminated: r % 2 == 1, from_warmup: r == 0 }
                 .append_to(&mut out);
         }
         out
@@ -239,15 +245,16 @@ mod tests {
         let (o, a) = (5, 2);
         let data = batch(o, a, 3);
         let width = TransitionRow::width(o, a);
-        assert_eq!(width, 14);
+        assert_eq!(width, 15);
         assert_eq!(data.len(), 3 * width);
         let row = TransitionRow::parse(&data[width..2 * width], o, a);
         assert_eq!(row.obs, &[10.0, 11.0, 12.0, 13.0, 14.0]);
         assert_eq!(row.action, &[-0.0, -0.1]);
         assert_eq!(row.reward, 1.0);
         assert_eq!(row.next_obs, &[10.5, 11.5, 12.5, 13.5, 14.5]);
-        assert!(row.terminated);
-        assert!(!TransitionRow::parse(&data[..width], o, a).terminated);
+        assert!(row.terminated && !row.from_warmup);
+        let first = TransitionRow::parse(&data[..width], o, a);
+        assert!(!first.terminated && first.from_warmup);
     }
 
     #[test]
