@@ -80,6 +80,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
     let mut batch_version = u64::MAX;
     let mut batch_epoch = 0u32;
     let mut rewards = EpisodeRewards::default();
+    let mut episode_from_warmup = false;
 
     let mut episode_index = 0u64;
     let mut sequence = 0u32;
@@ -98,6 +99,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
             action.iter_mut().for_each(|a| *a = rng.random_range(-1.0..=1.0));
         }
         let from_warmup = !weights_in.have_weights;
+        episode_from_warmup |= from_warmup;
         let recorded = record_step(env.as_mut(), &obs, &action, from_warmup, &mut next_obs, &mut rewards, &mut batch)?;
         report.env_steps += 1;
         let version = if acting { policy.version } else { 0 };
@@ -119,7 +121,8 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
                 terminated: u8::from(end.terminated),
                 truncated: u8::from(end.truncated),
                 blew_up: u8::from(end.blew_up),
-                _reserved: [0; 5],
+                from_warmup: u8::from(episode_from_warmup),
+                _reserved: [0; 4],
             };
             if !send_summary(&episode_tx, summary, &services)? {
                 break;
@@ -127,6 +130,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
             let _ = notifier.notify();
             report.episodes += 1;
             rewards.clear();
+            episode_from_warmup = false;
             episode_index += 1;
             env.reset(training_episode_seed(config.run.seed, id.actor_id, id.incarnation, episode_index), &mut obs)?;
             noise.reset();

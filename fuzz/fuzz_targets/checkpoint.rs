@@ -38,7 +38,7 @@ fn valid_state() -> LearnerState {
         replay.push_row(&row);
     }
     let mut q_max = QMax::default();
-    q_max.observe(3.5);
+    q_max.observe(&cocrit_protocol::EpisodeSummary { max_discounted_return: 3.5, ..Default::default() });
     let mut evaluations = Evaluations::new(100);
     evaluations.rows.push(EvalRow {
         env_steps: 100,

@@ -264,7 +264,7 @@ mod tests {
     fn state(env_steps: u64, replay: ReplayBuffer) -> LearnerState {
         let empty = OptimizerState { step: 0, exp_avg: Vec::new(), exp_avg_sq: Vec::new() };
         let mut q_max = QMax::default();
-        q_max.observe(7.5);
+        q_max.observe(&cocrit_protocol::EpisodeSummary { max_discounted_return: 7.5, ..Default::default() });
         LearnerState {
             counters: Counters { env_steps, updates: env_steps / 2, episodes: 3, rejected_transitions: 1, lag_sum: 10.0, lag_batches: 2 },
             epoch: 1,

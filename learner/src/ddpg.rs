@@ -216,7 +216,7 @@ mod tests {
         let buf = random_buffer(256, 4, 2, 13);
         let batch = buf.gather(&(0..256).collect::<Vec<_>>());
         let mut q_max = QMax::default();
-        q_max.observe(3.0);
+        q_max.observe(&cocrit_protocol::EpisodeSummary { max_discounted_return: 3.0, ..Default::default() });
         for algo in Algo::ALL {
             let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, algo).unwrap();
             ddpg.recompute_baseline(&buf);

@@ -232,7 +232,7 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
             totals.counters.episodes += 1;
             period.episodes += 1;
             period.episode_return_sum += summary.payload().episode_return;
-            q_max.observe(summary.payload().max_discounted_return);
+            q_max.observe(summary.payload());
             if summary.payload().blew_up != 0 {
                 totals.blown_up_episodes += 1;
                 tracing::warn!(actor = summary.payload().actor_id, "an episode ended in a physics blow-up");

@@ -135,7 +135,10 @@ pub struct EpisodeSummary {
     /// into the blown-up state was dropped and the episode counts as truncated, never as
     /// terminated.
     pub blew_up: u8,
-    pub _reserved: [u8; 5],
+    /// 1 if any of its steps was acted before the actor had learner weights (the warm-up's
+    /// uniform random actions): such an episode says nothing about what a policy can reach.
+    pub from_warmup: u8,
+    pub _reserved: [u8; 4],
 }
 
 /// Header of the actor weights; the payload is the flat parameter vector.

@@ -72,7 +72,7 @@ fn main() -> Result<()> {
         replay.push_row(&row);
     }
     let mut q_max = QMax::default();
-    q_max.observe(10.0);
+    q_max.observe(&cocrit_protocol::EpisodeSummary { max_discounted_return: 10.0, ..Default::default() });
     let mut flat = vec![0.0f32; layout.param_count()];
     println!("env {} (obs {}, act {}), batch {}, hidden {}, {} thread(s), {} updates x {} rounds", spec.name, spec.obs_dim, spec.act_dim, config.batch_size, config.hidden, config.threads, args.updates, args.rounds);
     println!("| algo | updates/s (median) | vs ddpg | baseline pass over 5e4 (ms) | actor flatten (us) |");
