@@ -1,5 +1,24 @@
 //! Episode bookkeeping: the undiscounted return and the maximum discounted return-to-go
-//! R_t = sum_{i>=t} gamma^(i-t) r_i over the episode's steps (what Q_max is made of).
+//! R_t = sum_{i>=t} gamma^(i-t) r_i over the episode's steps (what Q_max is made of), and how
+//! many steps before a cut a return-to-go still stands for the value of its state.
+
+/// Largest weight gamma^h the rewards beyond a cut h steps ahead may have for a return-to-go
+/// to count as the value of its state (the overestimation probe's horizon).
+pub const MISSING_TAIL_WEIGHT: f64 = 0.01;
+
+/// The fewest steps h before a cut with gamma^h < [`MISSING_TAIL_WEIGHT`]: 90 for gamma
+/// 0.95. None when no horizon is long enough (gamma = 1, or so close to 1 that h passes a
+/// million steps).
+pub fn full_horizon(gamma: f64) -> Option<usize> {
+    let mut weight = 1.0;
+    for h in 1..=1_000_000 {
+        weight *= gamma;
+        if weight < MISSING_TAIL_WEIGHT {
+            return Some(h);
+        }
+    }
+    None
+}
 
 /// Collects one episode's rewards.
 #[derive(Debug, Clone, Default)]
@@ -61,6 +80,15 @@ mod tests {
         assert_eq!(rtg, vec![1.0 + g * (-2.0 + g * 3.0), -2.0 + g * 3.0, 3.0]);
         assert_eq!(e.max_return_to_go(g), 3.0);
         assert_eq!(e.total(), 2.0);
+    }
+
+    #[test]
+    fn full_horizon_is_the_first_h_with_gamma_to_the_h_below_one_percent() {
+        assert_eq!(full_horizon(0.95), Some(90));
+        assert!(0.95f64.powi(89) >= MISSING_TAIL_WEIGHT && 0.95f64.powi(90) < MISSING_TAIL_WEIGHT);
+        assert_eq!(full_horizon(0.99), Some(459));
+        assert_eq!(full_horizon(0.0), Some(1));
+        assert_eq!(full_horizon(1.0), None);
     }
 
     #[test]

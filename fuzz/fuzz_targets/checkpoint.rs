@@ -51,7 +51,7 @@ fn valid_state() -> LearnerState {
         overestimation_ratio: 1.0,
     });
     let mut overestimation = Overestimation::default();
-    overestimation.record(Probe::new(1.0, 0.5));
+    overestimation.record(Probe::new(1.0, 0.5), 50);
     let opt = OptimizerState { step: 3, exp_avg: vec![vec![0.1, 0.2], vec![]], exp_avg_sq: vec![vec![0.01, 0.04], vec![]] };
     LearnerState {
         counters: Counters { env_steps: 300, updates: 150, episodes: 2, rejected_transitions: 1, lag_sum: 4.0, lag_batches: 2 },

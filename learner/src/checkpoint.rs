@@ -22,8 +22,9 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 const MAGIC: &[u8; 8] = b"COCRITCK";
-/// Bumped whenever [`LearnerState`] changes shape (3: replay rows carry the warm-up flag).
-pub const FORMAT_VERSION: u32 = 3;
+/// Bumped whenever [`LearnerState`] changes shape (3: replay rows carry the warm-up flag;
+/// 4: the overestimation probe's figures instead of its history).
+pub const FORMAT_VERSION: u32 = 4;
 const NETWORKS: [&str; 4] = ["actor", "critic", "actor_target", "critic_target"];
 /// Checkpoints kept in a run dir.
 const KEEP: usize = 2;
@@ -382,18 +383,18 @@ mod tests {
     /// payload announces before reading it, so a forged length aborted the process.
     #[test]
     fn a_forged_string_length_in_the_payload_is_an_error_not_an_allocation() {
-        // A minimal state (counters 0, Q_max +inf at 28..30, next evaluation id 1 at 77, replay
-        // width 2 at 92) whose network list (at 97) holds one name announcing 2^62 bytes
-        // (varint tag 253: a u64 follows).
+        // A minimal state (counters 0, Q_max +inf at 28..30, next evaluation id 1 at 77, the
+        // overestimation figures at 81..99, replay width 2 at 108) whose network list (at 113)
+        // holds one name announcing 2^62 bytes (varint tag 253: a u64 follows).
         #[rustfmt::skip]
-        let payload: [u8; 107] = [
+        let payload: [u8; 123] = [
             0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 240, 127,
             0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
             0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
-            0, 0, 2, 0, 0, 0, 0,
+            0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 2, 0, 0, 0, 0,
             1, 253, 0, 0, 0, 0, 0, 0, 0, 64,
         ];
-        let mut no_networks = payload[..97].to_vec();
+        let mut no_networks = payload[..113].to_vec();
         no_networks.push(0);
         let e = format!("{:#}", decode_state(&frame(&no_networks)).unwrap_err());
         assert!(e.contains("lists 0 networks"), "the literal no longer fits LearnerState's layout, rebuild it: {e}");

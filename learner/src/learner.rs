@@ -122,7 +122,7 @@ impl EvalBook {
             let Some(row) = self.evals.answer(&header, probe) else { continue };
             self.critics.remove(&header.request_id);
             if let Some(p) = probe {
-                self.overestimation.record(p);
+                self.overestimation.record(p, header.updates);
             }
             log.eval(&row)?;
         }

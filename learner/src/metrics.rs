@@ -17,9 +17,11 @@ pub struct EvalRow {
     pub mean_return: f64,
     pub std_return: f64,
     pub episodes: u32,
-    /// The critic's mean Q(s, a) over the states and actions of the test episodes.
+    /// The critic's mean Q(s, a) over the states and actions of the test episodes with a full
+    /// horizon (every state of an episode that reached a terminal state; of a cut one, those at
+    /// least h steps before the cut, gamma^h < 1 %).
     pub mean_q: f64,
-    /// Mean discounted return-to-go of those states (horizon: the episode's end).
+    /// Mean discounted return-to-go of those states.
     pub mean_discounted_return: f64,
     /// (mean_q - mean_discounted_return) / |mean_discounted_return|.
     pub overestimation_ratio: f64,
@@ -147,9 +149,11 @@ pub struct Summary {
     pub completed: bool,
     /// Final Q_max (null while infinite).
     pub q_max: f64,
-    /// Share of evaluations whose mean Q exceeded the maximum mean discounted return so far.
+    /// Share of the evaluations after the first update whose mean Q exceeded the maximum mean
+    /// discounted return so far.
     pub overestimation_share_above_max: f64,
-    /// Peak mean Q above the maximum mean discounted return, in percent.
+    /// Peak mean Q (evaluations after the first update) above the maximum mean discounted
+    /// return, in percent.
     pub overestimation_peak_excess_pct: f64,
     pub baseline_recomputations: u64,
     /// Share of the run's wall time spent recomputing the compatible critic's baseline.

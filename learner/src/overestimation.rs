@@ -1,7 +1,11 @@
 //! The overestimation probe (Fig. 6-8 of the paper): at each evaluation, the critic's mean
-//! Q(s, a) over the states and actions the test episodes visited against the mean of their
-//! discounted returns-to-go, and over the run, how often and by how much the mean Q exceeded
-//! the maximum mean discounted return.
+//! Q(s, a) over the states and actions the test episodes visited (those with a full horizon,
+//! see the evaluator) against the mean of their discounted returns-to-go, and over the run,
+//! how often and by how much the mean Q exceeded the maximum mean discounted return.
+//!
+//! The run's figures count only evaluations after the first update: before it the critic is
+//! its initialization (Q ~ 0), which sits above a negative return by construction and says
+//! nothing about overestimation. Their returns still count in the maximum return so far.
 
 use crate::networks::CriticNet;
 use tch::{Kind, Tensor};
@@ -36,33 +40,50 @@ impl Probe {
     }
 }
 
-/// The run's history of probes.
-#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
+/// The run's probe figures so far.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Overestimation {
-    probes: Vec<Probe>,
-    above_max_so_far: usize,
+    /// Largest mean discounted return of any evaluation.
+    max_return: f64,
+    /// Largest mean Q of the evaluations after the first update.
+    peak_q: f64,
+    /// Evaluations after the first update.
+    counted: usize,
+    /// Those of them whose mean Q exceeded the maximum mean discounted return so far.
+    above_max: usize,
+}
+
+impl Default for Overestimation {
+    fn default() -> Self {
+        Self { max_return: f64::NEG_INFINITY, peak_q: f64::NEG_INFINITY, counted: 0, above_max: 0 }
+    }
 }
 
 impl Overestimation {
-    pub fn record(&mut self, probe: Probe) {
-        let max_return = self.probes.iter().chain(std::iter::once(&probe)).map(|p| p.mean_discounted_return).fold(f64::NEG_INFINITY, f64::max);
-        if probe.mean_q > max_return {
-            self.above_max_so_far += 1;
+    /// Takes in the probe of an evaluation made after `updates` learner updates.
+    pub fn record(&mut self, probe: Probe, updates: u64) {
+        self.max_return = self.max_return.max(probe.mean_discounted_return);
+        if updates == 0 {
+            return;
         }
-        self.probes.push(probe);
+        self.counted += 1;
+        self.peak_q = self.peak_q.max(probe.mean_q);
+        if probe.mean_q > self.max_return {
+            self.above_max += 1;
+        }
     }
 
-    /// Share of evaluations whose mean Q exceeded the maximum mean discounted return so far.
+    /// Share of the evaluations after the first update whose mean Q exceeded the maximum mean
+    /// discounted return so far (NaN without such evaluations).
     pub fn share_above_max(&self) -> f64 {
-        if self.probes.is_empty() { f64::NAN } else { self.above_max_so_far as f64 / self.probes.len() as f64 }
+        if self.counted == 0 { f64::NAN } else { self.above_max as f64 / self.counted as f64 }
     }
 
-    /// How far, in percent, the peak mean Q lies above the run's maximum mean discounted
-    /// return (negative if it never reached it).
+    /// How far, in percent, the peak mean Q after the first update lies above the run's
+    /// maximum mean discounted return (negative if it never reached it; NaN without such
+    /// evaluations).
     pub fn peak_excess_pct(&self) -> f64 {
-        let peak_q = self.probes.iter().map(|p| p.mean_q).fold(f64::NEG_INFINITY, f64::max);
-        let max_return = self.probes.iter().map(|p| p.mean_discounted_return).fold(f64::NEG_INFINITY, f64::max);
-        if self.probes.is_empty() { f64::NAN } else { 100.0 * (peak_q - max_return) / max_return.abs() }
+        if self.counted == 0 { f64::NAN } else { 100.0 * (self.peak_q - self.max_return) / self.max_return.abs() }
     }
 }
 
@@ -97,13 +118,25 @@ mod tests {
     }
 
     #[test]
-    fn share_and_peak_over_a_run() {
+    fn share_and_peak_count_only_evaluations_after_the_first_update() {
         let mut o = Overestimation::default();
-        o.record(Probe::new(5.0, 4.0)); // above max so far (4)
-        o.record(Probe::new(9.0, 10.0)); // below max so far (10)
-        o.record(Probe::new(11.5, 6.0)); // above max so far (10)
-        o.record(Probe::new(8.0, 7.0)); // below
+        // Before any update: Q of the initial critic above a negative return, and a peak.
+        o.record(Probe::new(20.0, -50.0), 0);
+        assert!(o.share_above_max().is_nan() && o.peak_excess_pct().is_nan(), "nothing counted yet");
+        o.record(Probe::new(5.0, 4.0), 1000); // above max so far (4)
+        o.record(Probe::new(9.0, 10.0), 2000); // below max so far (10)
+        o.record(Probe::new(11.5, 6.0), 3000); // above max so far (10)
+        o.record(Probe::new(8.0, 7.0), 4000); // below
         assert_eq!(o.share_above_max(), 0.5);
         assert!((o.peak_excess_pct() - 15.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn returns_before_the_first_update_still_count_in_the_maximum() {
+        let mut o = Overestimation::default();
+        o.record(Probe::new(0.0, 30.0), 0);
+        o.record(Probe::new(25.0, 10.0), 500);
+        assert_eq!(o.share_above_max(), 0.0, "25 is below the best return so far, 30");
+        assert!((o.peak_excess_pct() - 100.0 * (25.0 - 30.0) / 30.0).abs() < 1e-9);
     }
 }
