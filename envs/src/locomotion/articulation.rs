@@ -13,7 +13,7 @@ use crate::world_copy::WorldCopy;
 /// single collision pass, about 4× faster than 4 steps (`../shared/ENVS.md` §4).
 // [M] PyBullet runs 5 PGS iterations per substep and detects collisions every substep.
 pub(crate) const TIMESTEP: f32 = 0.0165;
-const SUBSTEPS: usize = 4;
+pub(crate) const SUBSTEPS: usize = 4;
 const GRAVITY: f32 = 9.8;
 /// Ground friction (`plane_stadium.sdf` after `changeDynamics`); Bullet multiplies coefficients.
 const GROUND_FRICTION: f32 = 0.8;

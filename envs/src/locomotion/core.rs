@@ -7,7 +7,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::{Rotation, Vector};
 
-use super::articulation::{Articulation, PhysicsState, TIMESTEP};
+use super::articulation::{Articulation, BodyState, PhysicsState, SUBSTEPS, TIMESTEP};
 use super::robot::{Robot, Root};
 use crate::{Env, EnvError, EnvSpec, StepOutcome};
 
@@ -79,7 +79,19 @@ pub struct LocomotionEnv {
     reward_terms: [(&'static str, f32); 4],
     /// Per robot link: the body carrying it and its COM in that body's frame.
     link_coms: Vec<(usize, Vector)>,
+    /// How far behind the physics the observed link poses are: 0 after a reset, one substep
+    /// after a step (see [`OBSERVATION_LAG`]).
+    pose_lag: f32,
 }
+
+/// PyBullet's robot objects read link poses with `getLinkState` without
+/// `computeForwardKinematics`, i.e. the transforms cached at the start of the step's last
+/// substep, while joint angles and all velocities are current [M]: in free fall its torso z
+/// after one step is 0.7 − 6g·dt² (cached) where the state is at 0.7 − 10g·dt² (dt = 0.004125).
+/// So the observation, the alive rule, the progress term and the foot contacts see every link
+/// where it was one substep earlier. Under semi-implicit Euler that pose is exactly the current
+/// one moved back by the current velocity over one substep.
+const OBSERVATION_LAG: f32 = TIMESTEP / SUBSTEPS as f32;
 
 impl LocomotionEnv {
     /// Builds `robot`. Call [`Env::reset`] before the first step.
@@ -112,6 +124,7 @@ impl LocomotionEnv {
             torques: vec![0.0; hinges],
             reward_terms: REWARD_TERMS.map(|name| (name, 0.0)),
             link_coms,
+            pose_lag: 0.0,
         }
     }
 
@@ -138,6 +151,7 @@ impl LocomotionEnv {
     fn start_episode(&mut self, joint_positions: &[f32], obs: &mut [f32]) {
         self.physics.reset(joint_positions);
         self.physics.read_state(&mut self.state);
+        self.pose_lag = 0.0;
         self.feet_contact.fill(0.0);
         self.initial_z = self.torso_height();
         let reading = self.calc_state(obs);
@@ -158,8 +172,8 @@ impl LocomotionEnv {
         let torso = &self.state.bodies[self.physics.body_of_link(0)];
         let com = self.torso_com();
         WalkerReadings {
-            torso_z: com.z,
-            pitch: euler_from_quaternion(torso.pose.rotation).1,
+            torso_z: self.observed_point(0, com).z,
+            pitch: euler_from_quaternion(self.observed_rotation(0)).1,
             forward_velocity: torso.point_velocity(com).x,
             joint_positions: self.state.q.clone(),
             joint_velocities: self.state.q_dot.clone(),
@@ -182,8 +196,21 @@ impl LocomotionEnv {
         self.state.bodies[body].pose * local_com
     }
 
-    /// Mean x and y over PyBullet's `parts`: link COMs, hinge anchors, the planar root's three
-    /// dummies (at the root origin), and the floor at the origin [M].
+    /// Where PyBullet's cached transforms put the world point `point` of robot link `link`'s
+    /// body (see [`OBSERVATION_LAG`]).
+    fn observed_point(&self, link: usize, point: Vector) -> Vector {
+        let body: &BodyState = &self.state.bodies[self.physics.body_of_link(link)];
+        point - body.point_velocity(point) * self.pose_lag
+    }
+
+    /// The orientation PyBullet's cached transforms give robot link `link`'s body.
+    fn observed_rotation(&self, link: usize) -> Rotation {
+        let body = &self.state.bodies[self.physics.body_of_link(link)];
+        Rotation::from_scaled_axis(-body.angvel * self.pose_lag) * body.pose.rotation
+    }
+
+    /// Mean x and y over PyBullet's `parts` as it observes them: link COMs, hinge anchors, the
+    /// planar root's three dummies (at the root origin), and the floor at the origin [M].
     fn parts_xy(&self) -> [f64; 2] {
         let mut sum = [0.0f64; 2];
         let mut add = |point: Vector| {
@@ -191,14 +218,16 @@ impl LocomotionEnv {
             sum[1] += f64::from(point.y);
         };
         for (index, link) in self.robot.links.iter().enumerate() {
-            add(self.link_com(index));
+            add(self.observed_point(index, self.link_com(index)));
             if link.hinge.is_some() {
                 // A hinged link's body frame origin is its hinge anchor.
-                add(self.state.bodies[self.physics.body_of_link(index)].pose.translation);
+                let anchor = self.state.bodies[self.physics.body_of_link(index)].pose.translation;
+                add(self.observed_point(index, anchor));
             }
         }
         if let Root::Planar { .. } = self.robot.root {
             let root = self.state.bodies[self.physics.body_of_link(0)].pose.translation;
+            let root = self.observed_point(0, root);
             (0..3).for_each(|_| add(root));
         }
         let count = self.robot.parts_count() as f64;
@@ -209,7 +238,8 @@ impl LocomotionEnv {
     fn calc_state(&mut self, obs: &mut [f32]) -> TorsoReading {
         let torso_state = self.state.bodies[self.physics.body_of_link(0)];
         let com = self.torso_com();
-        let (roll, pitch, yaw) = euler_from_quaternion(torso_state.pose.rotation);
+        let observed_com = self.observed_point(0, com);
+        let (roll, pitch, yaw) = euler_from_quaternion(self.observed_rotation(0));
         let parts_xy = self.parts_xy();
         let to_target = (WALK_TARGET[1] - parts_xy[1]).atan2(WALK_TARGET[0] - parts_xy[0]) as f32;
         let angle_to_target = to_target - yaw;
@@ -219,7 +249,7 @@ impl LocomotionEnv {
         let sideways = -sin_yaw * velocity.x + cos_yaw * velocity.y;
 
         let more = [
-            com.z - self.initial_z,
+            observed_com.z - self.initial_z,
             angle_to_target.sin(),
             angle_to_target.cos(),
             VELOCITY_SCALE * forward,
@@ -242,7 +272,7 @@ impl LocomotionEnv {
         }
         feet.copy_from_slice(&self.feet_contact);
         obs.iter_mut().for_each(|value| *value = value.clamp(-OBS_LIMIT, OBS_LIMIT));
-        TorsoReading { z: com.z, pitch, parts_xy }
+        TorsoReading { z: observed_com.z, pitch, parts_xy }
     }
 
     /// PyBullet's `calc_potential`: minus the distance to the target, per env step.
@@ -302,6 +332,7 @@ impl Env for LocomotionEnv {
         self.physics.step();
         self.steps += 1;
         self.physics.read_state(&mut self.state);
+        self.pose_lag = OBSERVATION_LAG;
         if self.physics.quarantined() || !self.state.is_sane(ARENA_RADIUS) {
             return Ok(self.blow_up(obs));
         }
@@ -486,6 +517,25 @@ mod tests {
     }
 
     #[test]
+    fn observations_see_the_links_one_substep_late_as_pybullet_does() {
+        // Free fall from rest, no torque: four semi-implicit substeps put the torso at
+        // z0 − 10 g·dt² while PyBullet's cached transforms (and so its observation) report
+        // z0 − 6 g·dt² [M: 0.69900 and 0.69833 after one step from 0.7].
+        let (mut env, mut obs) = reset_env(robots::half_cheetah(), 0);
+        env.reset_to(&[0.0; 6], &mut obs).expect("reset");
+        let z0 = env.torso_height();
+        assert_eq!(obs[0], 0.0);
+        env.step(&[0.0; 6], &mut obs).expect("step");
+        let dt = TIMESTEP / SUBSTEPS as f32;
+        let g_dt2 = 9.8 * dt * dt;
+        assert!((env.torso_height() - (z0 - 10.0 * g_dt2)).abs() < 2e-5, "state z {}", env.torso_height());
+        assert!((obs[0] - (-6.0 * g_dt2)).abs() < 2e-5, "observed height change {}", obs[0]);
+        assert!((env.readings().torso_z - (z0 - 6.0 * g_dt2)).abs() < 2e-5);
+        // Velocities and joint angles are current: vz = −4 g·dt.
+        assert!((obs[5] - 0.3 * (-4.0 * 9.8 * dt)).abs() < 1e-4, "vz {}", obs[5] / 0.3);
+    }
+
+    #[test]
     fn reset_to_refuses_wrong_counts_and_non_finite_angles() {
         let (mut env, mut obs) = reset_env(robots::hopper(), 0);
         assert_eq!(
@@ -507,7 +557,9 @@ mod tests {
             env.step(&action, &mut obs).expect("step");
         }
         let readings = env.readings();
-        assert_eq!(readings.torso_z, env.torso_height());
+        // The observed torso height trails the state by its vertical speed over one substep.
+        assert!((readings.torso_z - (obs[0] + env.initial_z)).abs() < 1e-5);
+        assert!((readings.torso_z - env.torso_height()).abs() < 0.05);
         assert!((readings.pitch - obs[7]).abs() < 1e-6, "pitch is observation entry 7");
         assert!((0.3 * readings.forward_velocity - obs[3]).abs() < 1e-5, "planar: no yaw");
         assert_eq!(readings.feet_contact, env.feet_contact);
