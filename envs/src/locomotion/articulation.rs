@@ -43,6 +43,15 @@ struct HingeJoint {
     /// Unit axis in the parent body's frame.
     axis: Vector,
     range: [f32; 2],
+    /// What a hinge torque is multiplied by: 1 / |axis|² of the axis as the model gives it.
+    /// Bullet's multibody keeps a revolute axis unnormalized in the joint's motion subspace (it
+    /// turns the links by the coordinate about the unit axis, but velocities and the mass matrix
+    /// use the axis as given) [M: `getJointInfo` reports the Ant's ankles as (−1, 1, 0)], so a
+    /// torque on such a joint accelerates its coordinate |axis|² times less. Measured in free
+    /// fall, the Ant's ankles reach 2.24 rad/s after one step at full torque where a unit axis
+    /// gives 4.49, and 2.24 with this scale; the random-policy return moved from +29 % to +3 %
+    /// of PyBullet's. (Contact torques on the foot still act at the unit axis's rate.)
+    torque_scale: f32,
 }
 
 /// Pose and velocity of one body after a step.
@@ -230,7 +239,8 @@ impl Articulation {
                 .insert_multibody_joint(bodies[parent_body].handle, bodies[child_body].handle, joint)
                 .expect("each link is a fresh body with one parent, so no hinge closes a loop");
             multibody_key = Some(handle);
-            hinges.push(HingeJoint { parent_body, child_body, axis, range: hinge.range });
+            let torque_scale = 1.0 / Vector::from_array(hinge.axis).length_squared();
+            hinges.push(HingeJoint { parent_body, child_body, axis, range: hinge.range, torque_scale });
         }
         let multibody_key = multibody_key.expect("every robot has a planar root or a hinge");
 
@@ -239,6 +249,7 @@ impl Articulation {
         multibody.forward_kinematics(&world.bodies, true);
         // PyBullet ignores the MJCF joint damping; rapier gives revolute DoFs 0.1 by default.
         multibody.damping_mut().fill(0.0);
+
         for body in &mut bodies {
             body.link_id = world
                 .multibody_joints
@@ -336,6 +347,7 @@ impl Articulation {
             rigid_body.add_torque(to_principal * drag_torque, false);
         }
         for (hinge, &torque) in self.hinges.iter().zip(torques) {
+            let torque = torque * hinge.torque_scale;
             let axis = state.bodies[hinge.parent_body].pose.rotation * hinge.axis;
             self.world.bodies[self.bodies[hinge.child_body].handle].add_torque(torque * axis, false);
             self.world.bodies[self.bodies[hinge.parent_body].handle].add_torque(-torque * axis, false);

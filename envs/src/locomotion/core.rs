@@ -691,6 +691,21 @@ mod tests {
     }
 
     #[test]
+    fn ant_ankles_answer_torque_as_bullets_unnormalized_axes_do() {
+        // PyBullet 3.2.7 [M]: from these hinge angles, one step of full torque on ankles 1 and 2
+        // (axes (−1, 1, 0) and (1, 1, 0)) in free fall gives them 2.24 and −2.25 rad/s; a unit
+        // axis would give twice that.
+        let (mut env, mut obs) = reset_env(robots::ant(), 0);
+        let q = [0.0273923, -0.0460427, -0.0918053, -0.0966945, 0.062654, 0.0825511, 0.0213272, 0.0458993];
+        env.reset_to(&q, &mut obs).expect("reset");
+        env.step(&[0.0, 1.0, 0.0, -1.0, 0.0, 1.0, 0.0, -1.0], &mut obs).expect("step");
+        let rates = &env.state.q_dot;
+        assert!((rates[1] - 2.24).abs() < 0.05 && (rates[3] + 2.25).abs() < 0.05, "ankle rates {rates:?}");
+        // Ankles 3 and 4 start outside their ranges and are pushed further out: they stay put.
+        assert!(rates[5].abs() < 0.05 && rates[7].abs() < 0.05, "{rates:?}");
+    }
+
+    #[test]
     fn random_actions_give_no_non_finite_values() {
         for robot in all_robots() {
             let name = robot.spec.name;

@@ -37,7 +37,8 @@ pub struct Hinge {
     pub name: &'static str,
     /// World position at the reset pose.
     pub anchor: [f32; 3],
-    /// World direction at the reset pose (need not be unit length); q turns about it.
+    /// World direction at the reset pose; q turns about its unit vector. Its length matters as
+    /// it does in Bullet: a torque accelerates q 1/|axis|² times as much (the Ant's ankles).
     pub axis: [f32; 3],
     /// Joint range [lo, hi] in radians.
     pub range: [f32; 2],
