@@ -14,7 +14,7 @@ dependencies. Envs are named as ours; the PyBullet classes and reward-term names
         Runs an actor dir in our layout on PyBullet: one JSON line per episode, as
         `cocrit-env rollout` prints them. With --initial-states, each episode starts from the
         file's joint positions for its seed (a pybullet.json, or our rollout's JSON lines).
-    record-trajectory --env half_cheetah --policy DIR --seed 0 [--steps 200] --out FILE.json
+    record-trajectory --env half_cheetah --policy DIR|zero|sine|random --seed 0 [--steps 200] --out FILE.json
         One PyBullet episode, step by step (actions, observations, torso, joints, contacts), for
         open-loop replay on ours. Floats are rounded to 6 significant digits, except the initial
         joint positions (full precision) and the actions (9 digits: the exact f32 values), so
@@ -395,9 +395,38 @@ def evaluate(args):
         print(json.dumps(run_episode(env, args.env, actor, seed, initial_q)), flush=True)
 
 
+# Open-loop action sources for record-trajectory besides an actor dir: they exercise the physics
+# without a policy (passive drop, a periodic full-torque sweep, uniform noise).
+SINE_HZ = 1.5
+OPEN_LOOP = ("zero", "sine", "random")
+
+
+def open_loop_actor(kind, act_dim, seed):
+    rng = np.random.default_rng(seed)
+    step = [0]
+
+    def act(_obs):
+        t = step[0] * counterparts_dt()
+        step[0] += 1
+        if kind == "zero":
+            return np.zeros(act_dim, dtype=np.float32)
+        if kind == "sine":
+            return np.sin(2 * np.pi * SINE_HZ * t + np.arange(act_dim) * np.pi / 2).astype(np.float32)
+        return rng.uniform(-1, 1, act_dim).astype(np.float32)
+    return act
+
+
+def counterparts_dt():
+    """The walkers' env step in seconds (4 substeps of 0.004125 s)."""
+    return 0.0165
+
+
 def record_trajectory(args):
     env = make_env(args.env)
-    actor = load_actor(env, args.policy, args.env)
+    if args.policy in OPEN_LOOP:
+        actor = open_loop_actor(args.policy, env.action_space.shape[0], args.seed)
+    else:
+        actor = load_actor(env, args.policy, args.env)
     robot = env.robot
     obs = start_episode(env, args.seed)
     record = {"env": args.env, "seed": args.seed, "policy": str(args.policy),
@@ -445,7 +474,8 @@ def main():
     e.add_argument("--initial-states")
     r = commands.add_parser("record-trajectory", help="record one PyBullet episode step by step")
     r.add_argument("--env", required=True)
-    r.add_argument("--policy", required=True)
+    r.add_argument("--policy", required=True,
+                   help="an actor dir, or an open-loop source: zero, sine (1.5 Hz, phase j*pi/2) or random")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--steps", type=int, default=200)
     r.add_argument("--out", required=True)
