@@ -4,7 +4,7 @@
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use cocrit_protocol::config::ActorCount;
-use cocrit_protocol::{Algo, RunConfig};
+use cocrit_protocol::{Algo, LearnerDevice, RunConfig};
 use std::path::PathBuf;
 
 /// Start a cocrit training run: one learner, N actors and one evaluator on this machine.
@@ -45,12 +45,16 @@ pub struct Args {
     /// gives identical evals.csv (implies --actors 1; slower) [default: off]
     #[arg(long)]
     pub lockstep: bool,
+    /// Learner device: cpu, cuda (an error without a GPU) or auto (CUDA when there is a GPU,
+    /// else the CPU) [default: cpu]
+    #[arg(long)]
+    pub device: Option<String>,
     /// TOML config with [run], [learner] and [actor] sections; flags override it
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Continue the run in RUN_DIR from its newest valid checkpoint (its config.toml is used;
     /// no other flag may be given)
-    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["env", "algo", "actors", "steps", "seed", "run_dir", "warmup", "eval_every", "eval_episodes", "checkpoint_every", "lockstep", "config"])]
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["env", "algo", "actors", "steps", "seed", "run_dir", "warmup", "eval_every", "eval_episodes", "checkpoint_every", "lockstep", "device", "config"])]
     pub resume: Option<PathBuf>,
 }
 
@@ -110,6 +114,9 @@ impl Args {
         }
         if let Some(v) = self.checkpoint_every {
             config.learner.checkpoint_every = v;
+        }
+        if let Some(device) = &self.device {
+            config.learner.device = LearnerDevice::parse(device)?;
         }
         cocrit_envs::spec(&config.run.env).map_err(|e| anyhow::anyhow!("config field `run.env`: {e}"))?;
         config.validate()?;
@@ -180,6 +187,8 @@ mod tests {
         assert_eq!(plan.actors, 2);
         let written = RunConfig::from_file(&run_dir.join("config.toml")).unwrap();
         assert_eq!(written, plan.config);
+        let on_cuda = args(&["--device", "cuda", "--run-dir", dir.join("cuda").to_str().unwrap()]).resolve().unwrap();
+        assert_eq!(on_cuda.config.learner.device, LearnerDevice::Cuda, "the launcher only records it; the learner checks for a GPU");
         let lockstep = args(&["--lockstep", "--run-dir", dir.join("lockstep").to_str().unwrap()]).resolve().unwrap();
         assert!(lockstep.config.run.lockstep);
         assert_eq!(lockstep.actors, 1, "--lockstep implies one actor");
@@ -199,6 +208,8 @@ mod tests {
         assert!(e.contains("run.actors"), "{e}");
         let e = args(&["--lockstep", "--actors", "2", "--run-dir", dir.to_str().unwrap()]).resolve().unwrap_err().to_string();
         assert!(e.contains("run.lockstep") && e.contains("actors = 1"), "{e}");
+        let e = args(&["--device", "tpu", "--run-dir", dir.to_str().unwrap()]).resolve().unwrap_err().to_string();
+        assert!(e.contains("learner.device") && e.contains("'tpu'") && e.contains("auto, cpu, cuda"), "{e}");
         assert!(!dir.exists(), "a refused run leaves no run dir behind");
     }
 }

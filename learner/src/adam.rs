@@ -1,79 +1,98 @@
-//! Adam (Kingma and Ba), written out over tch tensors so that its state (step count and the
-//! two moment estimates of every parameter) can be checkpointed and restored: tch's own
-//! optimizer keeps that state inside libtorch, out of reach. Same update and defaults as
-//! PyTorch's `torch.optim.Adam` (betas 0.9/0.999, eps 1e-8, no weight decay); a test pins it
-//! to tch's Adam.
+//! Adam (Kingma and Ba) over one network's flat parameter buffer: a step is seven element-wise
+//! operations over one tensor, into moment and scratch buffers allocated once. Written out
+//! rather than tch's optimizer so that its state (step count and the two moment estimates) can
+//! be checkpointed and restored: tch keeps that state inside libtorch, out of reach. Same
+//! update and defaults as PyTorch's `torch.optim.Adam` (betas 0.9/0.999, eps 1e-8, no weight
+//! decay); a test pins it to tch's per-tensor Adam step for step.
 
+use crate::flat::FlatParameters;
 use tch::{Kind, Tensor};
 
-/// Adam over a fixed list of parameters.
+/// Adam's state for one flat parameter buffer.
 #[derive(Debug)]
 pub struct Adam {
     lr: f64,
     beta1: f64,
     beta2: f64,
     eps: f64,
-    params: Vec<Tensor>,
     /// Steps taken so far.
     pub step: u64,
-    /// First and second moment estimates, one per parameter.
-    pub exp_avg: Vec<Tensor>,
-    pub exp_avg_sq: Vec<Tensor>,
+    /// First and second moment estimates, in the parameters' flat layout.
+    exp_avg: Tensor,
+    exp_avg_sq: Tensor,
+    /// Scratch: the squared gradient, then the step's denominator.
+    scratch: Tensor,
+    /// Values per parameter, to keep checkpoints per parameter.
+    numels: Vec<usize>,
 }
 
 impl Adam {
-    pub fn new(params: Vec<Tensor>, lr: f64) -> Self {
-        let zeros = |ps: &[Tensor]| ps.iter().map(|p| tch::no_grad(|| p.zeros_like())).collect();
-        Self { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, exp_avg: zeros(&params), exp_avg_sq: zeros(&params), params, step: 0 }
+    pub fn new(parameters: &FlatParameters, lr: f64) -> Self {
+        let zeros = || parameters.values().zeros_like();
+        Self { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, step: 0, exp_avg: zeros(), exp_avg_sq: zeros(), scratch: zeros(), numels: parameters.numels() }
     }
 
-    /// Zeroes the gradients, backpropagates `loss`, and takes one step.
-    pub fn backward_step(&mut self, loss: &Tensor) {
-        for p in &mut self.params {
-            p.zero_grad();
-        }
-        loss.backward();
-        self.step_once();
+    /// Computes the gradients of `loss` with respect to `parameters` and takes one step.
+    pub fn backward_step(&mut self, parameters: &mut FlatParameters, loss: &Tensor) {
+        parameters.compute_gradients(loss);
+        self.step_with(parameters);
     }
 
-    fn step_once(&mut self) {
+    /// One step with the gradients in `parameters`' gradient buffer:
+    ///   m <- m + (1 - beta1) (g - m),  v <- v + (1 - beta2) (g^2 - v)
+    ///   theta <- theta - lr / (1 - beta1^t) m / (sqrt(v) / sqrt(1 - beta2^t) + eps)
+    fn step_with(&mut self, parameters: &mut FlatParameters) {
         self.step += 1;
         let t = self.step as i32;
-        let bias1 = 1.0 - self.beta1.powi(t);
-        let bias2 = 1.0 - self.beta2.powi(t);
+        let step_size = self.lr / (1.0 - self.beta1.powi(t));
+        let bias2_sqrt = (1.0 - self.beta2.powi(t)).sqrt();
+        let g = parameters.gradients();
         tch::no_grad(|| {
-            for ((p, m), v) in self.params.iter_mut().zip(&mut self.exp_avg).zip(&mut self.exp_avg_sq) {
-                let g = p.grad();
-                if !g.defined() {
-                    continue;
-                }
-                let _ = m.g_mul_scalar_(self.beta1).g_add_(&(&g * (1.0 - self.beta1)));
-                let _ = v.g_mul_scalar_(self.beta2).g_add_(&(&g * &g * (1.0 - self.beta2)));
-                let denom = v.sqrt() / bias2.sqrt() + self.eps;
-                let _ = p.g_sub_(&(&*m / denom * (self.lr / bias1)));
-            }
+            let _ = self.exp_avg.lerp_(g, 1.0 - self.beta1);
+            let _ = g.mul_out(&self.scratch, g);
+            let _ = self.exp_avg_sq.lerp_(&self.scratch, 1.0 - self.beta2);
+            // The denominator scaled by -1 / step_size, so that one addcdiv_ takes the step.
+            let _ = self.exp_avg_sq.sqrt_out(&self.scratch);
+            let _ = self.scratch.g_mul_scalar_(-1.0 / (bias2_sqrt * step_size));
+            let _ = self.scratch.g_add_scalar_(-self.eps / step_size);
+            let mut values = parameters.values().shallow_clone();
+            let _ = values.addcdiv_(&self.exp_avg, &self.scratch);
         });
     }
 
-    /// Replaces the state (restoring a checkpoint); shapes must match the parameters.
+    /// Replaces the state (restoring a checkpoint); one moment per parameter, each of that
+    /// parameter's size.
     pub fn restore(&mut self, step: u64, exp_avg: &[Vec<f32>], exp_avg_sq: &[Vec<f32>]) -> anyhow::Result<()> {
-        anyhow::ensure!(exp_avg.len() == self.params.len() && exp_avg_sq.len() == self.params.len(), "optimizer state has {} moments for {} parameters", exp_avg.len(), self.params.len());
-        for ((m, v), (a, b)) in self.exp_avg.iter_mut().zip(&mut self.exp_avg_sq).zip(exp_avg.iter().zip(exp_avg_sq)) {
-            anyhow::ensure!(a.len() == m.numel() && b.len() == v.numel(), "optimizer moment of {} values for a parameter of {}", a.len(), m.numel());
-            let shape = m.size();
-            tch::no_grad(|| {
-                m.copy_(&Tensor::from_slice(a).view(shape.as_slice()));
-                v.copy_(&Tensor::from_slice(b).view(shape.as_slice()));
-            });
+        let n = self.numels.len();
+        anyhow::ensure!(exp_avg.len() == n && exp_avg_sq.len() == n, "optimizer state has {} and {} moments for {n} parameters", exp_avg.len(), exp_avg_sq.len());
+        for ((a, b), &numel) in exp_avg.iter().zip(exp_avg_sq).zip(&self.numels) {
+            anyhow::ensure!(a.len() == numel && b.len() == numel, "optimizer moments of {} and {} values for a parameter of {numel}", a.len(), b.len());
         }
+        let device = self.exp_avg.device();
+        let flat = |moments: &[Vec<f32>]| Tensor::from_slice(&moments.concat()).to_device(device);
+        tch::no_grad(|| {
+            self.exp_avg.copy_(&flat(exp_avg));
+            self.exp_avg_sq.copy_(&flat(exp_avg_sq));
+        });
         self.step = step;
         Ok(())
     }
 
-    /// The moments as flat vectors (for a checkpoint).
+    /// The moments per parameter, in buffer order (for a checkpoint).
     pub fn moments(&self) -> (Vec<Vec<f32>>, Vec<Vec<f32>>) {
-        let flat = |ts: &[Tensor]| ts.iter().map(|t| Vec::<f32>::try_from(t.to_kind(Kind::Float).flatten(0, -1)).expect("f32 tensor")).collect();
-        (flat(&self.exp_avg), flat(&self.exp_avg_sq))
+        let split = |t: &Tensor| {
+            let all = Vec::<f32>::try_from(t.to_kind(Kind::Float)).expect("a flat f32 tensor");
+            let mut rest = all.as_slice();
+            self.numels
+                .iter()
+                .map(|&n| {
+                    let (head, tail) = rest.split_at(n);
+                    rest = tail;
+                    head.to_vec()
+                })
+                .collect()
+        };
+        (split(&self.exp_avg), split(&self.exp_avg_sq))
     }
 }
 
@@ -83,52 +102,64 @@ mod tests {
     use tch::nn::{self, Module, OptimizerConfig};
     use tch::Device;
 
+    /// A three-layer MLP in its own store.
+    fn mlp(vs: &nn::VarStore) -> nn::Sequential {
+        let root = vs.root();
+        nn::seq().add(nn::linear(&root / "l1", 4, 8, Default::default())).add_fn(|x| x.tanh()).add(nn::linear(&root / "l2", 8, 8, Default::default())).add_fn(|x| x.relu()).add(nn::linear(&root / "l3", 8, 2, Default::default()))
+    }
+
+    /// The store's variables in a fixed order (the flat layout of these tests).
+    fn variables(vs: &nn::VarStore) -> Vec<Tensor> {
+        let named = vs.variables();
+        ["l1.weight", "l1.bias", "l2.weight", "l2.bias", "l3.weight", "l3.bias"].iter().map(|n| named[*n].shallow_clone()).collect()
+    }
+
     #[test]
-    fn matches_tchs_adam_step_for_step() {
+    fn adam_over_the_flat_buffer_equals_tchs_per_tensor_adam_step_for_step() {
         tch::manual_seed(0);
-        let vs_a = nn::VarStore::new(Device::Cpu);
-        let net_a = nn::linear(vs_a.root() / "l", 4, 3, Default::default());
-        let mut vs_b = nn::VarStore::new(Device::Cpu);
-        let net_b = nn::linear(vs_b.root() / "l", 4, 3, Default::default());
-        vs_b.copy(&vs_a).unwrap();
-        let mut ours = Adam::new(vec![net_a.ws.shallow_clone(), net_a.bs.as_ref().unwrap().shallow_clone()], 1e-2);
-        let mut theirs = nn::Adam::default().build(&vs_b, 1e-2).unwrap();
+        let vs_flat = nn::VarStore::new(Device::Cpu);
+        let net_flat = mlp(&vs_flat);
+        let mut vs_ref = nn::VarStore::new(Device::Cpu);
+        let net_ref = mlp(&vs_ref);
+        vs_ref.copy(&vs_flat).unwrap();
+        let mut flat = FlatParameters::adopt(variables(&vs_flat));
+        let mut ours = Adam::new(&flat, 1e-2);
+        let mut theirs = nn::Adam::default().build(&vs_ref, 1e-2).unwrap();
         let x = Tensor::randn([16, 4], (Kind::Float, Device::Cpu));
-        for _ in 0..20 {
-            ours.backward_step(&net_a.forward(&x).square().mean(Kind::Float));
-            theirs.backward_step(&net_b.forward(&x).square().mean(Kind::Float));
+        for step in 1..=20 {
+            ours.backward_step(&mut flat, &net_flat.forward(&x).square().mean(Kind::Float));
+            theirs.backward_step(&net_ref.forward(&x).square().mean(Kind::Float));
+            for (a, b) in variables(&vs_flat).iter().zip(variables(&vs_ref)) {
+                let diff = (a - &b).abs().max().double_value(&[]);
+                assert!(diff < 1e-6, "step {step}: {diff}");
+            }
         }
-        let diff = (&net_a.ws - &net_b.ws).abs().max().double_value(&[]);
-        assert!(diff < 1e-6, "{diff}");
         assert_eq!(ours.step, 20);
     }
 
     #[test]
     fn restoring_the_state_continues_identically() {
         tch::manual_seed(1);
-        let make = || {
-            let vs = nn::VarStore::new(Device::Cpu);
-            let lin = nn::linear(vs.root() / "l", 3, 2, Default::default());
-            (vs, lin)
-        };
-        let (vs_a, a) = make();
-        let (mut vs_b, b) = make();
-        vs_b.copy(&vs_a).unwrap();
-        let params = |l: &nn::Linear| vec![l.ws.shallow_clone(), l.bs.as_ref().unwrap().shallow_clone()];
-        let mut opt_a = Adam::new(params(&a), 1e-2);
-        let x = Tensor::randn([8, 3], (Kind::Float, Device::Cpu));
+        let (vs_a, vs_b) = (nn::VarStore::new(Device::Cpu), nn::VarStore::new(Device::Cpu));
+        let (net_a, net_b) = (mlp(&vs_a), mlp(&vs_b));
+        let mut a = FlatParameters::adopt(variables(&vs_a));
+        let mut b = FlatParameters::adopt(variables(&vs_b));
+        let mut opt_a = Adam::new(&a, 1e-2);
+        let x = Tensor::randn([8, 4], (Kind::Float, Device::Cpu));
         for _ in 0..5 {
-            opt_a.backward_step(&a.forward(&x).sum(Kind::Float));
+            opt_a.backward_step(&mut a, &net_a.forward(&x).sum(Kind::Float));
         }
-        tch::no_grad(|| vs_b.copy(&vs_a)).unwrap();
-        let mut opt_b = Adam::new(params(&b), 1e-2);
+        tch::no_grad(|| b.values().shallow_clone().copy_(a.values()));
+        let mut opt_b = Adam::new(&b, 1e-2);
         let (m, v) = opt_a.moments();
+        assert_eq!(m.iter().map(Vec::len).collect::<Vec<_>>(), a.numels(), "one moment per parameter");
         opt_b.restore(opt_a.step, &m, &v).unwrap();
         for _ in 0..5 {
-            opt_a.backward_step(&a.forward(&x).sum(Kind::Float));
-            opt_b.backward_step(&b.forward(&x).sum(Kind::Float));
+            opt_a.backward_step(&mut a, &net_a.forward(&x).sum(Kind::Float));
+            opt_b.backward_step(&mut b, &net_b.forward(&x).sum(Kind::Float));
         }
-        assert!((&a.ws - &b.ws).abs().max().double_value(&[]) < 1e-7);
-        assert!(opt_b.restore(1, &m[..1], &v).is_err());
+        assert_eq!(Vec::<f32>::try_from(a.values()).unwrap(), Vec::<f32>::try_from(b.values()).unwrap());
+        let e = opt_b.restore(1, &m[..1], &v).unwrap_err().to_string();
+        assert!(e.contains("1 and 6 moments for 6 parameters"), "{e}");
     }
 }

@@ -299,7 +299,8 @@ mod tests {
             replay.push_row(&row);
         }
         ddpg.recompute_baseline(&replay);
-        let batch = replay.sample(16, &mut ChaCha8Rng::seed_from_u64(1));
+        let mut batch = crate::replay::Batch::new(16, 3, 1, Device::Cpu);
+        replay.sample_into(&mut batch, &mut ChaCha8Rng::seed_from_u64(1));
         ddpg.update(std::slice::from_ref(&batch), &QMax::default());
         (ddpg, replay)
     }

@@ -219,7 +219,7 @@ pub fn sample_rows(replay: &ReplayBuffer, samples: usize, seed: u64) -> Vec<usiz
 /// Actor-versus-critic scores on replay rows (the paper's Fig. 5 and 13): both networks on
 /// the same states, the critic at the stored actions.
 pub fn actor_critic_scores(actor: &ActorNet, critic: &CriticNet, replay: &ReplayBuffer, rows: &[usize], buckets: usize, seed: u64) -> Scores {
-    let batch = replay.gather(rows);
+    let batch = replay.gather(rows, Device::Cpu);
     let sketch = CountSketch::new(rows.len(), buckets, seed);
     let ka = actor_kernels(actor, &batch.obs, &sketch);
     let kc = critic_kernels(critic, &batch.obs, &batch.action, &sketch);

@@ -76,7 +76,7 @@ pub fn baseline(replay: &ReplayBuffer, actor: &ActorNet, actor_target: &ActorNet
     let mut start = 0;
     while start < replay.len() {
         let end = (start + BASELINE_CHUNK).min(replay.len());
-        let batch = replay.gather(&(start..end).collect::<Vec<_>>());
+        let batch = replay.gather(&(start..end).collect::<Vec<_>>(), actor.device());
         let e = batch_energy(&batch.obs, &batch.action, actor, actor_target, weighting.reduction);
         let weighed = weighting.weighed_rows(&batch.from_warmup).to_kind(Kind::Float);
         sum += (&e * &weighed).sum(Kind::Double).double_value(&[]);
@@ -92,23 +92,54 @@ pub struct Rates {
     /// [B, 1] or [B, act]: clip(e / baseline, 1 - lambda, 1 + lambda) for weighed rows, 1 for
     /// the others.
     pub rates: Tensor,
-    /// Statistics over the weighed rows' rates (None when the batch has none, or there is no
-    /// baseline).
-    pub stats: Option<RateStats>,
+    /// Statistics over the weighed rows' rates, on tensors (None when the batch has none, or
+    /// there is no baseline).
+    pub figures: Option<RateFigures>,
 }
 
-/// The rates of a batch under `baseline`.
-pub fn batch_rates(batch: &Batch, actor: &ActorNet, actor_target: &ActorNet, baseline: f64, weighting: &Weighting) -> Rates {
-    if !baseline.is_finite() {
-        return Rates { rates: batch.reward.ones_like(), stats: None };
+/// The rates of a batch under `baseline`, from the current and target actors' actions on the
+/// batch's states (`mu`, `mu_target`; no gradient flows into them).
+pub fn batch_rates(batch: &Batch, mu: &Tensor, mu_target: &Tensor, baseline: f64, weighting: &Weighting) -> Rates {
+    let weighed_rows = if weighting.warmup_rows_in_baseline { batch.size() } else { batch.size() - batch.warmup_rows };
+    if !baseline.is_finite() || weighed_rows == 0 {
+        return Rates { rates: batch.reward.ones_like(), figures: None };
     }
-    let lambda = weighting.lambda;
-    let raw = batch_energy(&batch.obs, &batch.action, actor, actor_target, weighting.reduction) / baseline;
-    let weighed = weighting.weighed_rows(&batch.from_warmup).expand_as(&raw);
-    let rates = raw.clamp(1.0 - lambda, 1.0 + lambda).where_self(&weighed, &raw.ones_like());
-    let weighed_raw = raw.masked_select(&weighed);
-    let stats = (weighed_raw.numel() > 0).then(|| RateStats::of(&weighed_raw, lambda));
-    Rates { rates, stats }
+    tch::no_grad(|| {
+        let (low, high) = (1.0 - weighting.lambda, 1.0 + weighting.lambda);
+        let raw = energy(&batch.action, mu, mu_target, weighting.reduction) / baseline;
+        let clipped = raw.clamp(low, high);
+        let share = |at_bound: Tensor| at_bound.sum(Kind::Float) / (weighed_rows as f64 * raw.size()[1] as f64);
+        if weighed_rows == batch.size() {
+            let figures = RateFigures([clipped.mean(Kind::Float), clipped.min(), clipped.max(), share(raw.le(low)), share(raw.ge(high))]);
+            return Rates { rates: clipped, figures: Some(figures) };
+        }
+        let weighed = batch.from_warmup.eq(0.0).expand_as(&raw);
+        let rates = clipped.where_scalarother(&weighed, 1.0);
+        // The others' rates are 1: the weighed ones' sum is the total less their count.
+        let others = (raw.numel() - weighed_rows * raw.size()[1] as usize) as f64;
+        let mean = (rates.sum(Kind::Float) - others) / (weighed_rows as f64 * raw.size()[1] as f64);
+        let figures = RateFigures([
+            mean,
+            clipped.where_scalarother(&weighed, f64::INFINITY).min(),
+            clipped.where_scalarother(&weighed, f64::NEG_INFINITY).max(),
+            share(raw.le(low).logical_and(&weighed)),
+            share(raw.ge(high).logical_and(&weighed)),
+        ]);
+        Rates { rates, figures: Some(figures) }
+    })
+}
+
+/// Statistics of one batch's rates as 0-dim tensors, in the order of [`RateStats`]'s fields:
+/// mean, min, max, clipped_low, clipped_high. Read to the host once per log period.
+#[derive(Debug)]
+pub struct RateFigures(pub [Tensor; 5]);
+
+impl RateFigures {
+    /// The figures on the host (tests and tools; the learner reads a period's at once).
+    pub fn read(&self) -> RateStats {
+        let [mean, min, max, clipped_low, clipped_high] = self.0.each_ref().map(|t| t.double_value(&[]));
+        RateStats { mean, min, max, clipped_low, clipped_high }
+    }
 }
 
 /// Statistics of one batch's rates (per element with `elementwise`).
@@ -121,21 +152,6 @@ pub struct RateStats {
     pub clipped_low: f64,
     /// Share of rates at the upper bound 1 + lambda.
     pub clipped_high: f64,
-}
-
-impl RateStats {
-    /// Statistics of `raw` = e / baseline before clipping, for a given lambda.
-    pub fn of(raw: &Tensor, lambda: f64) -> Self {
-        let clipped = raw.clamp(1.0 - lambda, 1.0 + lambda);
-        let share = |mask: Tensor| mask.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
-        Self {
-            mean: clipped.mean(Kind::Float).double_value(&[]),
-            min: clipped.min().double_value(&[]),
-            max: clipped.max().double_value(&[]),
-            clipped_low: share(raw.le(1.0 - lambda)),
-            clipped_high: share(raw.ge(1.0 + lambda)),
-        }
-    }
 }
 
 #[cfg(test)]
@@ -153,6 +169,26 @@ mod tests {
 
     fn values(x: &Tensor) -> Vec<f32> {
         Vec::<f32>::try_from(x.flatten(0, -1)).unwrap()
+    }
+
+    /// The rates of a batch under the actors' own actions on its states.
+    fn rates_of(batch: &Batch, actor: &ActorNet, target: &ActorNet, baseline: f64, w: &Weighting) -> Rates {
+        let (mu, mu_target) = tch::no_grad(|| (actor.forward(&batch.obs), target.forward(&batch.obs)));
+        batch_rates(batch, &mu, &mu_target, baseline, w)
+    }
+
+    /// The statistics of raw rates e / b under lambda, element by element on the host.
+    fn brute_stats(raw: &[f32], lambda: f64) -> RateStats {
+        let (low, high) = (1.0 - lambda, 1.0 + lambda);
+        let clipped: Vec<f64> = raw.iter().map(|&r| f64::from(r).clamp(low, high)).collect();
+        let n = raw.len() as f64;
+        RateStats {
+            mean: clipped.iter().sum::<f64>() / n,
+            min: clipped.iter().copied().fold(f64::INFINITY, f64::min),
+            max: clipped.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            clipped_low: raw.iter().filter(|&&r| f64::from(r) <= low).count() as f64 / n,
+            clipped_high: raw.iter().filter(|&&r| f64::from(r) >= high).count() as f64 / n,
+        }
     }
 
     fn weighting(lambda: f64, reduction: EnergyReduction, warmup_rows_in_baseline: bool) -> Weighting {
@@ -216,7 +252,7 @@ mod tests {
         let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         let target = actor.duplicate();
         let replay = buffer(&actor, 300, true, 7);
-        let batch = replay.gather(&(0..300).collect::<Vec<_>>());
+        let batch = replay.gather(&(0..300).collect::<Vec<_>>(), Device::Cpu);
         for reduction in REDUCTIONS {
             for warmup_in in [true, false] {
                 let w = weighting(0.7, reduction, warmup_in);
@@ -224,7 +260,7 @@ mod tests {
                 assert!(f64::try_from((&e - 2.0).abs().max()).unwrap() < 1e-6);
                 let b = baseline(&replay, &actor, &target, &w);
                 assert!((b - 2.0).abs() < 1e-6, "{reduction:?}: {b}");
-                let r = batch_rates(&batch, &actor, &target, b, &w);
+                let r = rates_of(&batch, &actor, &target, b, &w);
                 assert!(f64::try_from((&r.rates - 1.0).abs().max()).unwrap() < 1e-6);
             }
         }
@@ -271,7 +307,7 @@ mod tests {
         // Random actions, a buffer larger than one chunk and not a multiple of it.
         let n = 2 * BASELINE_CHUNK + 123;
         let replay = buffer(&actor, n, false, 3);
-        let batch = replay.gather(&(0..n).collect::<Vec<_>>());
+        let batch = replay.gather(&(0..n).collect::<Vec<_>>(), Device::Cpu);
         for reduction in REDUCTIONS {
             for warmup_in in [true, false] {
                 let brute = brute_baseline(&replay, &actor, &target, reduction, warmup_in);
@@ -279,12 +315,19 @@ mod tests {
                 assert!((b - brute).abs() < 1e-5 * brute, "{reduction:?} {warmup_in}: {b} vs {brute}");
                 for lambda in [0.0, 0.1, 0.4, 0.7, 1.0] {
                     let w = weighting(lambda, reduction, warmup_in);
-                    let r = batch_rates(&batch, &actor, &target, b * 1.3, &w);
+                    let r = rates_of(&batch, &actor, &target, b * 1.3, &w);
                     let width = if reduction == EnergyReduction::Elementwise { 2 } else { 1 };
                     assert_eq!(r.rates.size(), vec![n as i64, width]);
                     let (lo, hi) = (r.rates.min().double_value(&[]), r.rates.max().double_value(&[]));
                     assert!(lo >= 1.0 - lambda - 1e-6 && hi <= 1.0 + lambda + 1e-6, "lambda {lambda}: [{lo}, {hi}]");
-                    let stats = r.stats.unwrap();
+                    let stats = r.figures.unwrap().read();
+                    if warmup_in {
+                        // Every row weighs: the statistics of every element.
+                        let e = batch_energy(&batch.obs, &batch.action, &actor, &target, reduction) / (b * 1.3);
+                        let expected = brute_stats(&values(&e), lambda);
+                        assert!((stats.mean - expected.mean).abs() < 1e-5 && stats.min == expected.min as f32 as f64 && stats.max == expected.max as f32 as f64, "{stats:?} vs {expected:?}");
+                        assert!((stats.clipped_low - expected.clipped_low).abs() < 1e-6 && (stats.clipped_high - expected.clipped_high).abs() < 1e-6, "{stats:?} vs {expected:?}");
+                    }
                     assert!(stats.min >= 1.0 - lambda - 1e-6 && stats.max <= 1.0 + lambda + 1e-6);
                     assert!((0.0..=1.0).contains(&stats.clipped_low) && (0.0..=1.0).contains(&stats.clipped_high));
                     if lambda == 0.0 {
@@ -302,10 +345,10 @@ mod tests {
         let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         let target = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         let replay = buffer(&actor, 600, false, 2);
-        let batch = replay.gather(&(0..600).collect::<Vec<_>>());
+        let batch = replay.gather(&(0..600).collect::<Vec<_>>(), Device::Cpu);
         let w = weighting(0.4, EnergyReduction::Elementwise, false);
         let b = baseline(&replay, &actor, &target, &w);
-        let r = batch_rates(&batch, &actor, &target, b, &w);
+        let r = rates_of(&batch, &actor, &target, b, &w);
         let warmup = values(&batch.from_warmup);
         let rates = values(&r.rates);
         for (i, &flag) in warmup.iter().enumerate() {
@@ -318,14 +361,19 @@ mod tests {
         // The stats describe the weighed rows only: half of the rows, every element.
         let e = batch_energy(&batch.obs, &batch.action, &actor, &target, w.reduction) / b;
         let policy_rows = Tensor::from_slice(&(0..300).map(|k| 2 * k + 1).collect::<Vec<i64>>());
-        assert_eq!(r.stats, Some(RateStats::of(&e.index_select(0, &policy_rows), 0.4)));
+        let expected = brute_stats(&values(&e.index_select(0, &policy_rows)), 0.4);
+        let got = r.figures.unwrap().read();
+        for (g, x) in [(got.mean, expected.mean), (got.min, expected.min), (got.max, expected.max), (got.clipped_low, expected.clipped_low), (got.clipped_high, expected.clipped_high)] {
+            assert!((g - x).abs() < 1e-5, "{got:?} vs {expected:?}");
+        }
+        assert!(expected.clipped_high > 0.0 && expected.min < expected.max, "the upper bound binds: {expected:?}");
 
         // Only warm-up rows: no baseline, every rate 1, nothing to describe.
         let only_warmup = buffer(&actor, 50, false, 1);
         let b = baseline(&only_warmup, &actor, &target, &w);
         assert!(b.is_nan());
-        let r = batch_rates(&only_warmup.gather(&(0..50).collect::<Vec<_>>()), &actor, &target, b, &w);
+        let r = rates_of(&only_warmup.gather(&(0..50).collect::<Vec<_>>(), Device::Cpu), &actor, &target, b, &w);
         assert_eq!(f64::try_from((&r.rates - 1.0).abs().max()).unwrap(), 0.0);
-        assert!(r.stats.is_none());
+        assert!(r.figures.is_none());
     }
 }

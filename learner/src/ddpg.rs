@@ -12,7 +12,8 @@
 //! Time-limit truncation is not termination: those rows carry terminated = 0 and bootstrap.
 
 use crate::adam::Adam;
-use crate::compatible::{self, RateStats, Weighting};
+use crate::compatible::{self, Weighting};
+use crate::figures::UpdateFigures;
 use crate::networks::{ActorNet, CriticNet};
 use crate::q_max::QMax;
 use crate::replay::{Batch, ReplayBuffer};
@@ -20,22 +21,6 @@ use anyhow::Result;
 use cocrit_protocol::config::LearnerSection;
 use cocrit_protocol::{ActorLayout, Algo};
 use tch::{Device, Kind, Tensor};
-
-/// Figures of one update.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct UpdateStats {
-    /// Critic loss of the last critic step.
-    pub critic_loss: f64,
-    pub actor_loss: f64,
-    /// Mean Q(s, a) over the last critic batch.
-    pub mean_q: f64,
-    /// Rates of the last critic batch (compatible critic only).
-    pub rates: Option<RateStats>,
-    /// Share of the last critic batch's targets clipped to Q_max.
-    pub target_clipped_share: f64,
-    /// Share of the last critic batch's rows that came from the warm-up.
-    pub warmup_share: f64,
-}
 
 /// The TD target y = r + gamma (1 - terminated) q_next.
 pub fn td_target(reward: &Tensor, terminated: &Tensor, q_next: &Tensor, gamma: f64) -> Tensor {
@@ -47,12 +32,22 @@ pub fn critic_loss(q: &Tensor, target: &Tensor) -> Tensor {
     (q - target).square().mean(Kind::Float)
 }
 
+/// A batch's TD targets with what the target pass also gives.
+pub struct Targets {
+    pub y: Tensor,
+    /// Share of the targets clipped to Q_max (None where the variant or the bound does not clip).
+    pub clipped_share: Option<Tensor>,
+    /// mu'(s) on the batch's states, for the energies (compatible critic only: the target actor
+    /// runs once over s and s').
+    mu_target: Option<Tensor>,
+}
+
 /// A critic loss with what it was made of.
 struct CriticLoss {
     loss: Tensor,
     q: Tensor,
-    rates: Option<RateStats>,
-    target_clipped_share: f64,
+    targets: Targets,
+    rates: Option<compatible::RateFigures>,
 }
 
 /// Online and target networks with their optimizers, and the variant's switches.
@@ -76,9 +71,8 @@ impl Ddpg {
     pub fn new(device: Device, layout: ActorLayout, config: &LearnerSection, algo: Algo) -> Result<Self> {
         let actor = ActorNet::new(device, layout, config.init);
         let critic = CriticNet::new(device, layout.obs_dim, layout.act_dim, layout.hidden, config.init);
-        let params = |ps: Vec<&Tensor>| ps.into_iter().map(Tensor::shallow_clone).collect();
-        let actor_opt = Adam::new(params(actor.mlp.parameters()), config.actor_lr);
-        let critic_opt = Adam::new(params(critic.mlp.parameters()), config.critic_lr);
+        let actor_opt = Adam::new(&actor.mlp.flat, config.actor_lr);
+        let critic_opt = Adam::new(&critic.mlp.flat, config.critic_lr);
         Ok(Self {
             actor_target: actor.duplicate(),
             critic_target: critic.duplicate(),
@@ -98,6 +92,10 @@ impl Ddpg {
         self.algo
     }
 
+    pub fn device(&self) -> Device {
+        self.actor.device()
+    }
+
     /// Recomputes the compatible critic's baseline over the whole buffer (no-op for the
     /// variants without it). Returns the time it took.
     pub fn recompute_baseline(&mut self, replay: &ReplayBuffer) -> std::time::Duration {
@@ -110,59 +108,85 @@ impl Ddpg {
 
     /// The TD targets of a batch with the target networks, clipped to Q_max where the variant
     /// says so, and the share clipped.
-    pub fn targets(&self, batch: &Batch, q_max: &QMax) -> (Tensor, f64) {
-        let y = tch::no_grad(|| {
-            let next_action = self.actor_target.forward(&batch.next_obs);
+    pub fn targets(&self, batch: &Batch, q_max: &QMax) -> Targets {
+        let b = batch.size() as i64;
+        let (y, mu_target) = tch::no_grad(|| {
+            // The compatible critic's energies need mu'(s) too: one pass over s and s'.
+            let (next_action, mu_target) = if self.algo.compatible_critic() {
+                let both = self.actor_target.forward(&batch.states);
+                (both.narrow(0, b, b), Some(both.narrow(0, 0, b)))
+            } else {
+                (self.actor_target.forward(&batch.next_obs), None)
+            };
             let q_next = self.critic_target.forward(&batch.next_obs, &next_action);
-            td_target(&batch.reward, &batch.terminated, &q_next, self.gamma)
+            (td_target(&batch.reward, &batch.terminated, &q_next, self.gamma), mu_target)
         });
-        if self.algo.clips_to_q_max() { q_max.clip(&y) } else { (y, 0.0) }
+        let (y, clipped_share) = if self.algo.clips_to_q_max() { q_max.clip(&y) } else { (y, None) };
+        Targets { y, clipped_share, mu_target }
     }
 
-    fn critic_loss(&self, batch: &Batch, q_max: &QMax) -> CriticLoss {
-        let (y, target_clipped_share) = self.targets(batch, q_max);
+    /// The critic loss of a batch; `mu` = mu(s) on its states (compatible critic only; read
+    /// without gradient).
+    fn critic_loss(&self, batch: &Batch, q_max: &QMax, mu: Option<&Tensor>) -> CriticLoss {
+        let targets = self.targets(batch, q_max);
         let q = self.critic.forward(&batch.obs, &batch.action);
-        if !self.algo.compatible_critic() {
-            return CriticLoss { loss: critic_loss(&q, &y), q, rates: None, target_clipped_share };
-        }
-        let rates = compatible::batch_rates(batch, &self.actor, &self.actor_target, self.baseline, &self.weighting);
-        let loss = compatible::weighted_critic_loss(&q, &y, &rates.rates);
-        CriticLoss { loss, q, rates: rates.stats, target_clipped_share }
+        let (Some(mu), Some(mu_target)) = (mu, &targets.mu_target) else {
+            return CriticLoss { loss: critic_loss(&q, &targets.y), q, targets, rates: None };
+        };
+        let rates = compatible::batch_rates(batch, &mu.detach(), mu_target, self.baseline, &self.weighting);
+        let loss = compatible::weighted_critic_loss(&q, &targets.y, &rates.rates);
+        CriticLoss { loss, q, targets, rates: rates.figures }
     }
 
     /// The critic loss of a batch as the variant defines it (tests and tools).
     pub fn critic_loss_of(&self, batch: &Batch, q_max: &QMax) -> f64 {
-        self.critic_loss(batch, q_max).loss.double_value(&[])
+        let mu = tch::no_grad(|| self.actor.forward(&batch.obs));
+        self.critic_loss(batch, q_max, Some(&mu)).loss.double_value(&[])
     }
 
     /// One critic step per batch in `critic_batches`, one actor step on the last of them,
-    /// then both soft target updates.
-    pub fn update(&mut self, critic_batches: &[Batch], q_max: &QMax) -> UpdateStats {
-        let mut stats = UpdateStats::default();
-        for batch in critic_batches {
-            let c = self.critic_loss(batch, q_max);
-            self.critic_opt.backward_step(&c.loss);
-            stats.critic_loss = c.loss.double_value(&[]);
-            stats.mean_q = c.q.mean(Kind::Float).double_value(&[]);
-            stats.rates = c.rates;
-            stats.target_clipped_share = c.target_clipped_share;
-            stats.warmup_share = batch.warmup_share();
+    /// then both soft target updates. The figures stay on tensors.
+    pub fn update(&mut self, critic_batches: &[Batch], q_max: &QMax) -> UpdateFigures {
+        let (last, earlier) = critic_batches.split_last().expect("at least one batch per update");
+        for batch in earlier {
+            let mu = self.algo.compatible_critic().then(|| tch::no_grad(|| self.actor.forward(&batch.obs)));
+            let c = self.critic_loss(batch, q_max, mu.as_ref());
+            self.critic_opt.backward_step(&mut self.critic.mlp.flat, &c.loss);
         }
-        let batch = critic_batches.last().expect("at least one batch per update");
-        let loss_mu = -self.critic.forward(&batch.obs, &self.actor.forward(&batch.obs)).mean(Kind::Float);
-        self.actor_opt.backward_step(&loss_mu);
-        stats.actor_loss = loss_mu.double_value(&[]);
+        // mu(s) of the actor step, with its graph: the critic step does not change the actor,
+        // so the energies read the same actions (without gradient).
+        let mu = self.actor.forward(&last.obs);
+        let c = self.critic_loss(last, q_max, Some(&mu));
+        self.critic_opt.backward_step(&mut self.critic.mlp.flat, &c.loss);
+        // Through the updated critic; only the actor's parameter gradients are computed.
+        let actor_loss = -self.critic.forward(&last.obs, &mu).mean(Kind::Float);
+        self.actor_opt.backward_step(&mut self.actor.mlp.flat, &actor_loss);
 
         self.actor_target.mlp.soft_update_from(&self.actor.mlp, self.tau);
         self.critic_target.mlp.soft_update_from(&self.critic.mlp, self.tau);
-        stats
+        UpdateFigures {
+            mean_q: tch::no_grad(|| c.q.mean(Kind::Float)),
+            critic_loss: c.loss,
+            actor_loss,
+            target_clipped_share: c.targets.clipped_share,
+            rates: c.rates,
+            warmup_share: last.warmup_share(),
+        }
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::figures::{FigureLog, PeriodFigures};
     use cocrit_protocol::messages::TransitionRow;
+
+    /// The figures of one update as a log period reads them.
+    fn read(figures: UpdateFigures) -> PeriodFigures {
+        let mut log = FigureLog::new(Device::Cpu);
+        log.record(&figures);
+        log.read()
+    }
 
     fn random_buffer(n: usize, obs_dim: usize, act_dim: usize, seed: i64) -> ReplayBuffer {
         tch::manual_seed(seed);
@@ -185,7 +209,7 @@ mod tests {
         use cocrit_protocol::EnergyReduction;
         let layout = ActorLayout { obs_dim: 4, hidden: 32, act_dim: 2 };
         let buf = random_buffer(500, 4, 2, 11);
-        let batch = buf.gather(&(0..128).collect::<Vec<_>>());
+        let batch = buf.gather(&(0..128).collect::<Vec<_>>(), Device::Cpu);
         let q_max = QMax::default();
         tch::manual_seed(12);
         let plain = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), Algo::Ddpg).unwrap();
@@ -214,23 +238,26 @@ mod tests {
         let layout = ActorLayout { obs_dim: 4, hidden: 32, act_dim: 2 };
         let config = LearnerSection::default();
         let buf = random_buffer(256, 4, 2, 13);
-        let batch = buf.gather(&(0..256).collect::<Vec<_>>());
+        let batch = buf.gather(&(0..256).collect::<Vec<_>>(), Device::Cpu);
         let mut q_max = QMax::default();
         q_max.observe(&cocrit_protocol::EpisodeSummary { max_discounted_return: 3.0, ..Default::default() });
         for algo in Algo::ALL {
             let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, algo).unwrap();
             ddpg.recompute_baseline(&buf);
-            let (y, share) = ddpg.targets(&batch, &q_max);
-            let top = y.max().double_value(&[]);
+            let targets = ddpg.targets(&batch, &q_max);
+            let top = targets.y.max().double_value(&[]);
+            let share = targets.clipped_share.map(|s| s.double_value(&[]));
             if algo.clips_to_q_max() {
                 assert!(top <= 3.0 + 1e-6, "{algo}: {top}");
-                assert!(share > 0.3, "rewards up to 10 exceed 3 often: {share}");
+                assert!(share.unwrap() > 0.3, "rewards up to 10 exceed 3 often: {share:?}");
             } else {
-                assert!(top > 3.0 && share == 0.0, "{algo}");
+                assert!(top > 3.0 && share.is_none(), "{algo}");
             }
-            let stats = ddpg.update(std::slice::from_ref(&batch), &q_max);
-            assert_eq!(stats.rates.is_some(), algo.compatible_critic(), "{algo}");
-            assert!(stats.critic_loss.is_finite() && stats.actor_loss.is_finite());
+            let figures = read(ddpg.update(std::slice::from_ref(&batch), &q_max));
+            assert_eq!(figures.rates.is_some(), algo.compatible_critic(), "{algo}");
+            assert!(figures.critic_loss.is_finite() && figures.actor_loss.is_finite());
+            assert_eq!(figures.target_clipped_share, share.unwrap_or(0.0), "{algo}: the update's figure is the target pass's");
+            assert!((figures.warmup_share - 86.0 / 256.0).abs() < 1e-12, "every third row of 256: {}", figures.warmup_share);
         }
     }
 
@@ -239,15 +266,43 @@ mod tests {
         let layout = ActorLayout { obs_dim: 4, hidden: 32, act_dim: 2 };
         let config = LearnerSection::default();
         let buf = random_buffer(256, 4, 2, 14);
-        let batches: Vec<Batch> = (0..5).map(|k| buf.gather(&(k * 50..k * 50 + 50).collect::<Vec<_>>())).collect();
+        let batches: Vec<Batch> = (0..5).map(|k| buf.gather(&(k * 50..k * 50 + 50).collect::<Vec<_>>(), Device::Cpu)).collect();
         let distance = |steps: usize| {
             tch::manual_seed(15);
             let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, Algo::Ddpg).unwrap();
-            let before = ddpg.critic.mlp.parameters().iter().map(|p| p.copy()).collect::<Vec<_>>();
+            let before = ddpg.critic.mlp.parameters().iter().map(Tensor::copy).collect::<Vec<_>>();
             ddpg.update(&batches[..steps], &QMax::default());
             before.iter().zip(ddpg.critic.mlp.parameters()).map(|(b, a)| (a - b).square().sum(Kind::Double).double_value(&[])).sum::<f64>()
         };
         assert!(distance(5) > 2.0 * distance(1));
+    }
+
+    #[test]
+    fn the_actor_step_computes_no_critic_parameter_gradient_and_moves_only_the_actor() {
+        tch::manual_seed(16);
+        let layout = ActorLayout { obs_dim: 4, hidden: 32, act_dim: 2 };
+        let buf = random_buffer(128, 4, 2, 17);
+        let batch = buf.gather(&(0..128).collect::<Vec<_>>(), Device::Cpu);
+        for algo in Algo::ALL {
+            let mut ddpg = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), algo).unwrap();
+            ddpg.recompute_baseline(&buf);
+            let critic_gradients_before = ddpg.critic.mlp.flat.gradients().copy();
+            let mu = ddpg.actor.forward(&batch.obs);
+            let actor_loss = -ddpg.critic.forward(&batch.obs, &mu).mean(Kind::Float);
+            let critic_before = ddpg.critic.mlp.flat.values().copy();
+            ddpg.actor_opt.backward_step(&mut ddpg.actor.mlp.flat, &actor_loss);
+            for p in ddpg.critic.mlp.parameters().iter().chain(ddpg.critic_target.mlp.parameters()) {
+                assert!(!p.grad().defined(), "{algo}: a critic parameter has a gradient");
+            }
+            assert!(ddpg.critic.mlp.flat.gradients().equal(&critic_gradients_before), "{algo}: the critic's gradient buffer moved");
+            assert!(ddpg.critic.mlp.flat.values().equal(&critic_before), "{algo}: the critic moved");
+            assert!(ddpg.actor.mlp.flat.gradients().abs().sum(Kind::Float).double_value(&[]) > 0.0, "{algo}: the actor got its gradient");
+            // A whole update leaves no gradient in any parameter's own field either.
+            ddpg.update(std::slice::from_ref(&batch), &QMax::default());
+            for net in [&ddpg.actor.mlp, &ddpg.critic.mlp, &ddpg.actor_target.mlp, &ddpg.critic_target.mlp] {
+                assert!(net.parameters().iter().all(|p| !p.grad().defined()), "{algo}");
+            }
+        }
     }
 
     #[test]
@@ -283,8 +338,8 @@ mod tests {
             TransitionRow { obs: &[x, -x, 0.5], action: &[x, 0.1], reward: x, next_obs: &[x, x, 0.0], terminated: k % 5 == 0, from_warmup: false }.append_to(&mut row);
             buf.push_row(&row);
         }
-        let batch = buf.gather(&(0..64).collect::<Vec<_>>());
-        let (y, _) = ddpg.targets(&batch, &QMax::default());
+        let batch = buf.gather(&(0..64).collect::<Vec<_>>(), Device::Cpu);
+        let y = ddpg.targets(&batch, &QMax::default()).y;
         let q_next = ddpg.critic_target.forward(&batch.next_obs, &ddpg.actor_target.forward(&batch.next_obs));
         let manual = td_target(&batch.reward, &batch.terminated, &q_next, config.gamma);
         assert!(f64::try_from((&y - &manual).abs().max()).unwrap() < 1e-6);
@@ -313,12 +368,14 @@ mod tests {
             TransitionRow { obs: &[x, 1.0], action: &[-x], reward: 1.0, next_obs: &[0.0, 0.0], terminated: true, from_warmup: false }.append_to(&mut row);
             buf.push_row(&row);
         }
-        let batch = buf.gather(&(0..256).collect::<Vec<_>>());
-        let mut stats = UpdateStats::default();
+        let batch = buf.gather(&(0..256).collect::<Vec<_>>(), Device::Cpu);
+        let mut log = FigureLog::new(Device::Cpu);
         for _ in 0..300 {
-            stats = ddpg.update(std::slice::from_ref(&batch), &QMax::default());
+            log.record(&ddpg.update(std::slice::from_ref(&batch), &QMax::default()));
         }
-        assert!(stats.critic_loss < 1e-3, "{stats:?}");
-        assert!((stats.mean_q - 1.0).abs() < 0.05, "{stats:?}");
+        let last = read(ddpg.update(std::slice::from_ref(&batch), &QMax::default()));
+        assert!(last.critic_loss < 1e-3, "{last:?}");
+        assert!((last.mean_q - 1.0).abs() < 0.05, "{last:?}");
+        assert_eq!(log.read().updates, 300);
     }
 }

@@ -8,13 +8,14 @@
 
 use crate::checkpoint::{self, Counters, LearnerState};
 use crate::compat;
-use crate::ddpg::{Ddpg, UpdateStats};
+use crate::ddpg::Ddpg;
 use crate::evaluation::Evaluations;
+use crate::figures::FigureLog;
 use crate::metrics::{self, CompatRow, RunLog, Summary, SupervisorCounts, TrainRow};
 use crate::networks::CriticNet;
 use crate::overestimation::{Overestimation, Probe};
 use crate::q_max::QMax;
-use crate::replay::ReplayBuffer;
+use crate::replay::{Batch, ReplayBuffer};
 use anyhow::{Context, Result};
 use cocrit_protocol::messages::{EvalRequestHeader, EvalResultHeader, TransitionHeader, TransitionRow, WeightsHeader};
 use cocrit_protocol::services::{self, RunServices, SlicePublisher};
@@ -32,48 +33,26 @@ const FINAL_EVAL_TIMEOUT: Duration = Duration::from_secs(600);
 /// How long an idle learner sleeps before looking at its queues again, at most.
 const IDLE_WAIT: Duration = Duration::from_millis(2);
 
-/// Sums over one logging period.
-#[derive(Debug, Default)]
+/// One logging period: its start, sums over what it ingested, and its updates' figures.
+#[derive(Debug)]
 struct Period {
-    start: Option<Instant>,
+    start: Instant,
     env_steps: u64,
-    updates: u64,
     lag_sum: f64,
     lag_batches: u64,
-    stats: UpdateStats,
     episode_return_sum: f64,
     episodes: u64,
-    /// Sums of the rate statistics' means and shares, and the extremes, over the updates.
-    rate_updates: u64,
-    rate_mean: f64,
-    rate_min: f64,
-    rate_max: f64,
-    rate_clipped_low: f64,
-    rate_clipped_high: f64,
-    target_clipped_share: f64,
-    warmup_share: f64,
+    figures: FigureLog,
 }
 
 impl Period {
-    fn start() -> Self {
-        Self { start: Some(Instant::now()), rate_min: f64::INFINITY, rate_max: f64::NEG_INFINITY, ..Default::default() }
+    fn start(figures: FigureLog) -> Self {
+        Self { start: Instant::now(), env_steps: 0, lag_sum: 0.0, lag_batches: 0, episode_return_sum: 0.0, episodes: 0, figures }
     }
 
-    fn add_update(&mut self, s: UpdateStats) {
-        self.updates += 1;
-        self.stats.critic_loss += s.critic_loss;
-        self.stats.actor_loss += s.actor_loss;
-        self.stats.mean_q += s.mean_q;
-        self.target_clipped_share += s.target_clipped_share;
-        self.warmup_share += s.warmup_share;
-        if let Some(r) = s.rates {
-            self.rate_updates += 1;
-            self.rate_mean += r.mean;
-            self.rate_min = self.rate_min.min(r.min);
-            self.rate_max = self.rate_max.max(r.max);
-            self.rate_clipped_low += r.clipped_low;
-            self.rate_clipped_high += r.clipped_high;
-        }
+    /// Starts the next period (the figure log starts afresh when it is read).
+    fn restart(&mut self) {
+        (self.start, self.env_steps, self.lag_sum, self.lag_batches, self.episode_return_sum, self.episodes) = (Instant::now(), 0, 0.0, 0, 0.0, 0);
     }
 }
 
@@ -145,7 +124,8 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
     tch::set_num_threads(lc.threads as i32);
     tch::manual_seed(config.run.seed as i64);
     let mut rng = ChaCha8Rng::seed_from_u64(config.run.seed ^ 0x006c_6561_726e_6572);
-    let mut ddpg = Ddpg::new(Device::Cpu, layout, lc, config.run.algo)?;
+    let device = crate::device::resolve(lc.device)?;
+    let mut ddpg = Ddpg::new(device, layout, lc, config.run.algo)?;
     let mut q_max = QMax::default();
     let mut replay = ReplayBuffer::new(lc.replay_capacity, obs_dim, act_dim);
 
@@ -198,8 +178,8 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
             RunLog::create(run_dir, config.run.steps, lc.compat_scores)?
         }
     };
-    let mut period = Period::start();
-    let mut flat = vec![0.0f32; param_count];
+    let mut period = Period::start(FigureLog::new(device));
+    let mut batches: Vec<Batch> = (0..lc.critic_steps_per_update).map(|_| Batch::new(lc.batch_size, obs_dim, act_dim, device)).collect();
     let weights_header = |version: u64| WeightsHeader {
         version,
         layout_hash: layout.layout_hash(),
@@ -215,7 +195,7 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
         // A resumed learner serves its restored weights at once; in lockstep its first
         // acknowledgement covers every batch sent before it (a waiting actor goes on).
         let acked_sequence = if lockstep && resume { u32::MAX } else { 0 };
-        broadcast_weights(&weights_tx, &ddpg, &mut flat, WeightsHeader { acked_sequence, ..weights_header(totals.counters.updates) }, &mut totals)?;
+        broadcast_weights(&weights_tx, &mut ddpg, WeightsHeader { acked_sequence, ..weights_header(totals.counters.updates) }, &mut totals)?;
     }
     let updates_due = |env_steps: u64, stored: usize| -> u64 {
         if stored < lc.batch_size { 0 } else { (env_steps.saturating_sub(config.run.warmup) as f64 * lc.updates_per_step).floor() as u64 }
@@ -250,20 +230,22 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
                 next_baseline_at = totals.counters.env_steps + wait;
             }
             let t0 = Instant::now();
-            let batches: Vec<_> = (0..lc.critic_steps_per_update).map(|_| replay.sample(lc.batch_size, &mut rng)).collect();
-            let stats = ddpg.update(&batches, &q_max);
+            for batch in &mut batches {
+                replay.sample_into(batch, &mut rng);
+            }
+            let figures = ddpg.update(&batches, &q_max);
             totals.update_time += t0.elapsed();
             totals.counters.updates += 1;
             totals.first_update.get_or_insert(t0);
             totals.last_update = Some(Instant::now());
-            period.add_update(stats);
+            period.figures.record(&figures);
             if !lockstep && totals.counters.updates % lc.broadcast_every == 0 {
-                broadcast_weights(&weights_tx, &ddpg, &mut flat, weights_header(totals.counters.updates), &mut totals)?;
+                broadcast_weights(&weights_tx, &mut ddpg, weights_header(totals.counters.updates), &mut totals)?;
             }
             continue;
         }
         if let Some(sequence) = ack_due.take() {
-            broadcast_weights(&weights_tx, &ddpg, &mut flat, WeightsHeader { acked_sequence: sequence, ..weights_header(totals.counters.updates) }, &mut totals)?;
+            broadcast_weights(&weights_tx, &mut ddpg, WeightsHeader { acked_sequence: sequence, ..weights_header(totals.counters.updates) }, &mut totals)?;
         }
         if totals.counters.env_steps >= config.run.steps {
             break;
@@ -280,7 +262,7 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
         }
 
         if book.evals.due(totals.counters.env_steps) {
-            request_eval(&requests_tx, &mut book, &ddpg, &mut flat, weights_header(totals.counters.updates), &totals, config)?;
+            request_eval(&requests_tx, &mut book, &mut ddpg, weights_header(totals.counters.updates), &totals, config)?;
             if lc.compat_scores {
                 last_compat = Some(score_compat(&ddpg, &replay, &mut totals, &mut log, config)?);
             }
@@ -301,7 +283,7 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
 
     if !interrupted {
         if !book.evals.requested_at(totals.counters.env_steps) {
-            request_eval(&requests_tx, &mut book, &ddpg, &mut flat, weights_header(totals.counters.updates), &totals, config)?;
+            request_eval(&requests_tx, &mut book, &mut ddpg, weights_header(totals.counters.updates), &totals, config)?;
             if lc.compat_scores {
                 last_compat = Some(score_compat(&ddpg, &replay, &mut totals, &mut log, config)?);
             }
@@ -509,7 +491,10 @@ fn score_compat(ddpg: &Ddpg, replay: &ReplayBuffer, totals: &mut Totals, log: &m
     let lc = &config.learner;
     let seed = config.run.seed ^ totals.counters.env_steps;
     let rows = compat::sample_rows(replay, lc.compat_samples, seed);
-    let scores = compat::actor_critic_scores(&ddpg.actor, &ddpg.critic, replay, &rows, lc.compat_buckets, seed);
+    // The scores run on the CPU (their count sketch lives there): snapshots of networks elsewhere.
+    let snapshot = (ddpg.device() != Device::Cpu).then(|| (ddpg.actor.duplicate_on(Device::Cpu), ddpg.critic.duplicate_on(Device::Cpu)));
+    let (actor, critic) = snapshot.as_ref().map_or((&ddpg.actor, &ddpg.critic), |(a, c)| (a, c));
+    let scores = compat::actor_critic_scores(actor, critic, replay, &rows, lc.compat_buckets, seed);
     let seconds = t0.elapsed().as_secs_f64();
     totals.compat_time += t0.elapsed();
     totals.compat_scores += 1;
@@ -532,10 +517,9 @@ fn save_networks(run_dir: &Path, ddpg: &Ddpg, replay: &ReplayBuffer) -> Result<(
 }
 
 /// Sends the current actor's weights to the actors behind `header`, timed and counted.
-fn broadcast_weights(tx: &SlicePublisher<WeightsHeader>, ddpg: &Ddpg, flat: &mut [f32], header: WeightsHeader, totals: &mut Totals) -> Result<()> {
+fn broadcast_weights(tx: &SlicePublisher<WeightsHeader>, ddpg: &mut Ddpg, header: WeightsHeader, totals: &mut Totals) -> Result<()> {
     let t0 = Instant::now();
-    ddpg.actor.flatten_into(flat);
-    publish(tx, header, flat)?;
+    publish(tx, header, ddpg.actor.broadcast_values())?;
     totals.broadcast_time += t0.elapsed();
     totals.broadcasts += 1;
     Ok(())
@@ -554,15 +538,13 @@ fn publish<H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Default>(tx: &
 fn request_eval(
     tx: &SlicePublisher<EvalRequestHeader>,
     book: &mut EvalBook,
-    ddpg: &Ddpg,
-    flat: &mut [f32],
+    ddpg: &mut Ddpg,
     weights: WeightsHeader,
     totals: &Totals,
     config: &RunConfig,
 ) -> Result<()> {
     let request_id = book.evals.request(totals.counters.env_steps, totals.counters.updates);
-    book.critics.insert(request_id, ddpg.critic.duplicate());
-    ddpg.actor.flatten_into(flat);
+    book.critics.insert(request_id, ddpg.critic.duplicate_on(Device::Cpu));
     let header = EvalRequestHeader {
         request_id,
         env_steps: totals.counters.env_steps,
@@ -571,38 +553,38 @@ fn request_eval(
         episodes: config.run.eval_episodes,
         _reserved: 0,
     };
-    publish(tx, header, flat)
+    publish(tx, header, ddpg.actor.broadcast_values())
 }
 
-/// Closes a logging period into a train.csv row.
+/// Closes a logging period into a train.csv row (its figures read from the tensors here, once).
 fn train_row(period: &mut Period, totals: &Totals, replay_size: usize, started: Instant, baseline: f64, q_max: f64) -> TrainRow {
-    let dt = period.start.map_or(0.0, |s| s.elapsed().as_secs_f64()).max(1e-9);
-    let n = period.updates.max(1) as f64;
-    let rate_average = |sum: f64| if period.rate_updates > 0 { sum / period.rate_updates as f64 } else { f64::NAN };
+    let dt = period.start.elapsed().as_secs_f64().max(1e-9);
+    let figures = period.figures.read();
+    let rates = figures.rates;
     let row = TrainRow {
         env_steps: totals.counters.env_steps,
         updates: totals.counters.updates,
         wall_s: started.elapsed().as_secs_f64(),
         env_steps_per_s: period.env_steps as f64 / dt,
-        updates_per_s: period.updates as f64 / dt,
+        updates_per_s: figures.updates as f64 / dt,
         policy_lag: if period.lag_batches > 0 { period.lag_sum / period.lag_batches as f64 } else { 0.0 },
-        critic_loss: period.stats.critic_loss / n,
-        actor_loss: period.stats.actor_loss / n,
-        mean_q: period.stats.mean_q / n,
+        critic_loss: figures.critic_loss,
+        actor_loss: figures.actor_loss,
+        mean_q: figures.mean_q,
         replay_size,
         episodes: totals.counters.episodes,
         train_return: if period.episodes > 0 { period.episode_return_sum / period.episodes as f64 } else { f64::NAN },
         rejected_transitions: totals.counters.rejected_transitions,
         baseline,
-        rate_mean: rate_average(period.rate_mean),
-        rate_min: if period.rate_updates > 0 { period.rate_min } else { f64::NAN },
-        rate_max: if period.rate_updates > 0 { period.rate_max } else { f64::NAN },
-        rate_clipped_low: rate_average(period.rate_clipped_low),
-        rate_clipped_high: rate_average(period.rate_clipped_high),
-        warmup_share: if period.updates > 0 { period.warmup_share / n } else { f64::NAN },
+        rate_mean: rates.map_or(f64::NAN, |r| r.mean),
+        rate_min: rates.map_or(f64::NAN, |r| r.min),
+        rate_max: rates.map_or(f64::NAN, |r| r.max),
+        rate_clipped_low: rates.map_or(f64::NAN, |r| r.clipped_low),
+        rate_clipped_high: rates.map_or(f64::NAN, |r| r.clipped_high),
+        warmup_share: figures.warmup_share,
         q_max,
-        target_clipped_share: period.target_clipped_share / n,
+        target_clipped_share: figures.target_clipped_share,
     };
-    *period = Period::start();
+    period.restart();
     row
 }

@@ -4,10 +4,15 @@
 //! Actor: Linear(obs, h) ReLU, Linear(h, h) Tanh, Linear(h, act) Tanh.
 //! Critic: Linear(obs + act, h) ReLU, Linear(h, h) Tanh, Linear(h, 1).
 //!
+//! Each network's parameters live in one flat buffer (`flat`): the layers' named variables
+//! are views of it, so optimizer steps, soft updates and the actor's broadcast run over one
+//! tensor while safetensors files keep per-layer names.
+//!
 //! Every layer starts as `learner.init` says: PyTorch's `nn.Linear` default (weights and
 //! biases U(+-1/sqrt(fan_in)), the paper's framework) or tch's (weights Kaiming-uniform with
 //! the ReLU gain, U(+-sqrt(6/fan_in)); biases as PyTorch's).
 
+use crate::flat::FlatParameters;
 use cocrit_protocol::{ActorLayout, NetworkInit};
 use tch::nn::{self, Module};
 use tch::{Device, Tensor};
@@ -41,12 +46,13 @@ fn linear_config(init: NetworkInit, fan_in: i64) -> nn::LinearConfig {
     nn::LinearConfig { ws_init, bs_init: Some(pytorch), bias: true }
 }
 
-/// Three linear layers and the variables they live in.
+/// Three linear layers, the variables they live in, and the flat buffer those are views of.
 #[derive(Debug)]
 pub struct Mlp {
     pub vs: nn::VarStore,
     layers: [nn::Linear; 3],
     init: NetworkInit,
+    pub flat: FlatParameters,
 }
 
 impl Mlp {
@@ -55,7 +61,8 @@ impl Mlp {
         let root = vs.root();
         let layer = |name: &str, k: usize| nn::linear(&root / name, sizes[k], sizes[k + 1], linear_config(init, sizes[k]));
         let layers = [layer("l1", 0), layer("l2", 1), layer("l3", 2)];
-        Self { vs, layers, init }
+        let flat = FlatParameters::adopt(layers.iter().flat_map(|l| [l.ws.shallow_clone(), l.bs.as_ref().expect("linear layers have biases").shallow_clone()]).collect());
+        Self { vs, layers, init, flat }
     }
 
     /// The three layers' outputs after their activations (the last one is the network's output).
@@ -72,14 +79,15 @@ impl Mlp {
     }
 
     /// Parameters in the flat order of the protocol's layout: per layer weight, then bias.
-    pub fn parameters(&self) -> Vec<&Tensor> {
-        self.layers.iter().flat_map(|l| [&l.ws, l.bs.as_ref().expect("linear layers have biases")]).collect()
+    pub fn parameters(&self) -> &[Tensor] {
+        self.flat.views()
     }
 
-    /// A network of the same shape with the same values (a target network).
-    pub fn duplicate(&self, sizes: [i64; 4]) -> Self {
-        let mut copy = Self::new(self.vs.device(), sizes, self.init);
-        copy.vs.copy(&self.vs).expect("same shapes by construction");
+    /// A network of the same shape with the same values on `device` (a target network, or a
+    /// snapshot for work off the update path).
+    pub fn duplicate_on(&self, sizes: [i64; 4], device: Device) -> Self {
+        let mut copy = Self::new(device, sizes, self.init);
+        tch::no_grad(|| copy.flat.copy_from(&self.flat));
         copy
     }
 
@@ -94,14 +102,13 @@ impl Mlp {
         self.vs.load(path).map_err(|e| anyhow::anyhow!("loading {}: {e}", path.display()))
     }
 
-    /// theta_target <- tau theta + (1 - tau) theta_target, for every parameter.
-    pub fn soft_update_from(&self, source: &Mlp, tau: f64) {
-        tch::no_grad(|| {
-            for (t, s) in self.parameters().into_iter().zip(source.parameters()) {
-                let mut t = t.shallow_clone();
-                let _ = t.lerp_(s, tau);
-            }
-        });
+    /// theta_target <- tau theta + (1 - tau) theta_target, for every parameter at once.
+    pub fn soft_update_from(&mut self, source: &Mlp, tau: f64) {
+        self.flat.lerp_towards(&source.flat, tau);
+    }
+
+    pub fn device(&self) -> Device {
+        self.vs.device()
     }
 }
 
@@ -134,26 +141,27 @@ impl ActorNet {
     }
 
     pub fn duplicate(&self) -> Self {
-        Self { mlp: self.mlp.duplicate(Self::sizes(self.layout)), layout: self.layout }
+        self.duplicate_on(self.device())
     }
 
-    /// Writes every parameter, in the protocol's flat order, into `out`
-    /// (length `layout.param_count()`).
-    pub fn flatten_into(&self, out: &mut [f32]) {
-        let mut offset = 0;
-        for p in self.mlp.parameters() {
-            let n = p.numel();
-            let host = p.to_device(Device::Cpu).contiguous();
-            host.copy_data(&mut out[offset..offset + n], n);
-            offset += n;
-        }
-        assert_eq!(offset, out.len(), "flat buffer does not match the actor layout");
+    pub fn duplicate_on(&self, device: Device) -> Self {
+        Self { mlp: self.mlp.duplicate_on(Self::sizes(self.layout), device), layout: self.layout }
     }
 
+    pub fn device(&self) -> Device {
+        self.mlp.device()
+    }
+
+    /// Every parameter in the protocol's flat order (`layout.param_count()` values), as the
+    /// weights broadcast sends them: the flat buffer itself on the CPU, one copy from the
+    /// device otherwise.
+    pub fn broadcast_values(&mut self) -> &[f32] {
+        self.mlp.flat.host_values()
+    }
+
+    /// A copy of [`Self::broadcast_values`].
     pub fn flatten(&self) -> Vec<f32> {
-        let mut out = vec![0.0; self.layout.param_count()];
-        self.flatten_into(&mut out);
-        out
+        Vec::<f32>::try_from(self.mlp.flat.values().to_device(Device::Cpu)).expect("a flat f32 buffer")
     }
 }
 
@@ -183,7 +191,11 @@ impl CriticNet {
     }
 
     pub fn duplicate(&self) -> Self {
-        Self { mlp: self.mlp.duplicate(self.sizes), sizes: self.sizes }
+        self.duplicate_on(self.mlp.device())
+    }
+
+    pub fn duplicate_on(&self, device: Device) -> Self {
+        Self { mlp: self.mlp.duplicate_on(self.sizes, device), sizes: self.sizes }
     }
 }
 
@@ -255,19 +267,64 @@ mod tests {
         }
     }
 
+    /// Each named variable's values, in the protocol's order, read through the store.
+    fn per_layer_values(mlp: &Mlp) -> Vec<Vec<f32>> {
+        let named = mlp.vs.variables();
+        ["l1.weight", "l1.bias", "l2.weight", "l2.bias", "l3.weight", "l3.bias"].iter().map(|n| Vec::<f32>::try_from(named[*n].flatten(0, -1)).unwrap()).collect()
+    }
+
     #[test]
-    fn soft_update_is_the_convex_combination() {
+    fn one_soft_update_equals_the_per_layer_formula() {
         tch::manual_seed(0);
         let layout = ActorLayout { obs_dim: 3, hidden: 4, act_dim: 2 };
         let online = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
-        let target = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
-        let (a, b) = (online.flatten(), target.flatten());
+        let mut target = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
+        let (a, b) = (per_layer_values(&online.mlp), per_layer_values(&target.mlp));
         target.mlp.soft_update_from(&online.mlp, 0.1);
-        let after = target.flatten();
-        for ((x, y), z) in a.iter().zip(&b).zip(&after) {
-            assert!((z - (0.1 * x + 0.9 * y)).abs() < 1e-6);
+        for ((x, y), z) in a.iter().zip(&b).zip(per_layer_values(&target.mlp)) {
+            for ((x, y), z) in x.iter().zip(y).zip(z) {
+                assert!((z - (0.1 * x + 0.9 * y)).abs() < 1e-6);
+            }
         }
         let copy = online.duplicate();
-        assert_eq!(copy.flatten(), a);
+        assert_eq!(per_layer_values(&copy.mlp), a);
+    }
+
+    #[test]
+    fn the_broadcast_buffer_is_the_actors_parameters_in_the_layout_hashs_order() {
+        tch::manual_seed(8);
+        let layout = ActorLayout { obs_dim: 5, hidden: 16, act_dim: 2 };
+        let mut actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
+        // The layout hash names the order: per layer the row-major [out, in] weight, then the bias.
+        let expected: Vec<f32> = per_layer_values(&actor.mlp).concat();
+        let [l1, _, _] = actor.mlp.layers();
+        assert_eq!(l1.ws.size(), vec![16, 5], "[out, in]");
+        assert_eq!(&expected[..5], &Vec::<f32>::try_from(l1.ws.get(0)).unwrap()[..], "row-major: the first row first");
+        assert_eq!(actor.broadcast_values().len(), layout.param_count());
+        assert_eq!(actor.broadcast_values(), expected.as_slice());
+        // The buffer is the parameters, not a copy: an optimizer step shows in the next read.
+        let _ = tch::no_grad(|| actor.mlp.flat.values().shallow_clone().g_add_scalar_(1.0));
+        assert_eq!(actor.broadcast_values()[0], expected[0] + 1.0);
+    }
+
+    #[test]
+    fn safetensors_files_keep_per_layer_names_and_load_into_the_flat_buffer() {
+        tch::manual_seed(9);
+        let dir = std::env::temp_dir().join(format!("cocrit-networks-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("critic.safetensors");
+        let critic = CriticNet::new(Device::Cpu, 4, 2, 8, NetworkInit::Pytorch);
+        critic.mlp.save(&path).unwrap();
+        let mut names: Vec<(String, Vec<i64>)> = Tensor::read_safetensors(&path).unwrap().into_iter().map(|(n, t)| (n, t.size())).collect();
+        names.sort();
+        let expected = [("l1.bias", vec![8]), ("l1.weight", vec![8, 6]), ("l2.bias", vec![8]), ("l2.weight", vec![8, 8]), ("l3.bias", vec![1]), ("l3.weight", vec![1, 8])];
+        assert_eq!(names, expected.map(|(n, s)| (n.to_string(), s)).to_vec(), "the layers' names and shapes, nothing else");
+
+        let mut other = CriticNet::new(Device::Cpu, 4, 2, 8, NetworkInit::Pytorch);
+        other.mlp.load(&path).unwrap();
+        assert_eq!(Vec::<f32>::try_from(other.mlp.flat.values()).unwrap(), Vec::<f32>::try_from(critic.mlp.flat.values()).unwrap(), "loaded through the views");
+        let (obs, act) = (Tensor::randn([3, 4], (tch::Kind::Float, Device::Cpu)), Tensor::randn([3, 2], (tch::Kind::Float, Device::Cpu)));
+        assert_eq!(Vec::<f32>::try_from(other.forward(&obs, &act).flatten(0, -1)).unwrap(), Vec::<f32>::try_from(critic.forward(&obs, &act).flatten(0, -1)).unwrap());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

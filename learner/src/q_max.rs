@@ -39,13 +39,14 @@ impl QMax {
         self.value
     }
 
-    /// Targets clipped to the bound, and the share of them that were above it.
-    pub fn clip(&self, targets: &Tensor) -> (Tensor, f64) {
+    /// Targets clipped to the bound, and the share of them that were above it as a 0-dim
+    /// tensor (None while there is no bound).
+    pub fn clip(&self, targets: &Tensor) -> (Tensor, Option<Tensor>) {
         if self.value.is_infinite() {
-            return (targets.shallow_clone(), 0.0);
+            return (targets.shallow_clone(), None);
         }
-        let share = targets.gt(self.value).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
-        (targets.clamp_max(self.value), share)
+        let share = targets.gt(self.value).sum(Kind::Float) / targets.numel() as f64;
+        (targets.clamp_max(self.value), Some(share))
     }
 }
 
@@ -116,13 +117,13 @@ mod tests {
         let mut q = QMax::default();
         let y = Tensor::from_slice(&[1.0f32, 5.0, 12.0, -4.0]).view([4, 1]);
         let (unclipped, share) = q.clip(&y);
-        assert_eq!(share, 0.0);
+        assert!(share.is_none());
         assert_eq!(Vec::<f32>::try_from(unclipped.flatten(0, -1)).unwrap(), vec![1.0, 5.0, 12.0, -4.0]);
         for value in [4.5, 3.0] {
             q.observe(&EpisodeSummary { max_discounted_return: value, ..Default::default() });
         }
         let (clipped, share) = q.clip(&y);
         assert_eq!(Vec::<f32>::try_from(clipped.flatten(0, -1)).unwrap(), vec![1.0, 4.5, 4.5, -4.0]);
-        assert_eq!(share, 0.5);
+        assert_eq!(share.unwrap().double_value(&[]), 0.5);
     }
 }

@@ -3,7 +3,7 @@
 
 use cocrit_protocol::messages::TransitionRow;
 use rand::Rng;
-use tch::Tensor;
+use tch::{Device, Kind, Tensor};
 
 /// Fixed-capacity FIFO of transitions with uniform sampling.
 #[derive(Debug, serde::Serialize, serde::Deserialize)]
@@ -18,21 +18,52 @@ pub struct ReplayBuffer {
 }
 
 /// A minibatch as tensors: obs [B, obs], action [B, act], reward [B, 1], next_obs [B, obs],
-/// terminated [B, 1] (1.0 for terminal), from_warmup [B, 1] (1.0 for a warm-up row).
+/// terminated [B, 1] (1.0 for terminal), from_warmup [B, 1] (1.0 for a warm-up row). Every field
+/// is a view of one buffer allocated once, so a batch is refilled in place update after update;
+/// `states` is obs then next_obs, [2B, obs], for one forward pass over both.
 #[derive(Debug)]
 pub struct Batch {
+    pub states: Tensor,
     pub obs: Tensor,
+    pub next_obs: Tensor,
     pub action: Tensor,
     pub reward: Tensor,
-    pub next_obs: Tensor,
     pub terminated: Tensor,
     pub from_warmup: Tensor,
+    /// Rows that came from the warm-up, counted on the host while gathering.
+    pub warmup_rows: usize,
+    size: usize,
+    /// Every field's values, end to end, where the networks are.
+    storage: Tensor,
+    /// Page-locked host copy of `storage` that rows are gathered into, on devices other than
+    /// the CPU.
+    host_staging: Option<Tensor>,
 }
 
 impl Batch {
+    /// A batch of `size` rows on `device` (its values are those of the first fill).
+    pub fn new(size: usize, obs_dim: usize, act_dim: usize, device: Device) -> Self {
+        let (b, o, a) = (size as i64, obs_dim as i64, act_dim as i64);
+        let storage = Tensor::zeros([b * (2 * o + a + 3)], (Kind::Float, device));
+        let mut offset = 0;
+        let mut field = |rows: i64, cols: i64| {
+            let view = storage.narrow(0, offset, rows * cols).view([rows, cols]);
+            offset += rows * cols;
+            view
+        };
+        let states = field(2 * b, o);
+        let (action, reward, terminated, from_warmup) = (field(b, a), field(b, 1), field(b, 1), field(b, 1));
+        let host_staging = (device != Device::Cpu).then(|| storage.to_device(Device::Cpu).pin_memory(device));
+        Self { obs: states.narrow(0, 0, b), next_obs: states.narrow(0, b, b), states, action, reward, terminated, from_warmup, warmup_rows: 0, size, storage, host_staging }
+    }
+
+    pub fn size(&self) -> usize {
+        self.size
+    }
+
     /// Share of the batch's rows that came from the warm-up.
     pub fn warmup_share(&self) -> f64 {
-        self.from_warmup.mean(tch::Kind::Float).double_value(&[])
+        self.warmup_rows as f64 / self.size.max(1) as f64
     }
 }
 
@@ -113,40 +144,44 @@ impl ReplayBuffer {
         Ok(buffer)
     }
 
-    /// A minibatch of `size` transitions drawn uniformly with replacement.
-    pub fn sample<R: Rng>(&self, size: usize, rng: &mut R) -> Batch {
+    /// Refills `batch` with transitions drawn uniformly with replacement.
+    pub fn sample_into<R: Rng>(&self, batch: &mut Batch, rng: &mut R) {
         assert!(self.len > 0, "sampling an empty replay buffer");
-        let indices: Vec<usize> = (0..size).map(|_| rng.random_range(0..self.len)).collect();
-        self.gather(&indices)
+        self.fill(batch, (0..batch.size).map(|_| rng.random_range(0..self.len)));
     }
 
-    /// The transitions at `indices` (positions as in [`Self::get`]) as a batch.
-    pub fn gather(&self, indices: &[usize]) -> Batch {
-        let (o, a, b) = (self.obs_dim, self.act_dim, indices.len());
-        let mut obs = Vec::with_capacity(b * o);
-        let mut action = Vec::with_capacity(b * a);
-        let mut reward = Vec::with_capacity(b);
-        let mut next_obs = Vec::with_capacity(b * o);
-        let mut terminated = Vec::with_capacity(b);
-        let mut from_warmup = Vec::with_capacity(b);
+    /// The transitions at `indices` (positions as in [`Self::get`]) as a new batch on `device`.
+    pub fn gather(&self, indices: &[usize], device: Device) -> Batch {
+        let mut batch = Batch::new(indices.len(), self.obs_dim, self.act_dim, device);
+        self.fill(&mut batch, indices.iter().copied());
+        batch
+    }
+
+    /// Writes the rows at `indices` (one per batch row) into the batch's memory, with one copy
+    /// to the device where the batch lives elsewhere.
+    fn fill(&self, batch: &mut Batch, indices: impl Iterator<Item = usize>) {
+        let (o, a, b) = (self.obs_dim, self.act_dim, batch.size);
+        let (action_at, reward_at) = (2 * b * o, 2 * b * o + b * a);
+        let (terminated_at, warmup_at) = (reward_at + b, reward_at + 2 * b);
         let flag = |f: bool| if f { 1.0f32 } else { 0.0 };
-        for &i in indices {
+        let host = batch.host_staging.as_mut().unwrap_or(&mut batch.storage);
+        // SAFETY: the batch's tensors are not used while its memory is refilled (`batch` is
+        // borrowed mutably, and an update's graph is gone once the update returns).
+        let out = unsafe { crate::host_memory::values_mut(host) };
+        let mut warmup_rows = 0;
+        for (k, i) in indices.enumerate() {
             let row = self.get(i);
-            obs.extend_from_slice(row.obs);
-            action.extend_from_slice(row.action);
-            reward.push(row.reward);
-            next_obs.extend_from_slice(row.next_obs);
-            terminated.push(flag(row.terminated));
-            from_warmup.push(flag(row.from_warmup));
+            out[k * o..(k + 1) * o].copy_from_slice(row.obs);
+            out[(b + k) * o..(b + k + 1) * o].copy_from_slice(row.next_obs);
+            out[action_at + k * a..action_at + (k + 1) * a].copy_from_slice(row.action);
+            out[reward_at + k] = row.reward;
+            out[terminated_at + k] = flag(row.terminated);
+            out[warmup_at + k] = flag(row.from_warmup);
+            warmup_rows += usize::from(row.from_warmup);
         }
-        let (b, o, a) = (b as i64, o as i64, a as i64);
-        Batch {
-            obs: Tensor::from_slice(&obs).view([b, o]),
-            action: Tensor::from_slice(&action).view([b, a]),
-            reward: Tensor::from_slice(&reward).view([b, 1]),
-            next_obs: Tensor::from_slice(&next_obs).view([b, o]),
-            terminated: Tensor::from_slice(&terminated).view([b, 1]),
-            from_warmup: Tensor::from_slice(&from_warmup).view([b, 1]),
+        batch.warmup_rows = warmup_rows;
+        if let Some(staging) = &batch.host_staging {
+            batch.storage.copy_(staging);
         }
     }
 }
@@ -185,14 +220,15 @@ mod tests {
             payload.extend(row(k as f32));
         }
         buf.push_rows(&payload);
-        let batch = buf.gather(&[4, 0, 3]);
+        let batch = buf.gather(&[4, 0, 3], Device::Cpu);
         assert_eq!(batch.obs.size(), vec![3, 2]);
         assert_eq!(Vec::<f32>::try_from(batch.reward.flatten(0, -1)).unwrap(), vec![40.0, 0.0, 30.0]);
         assert_eq!(Vec::<f32>::try_from(batch.action.flatten(0, -1)).unwrap(), vec![-4.0, 0.0, -3.0]);
         assert_eq!(Vec::<f32>::try_from(batch.next_obs.flatten(0, -1)).unwrap(), vec![5.0, 5.1, 1.0, 1.1, 4.0, 4.1]);
         assert_eq!(Vec::<f32>::try_from(batch.terminated.flatten(0, -1)).unwrap(), vec![0.0, 1.0, 1.0]);
         assert_eq!(Vec::<f32>::try_from(batch.from_warmup.flatten(0, -1)).unwrap(), vec![0.0, 1.0, 0.0]);
-        assert!((batch.warmup_share() - 1.0 / 3.0).abs() < 1e-7);
+        assert_eq!((batch.warmup_rows, batch.warmup_share()), (1, 1.0 / 3.0));
+        assert_eq!(Vec::<f32>::try_from(batch.states.flatten(0, -1)).unwrap(), vec![4.0, 4.1, 0.0, 0.1, 3.0, 3.1, 5.0, 5.1, 1.0, 1.1, 4.0, 4.1]);
     }
 
     #[test]
@@ -217,8 +253,11 @@ mod tests {
         }
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         let mut counts = [0usize; 8];
+        let mut batch = Batch::new(64, 2, 1, Device::Cpu);
+        let storage = batch.states.data_ptr();
         for _ in 0..200 {
-            let batch = buf.sample(64, &mut rng);
+            buf.sample_into(&mut batch, &mut rng);
+            assert_eq!(batch.states.data_ptr(), storage, "refilled in place");
             for r in Vec::<f32>::try_from(batch.reward.flatten(0, -1)).unwrap() {
                 counts[(r / 10.0) as usize] += 1;
             }

@@ -86,6 +86,31 @@ pub enum NetworkInit {
     Kaiming,
 }
 
+/// Where the learner's networks, optimizer state and minibatches live.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LearnerDevice {
+    /// The first CUDA device when there is one, else the CPU (saying so in one log line).
+    Auto,
+    /// The CPU.
+    Cpu,
+    /// The first CUDA device; an error where there is none.
+    Cuda,
+}
+
+impl LearnerDevice {
+    pub const ALLOWED: &'static str = "auto, cpu, cuda";
+
+    pub fn parse(name: &str) -> Result<Self, ConfigError> {
+        match name {
+            "auto" => Ok(Self::Auto),
+            "cpu" => Ok(Self::Cpu),
+            "cuda" => Ok(Self::Cuda),
+            _ => Err(ConfigError::Invalid { field: "learner.device", value: format!("'{name}'"), allowed: Self::ALLOWED }),
+        }
+    }
+}
+
 impl fmt::Display for Algo {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.name())
@@ -243,8 +268,12 @@ pub struct LearnerSection {
     pub broadcast_every: u64,
     /// Env steps between rows of train.csv. Default 1000.
     pub log_every: u64,
-    /// libtorch intra-op threads. Default 1 (the other cores step environments).
+    /// libtorch intra-op threads. Default 1: measured on 2 cores with an actor running, a
+    /// second thread makes an update slower, not faster (README, "Learner throughput").
     pub threads: usize,
+    /// Where the networks, optimizer state and minibatches live: `cpu` (default), `cuda` (an
+    /// error without a GPU) or `auto` (CUDA when there is a GPU, else the CPU).
+    pub device: LearnerDevice,
     /// Critic steps per update, each on its own minibatch, before the one actor step
     /// (Fig. 4 of the paper varies it). Default 1.
     pub critic_steps_per_update: usize,
@@ -288,6 +317,7 @@ impl Default for LearnerSection {
             broadcast_every: 1,
             log_every: 1_000,
             threads: 1,
+            device: LearnerDevice::Cpu,
             critic_steps_per_update: 1,
             compat_lambda: 0.7,
             baseline_every: 3_000,

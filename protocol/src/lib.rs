@@ -13,7 +13,7 @@ pub mod namespace;
 pub mod services;
 pub mod shm_fault;
 
-pub use config::{Algo, ConfigError, EnergyReduction, NetworkInit, NoiseKind, RunConfig};
+pub use config::{Algo, ConfigError, EnergyReduction, LearnerDevice, NetworkInit, NoiseKind, RunConfig};
 pub use messages::{
     EpisodeSummary, EvalRequestHeader, EvalResultHeader, TransitionHeader, TransitionRow,
     WeightsHeader,

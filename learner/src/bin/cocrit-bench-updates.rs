@@ -1,8 +1,13 @@
 //! `cocrit-bench-updates`: the learner's update rate alone (no IPC, no actors), per
-//! algorithm, the cost of one compatibility score and of one checkpoint over a full buffer, on a replay buffer of random transitions of the given env's sizes. Compare with
-//! a run's `updates_per_s` in train.csv to get the cost of ingesting and broadcasting.
+//! algorithm, the cost of one compatibility score and of one checkpoint over a full buffer, on
+//! a replay buffer of random transitions of the given env's sizes. Compare with a run's
+//! `updates_per_s` in train.csv to get the cost of ingesting and broadcasting.
 //!
-//!   target/release/cocrit-bench-updates [--env NAME] [--updates N] [--rounds R]
+//!   target/release/cocrit-bench-updates [--env NAME] [--updates N] [--rounds R] [--threads T]
+//!       [--device cpu|cuda|auto] [--json]
+//!
+//! With `--json` it prints only the update rates, one JSON line per algorithm
+//! (`deploy/bench/updates.sh` sets them beside PyTorch's).
 
 use anyhow::Result;
 use clap::Parser;
@@ -13,11 +18,15 @@ use cocrit_learner::q_max::QMax;
 use cocrit_learner::replay::ReplayBuffer;
 use cocrit_protocol::config::LearnerSection;
 use cocrit_protocol::messages::TransitionRow;
-use cocrit_protocol::{ActorLayout, Algo};
+use cocrit_learner::replay::Batch;
+use cocrit_protocol::{ActorLayout, Algo, LearnerDevice};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::time::Instant;
 use tch::Device;
+
+/// Updates before each algorithm's timed rounds (PyTorch's benchmark warms up with 50 too).
+const WARMUP_UPDATES: usize = 50;
 
 #[derive(Parser, Debug)]
 #[command(about = "Learner updates/s without IPC, per algorithm")]
@@ -30,6 +39,15 @@ struct Args {
     /// Timed rounds per algorithm (the median is reported).
     #[arg(long, default_value_t = 5)]
     rounds: usize,
+    /// libtorch intra-op threads [default: learner.threads]
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Where the networks live: cpu, cuda or auto
+    #[arg(long, default_value = "cpu", value_parser = |s: &str| LearnerDevice::parse(s))]
+    device: LearnerDevice,
+    /// Print one JSON line of updates/s per algorithm and nothing else
+    #[arg(long)]
+    json: bool,
 }
 
 /// A learner state around `replay` as the learner would checkpoint it.
@@ -59,7 +77,9 @@ fn main() -> Result<()> {
     let args = Args::parse();
     let spec = cocrit_envs::spec(&args.env)?;
     let config = LearnerSection::default();
-    tch::set_num_threads(config.threads as i32);
+    let threads = args.threads.unwrap_or(config.threads);
+    tch::set_num_threads(threads as i32);
+    let device = cocrit_learner::device::resolve(args.device)?;
     let layout = ActorLayout { obs_dim: spec.obs_dim, hidden: config.hidden, act_dim: spec.act_dim };
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mut replay = ReplayBuffer::new(config.replay_capacity, spec.obs_dim, spec.act_dim);
@@ -73,34 +93,53 @@ fn main() -> Result<()> {
     }
     let mut q_max = QMax::default();
     q_max.observe(&cocrit_protocol::EpisodeSummary { max_discounted_return: 10.0, ..Default::default() });
-    let mut flat = vec![0.0f32; layout.param_count()];
-    println!("env {} (obs {}, act {}), batch {}, hidden {}, {} thread(s), {} updates x {} rounds", spec.name, spec.obs_dim, spec.act_dim, config.batch_size, config.hidden, config.threads, args.updates, args.rounds);
-    println!("| algo | updates/s (median) | vs ddpg | baseline pass over 5e4 (ms) | actor flatten (us) |");
-    println!("|---|---|---|---|---|");
+    let mut figures = cocrit_learner::figures::FigureLog::new(device);
+    let mut batch = [Batch::new(config.batch_size, spec.obs_dim, spec.act_dim, device)];
+    if !args.json {
+        println!("env {} (obs {}, act {}), batch {}, hidden {}, {threads} thread(s), {device:?}, {} updates x {} rounds", spec.name, spec.obs_dim, spec.act_dim, config.batch_size, config.hidden, args.updates, args.rounds);
+        println!("| algo | updates/s (median) | vs ddpg | baseline pass over 5e4 (ms) | weights to host (us) |");
+        println!("|---|---|---|---|---|");
+    }
     let mut ddpg_rate = None;
     for algo in Algo::ALL {
         tch::manual_seed(0);
-        let mut learner = Ddpg::new(Device::Cpu, layout, &config, algo)?;
+        let mut learner = Ddpg::new(device, layout, &config, algo)?;
         let baseline_ms = learner.recompute_baseline(&replay).as_secs_f64() * 1e3;
+        // Untimed, as PyTorch's benchmark does: the allocator's and caches' first updates.
+        let mut updates = |learner: &mut Ddpg, n: usize| {
+            for k in 0..n {
+                replay.sample_into(&mut batch[0], &mut rng);
+                figures.record(&learner.update(&batch, &q_max));
+                // As in a run: the figures are read once per log period (1000 updates).
+                if k % 1000 == 999 || k + 1 == n {
+                    figures.read();
+                }
+            }
+        };
+        updates(&mut learner, WARMUP_UPDATES);
         let mut rates = Vec::new();
         for _ in 0..args.rounds {
             let t0 = Instant::now();
-            for _ in 0..args.updates {
-                let batch = replay.sample(config.batch_size, &mut rng);
-                learner.update(std::slice::from_ref(&batch), &q_max);
-            }
+            updates(&mut learner, args.updates);
             rates.push(args.updates as f64 / t0.elapsed().as_secs_f64());
         }
         rates.sort_by(f64::total_cmp);
         let median = rates[rates.len() / 2];
+        if args.json {
+            println!("{}", serde_json::json!({"side": "cocrit", "algo": algo.name(), "env": spec.name, "threads": threads, "updates_per_s": (median * 10.0).round() / 10.0, "obs": spec.obs_dim, "act": spec.act_dim}));
+            continue;
+        }
         let base = *ddpg_rate.get_or_insert(median);
         let t0 = Instant::now();
         for _ in 0..100 {
-            learner.actor.flatten_into(&mut flat);
+            std::hint::black_box(learner.actor.broadcast_values());
         }
-        let flatten_us = t0.elapsed().as_secs_f64() * 1e6 / 100.0;
+        let to_host_us = t0.elapsed().as_secs_f64() * 1e6 / 100.0;
         let baseline = if algo.compatible_critic() { format!("{baseline_ms:.1}") } else { "-".into() };
-        println!("| {algo} | {median:.0} | {:.3} | {baseline} | {flatten_us:.0} |", median / base);
+        println!("| {algo} | {median:.0} | {:.3} | {baseline} | {to_host_us:.1} |", median / base);
+    }
+    if args.json {
+        return Ok(());
     }
     tch::manual_seed(0);
     let learner = Ddpg::new(Device::Cpu, layout, &config, Algo::Ddpg)?;

@@ -114,7 +114,7 @@ fn main() -> Result<()> {
     let replay = load_replay(&samples_dir)?;
     let t0 = Instant::now();
     let rows = compat::sample_rows(&replay, args.samples, args.seed);
-    let batch = replay.gather(&rows);
+    let batch = replay.gather(&rows, tch::Device::Cpu);
     let sketch = CountSketch::new(rows.len(), args.buckets, args.seed);
     let scores = compat::scores(&first.kernels(&batch.obs, &batch.action, &sketch), &second.kernels(&batch.obs, &batch.action, &sketch));
     let out = serde_json::json!({
