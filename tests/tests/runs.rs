@@ -67,9 +67,19 @@ fn two_actor_run_finishes_with_complete_outputs() {
         assert!(0.3 - 1e-6 <= lo && lo <= mean && mean <= hi && hi <= 1.7 + 1e-6, "{r:?}");
         assert!(r["baseline"].parse::<f64>().unwrap() >= 2.0 - 1e-6, "energies are at least 2");
     }
-    // Q_max is finite once an episode (1000 steps) has ended, and the summary has it.
-    let q_max = s["q_max"].as_f64().expect("a finite Q_max after episodes ended");
-    assert!(q_max.is_finite() && q_max <= 1.0 / (1.0 - 0.95) + 1e-6, "swingup rewards are at most 1: {q_max}");
+    // Q_max counts only episodes a learned policy acted from their first step to their last
+    // (README, "Q_max"): each actor's first 1000-step episode began before weights reached it,
+    // so unless one actor ran a second whole episode (2000 of the 3000 steps), Q_max is still
+    // +infinity (null in summary.json) and no target was clipped.
+    match s["q_max"].as_f64() {
+        None => {
+            assert!(s["q_max"].is_null(), "{}", s["q_max"]);
+            for r in &trained {
+                assert_eq!(r["target_clipped_share"].parse::<f64>().unwrap(), 0.0, "{r:?}");
+            }
+        }
+        Some(q_max) => assert!(q_max <= 1.0 / (1.0 - 0.95) + 1e-6, "swingup rewards are at most 1: {q_max}"),
+    }
     assert!(s["baseline_recomputations"].as_u64().unwrap() >= 1);
 
     // Compatibility scores at every evaluation, summed over 3 x 3 layer pairs of [0, 1] each.
