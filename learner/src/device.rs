@@ -1,6 +1,10 @@
 //! Where the learner's tensors live (`learner.device`): the CPU, the first CUDA device, or
 //! whichever of the two this machine has. Only the choice; what runs where is the networks',
 //! optimizers' and minibatches' business.
+//!
+//! The binaries do not link libtorch's CUDA backend (it costs every process about 0.8 s of
+//! start-up and 400 MB resident here): `cuda` and `auto` load it at run time first, which
+//! registers it with libtorch as linking would.
 
 use cocrit_protocol::LearnerDevice;
 use tch::{Cuda, Device};
@@ -23,10 +27,20 @@ pub fn resolve_with(choice: LearnerDevice, cuda_devices: i64) -> Result<Device, 
     }
 }
 
+/// Loads libtorch's CUDA backend (found through the binaries' run-time search path, beside
+/// libtorch_cpu); false where it is missing (a CPU-only libtorch).
+fn load_cuda_backend() -> bool {
+    // SAFETY: dlopen with a constant, nul-terminated name; the handle is kept for the life of
+    // the process (never closed), as a linked library would be.
+    let handle = unsafe { libc::dlopen(c"libtorch_cuda.so".as_ptr(), libc::RTLD_NOW | libc::RTLD_GLOBAL) };
+    !handle.is_null()
+}
+
 /// The device `choice` names on this machine; `auto` without a GPU says once that it falls
 /// back to the CPU.
 pub fn resolve(choice: LearnerDevice) -> Result<Device, DeviceError> {
-    let devices = if Cuda::is_available() { Cuda::device_count() } else { 0 };
+    let backend = choice != LearnerDevice::Cpu && load_cuda_backend();
+    let devices = if backend && Cuda::is_available() { Cuda::device_count() } else { 0 };
     let device = resolve_with(choice, devices)?;
     match (choice, device) {
         (LearnerDevice::Auto, Device::Cpu) => tracing::info!("learner.device = auto: no CUDA device here, the learner runs on the CPU"),
@@ -50,12 +64,14 @@ mod tests {
         assert_eq!(resolve_with(LearnerDevice::Cpu, 1), Ok(Device::Cpu));
     }
 
-    /// On this machine (no GPU): the real libtorch answer, and the one log line of `auto`.
+    /// On a machine without a GPU (this one): libtorch's own answer with its CUDA backend
+    /// loaded, and the one log line of `auto`.
     #[test]
     fn on_a_machine_without_a_gpu_cuda_is_refused_and_auto_runs_on_the_cpu() {
-        if Cuda::is_available() {
+        if std::path::Path::new("/dev/nvidia0").exists() {
             return;
         }
+        assert!(load_cuda_backend(), "the PyPI wheel carries libtorch_cuda beside libtorch_cpu");
         assert!(resolve(LearnerDevice::Cuda).unwrap_err().to_string().contains("learner.device = cuda"));
         assert_eq!(resolve(LearnerDevice::Auto).unwrap(), Device::Cpu);
     }

@@ -119,8 +119,14 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
     let lc = &config.learner;
     let layout = ActorLayout { obs_dim, hidden: lc.hidden, act_dim };
     let param_count = layout.param_count();
-    let actors = config.run.actors.resolve(std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let actors = config.run.actors.resolve(cores);
 
+    if lc.threads > 1 && lc.threads + actors > cores {
+        // libtorch's OpenMP threads wait for each other at every operation: on cores the actors
+        // need, a second thread made updates 14-18x slower here (2 cores, one actor).
+        tracing::warn!(threads = lc.threads, actors, cores, "learner.threads + actors exceed the cores: expect far slower updates; 1 thread is the measured best here");
+    }
     tch::set_num_threads(lc.threads as i32);
     tch::manual_seed(config.run.seed as i64);
     let mut rng = ChaCha8Rng::seed_from_u64(config.run.seed ^ 0x006c_6561_726e_6572);

@@ -268,8 +268,9 @@ pub struct LearnerSection {
     pub broadcast_every: u64,
     /// Env steps between rows of train.csv. Default 1000.
     pub log_every: u64,
-    /// libtorch intra-op threads. Default 1: measured on 2 cores with an actor running, a
-    /// second thread makes an update slower, not faster (README, "Learner throughput").
+    /// libtorch intra-op threads. Default 1. Rule: more only where idle cores are left beyond
+    /// the actors (threads + actors <= cores): measured on 2 cores with an actor running, a
+    /// second thread made updates 14-18x slower (README, "Learner throughput").
     pub threads: usize,
     /// Where the networks, optimizer state and minibatches live: `cpu` (default), `cuda` (an
     /// error without a GPU) or `auto` (CUDA when there is a GPU, else the CPU).
