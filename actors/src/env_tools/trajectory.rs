@@ -43,18 +43,14 @@ pub const TOLERANCES: Tolerances = Tolerances {
     obs: 0.05,
 };
 
-/// One PyBullet step as recorded.
+/// One PyBullet step as recorded: the action, what it gave, and the robot's readings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RecordedStep {
     pub action: Vec<f32>,
     pub obs: Vec<f32>,
     pub reward: f32,
-    pub torso_z: f32,
-    pub pitch: f32,
-    pub forward_velocity: f32,
-    pub joint_positions: Vec<f32>,
-    pub joint_velocities: Vec<f32>,
-    pub feet_contact: Vec<f32>,
+    #[serde(flatten)]
+    pub readings: WalkerReadings,
     pub done: bool,
 }
 
@@ -92,9 +88,9 @@ impl RecordedTrajectory {
             let at = Some(index + 1);
             check("action", step.action.len(), spec.act_dim, at)?;
             check("obs", step.obs.len(), spec.obs_dim, at)?;
-            check("joint_positions", step.joint_positions.len(), hinges, at)?;
-            check("joint_velocities", step.joint_velocities.len(), hinges, at)?;
-            check("feet_contact", step.feet_contact.len(), feet, at)?;
+            check("joint_positions", step.readings.joint_positions.len(), hinges, at)?;
+            check("joint_velocities", step.readings.joint_velocities.len(), hinges, at)?;
+            check("feet_contact", step.readings.feet_contact.len(), feet, at)?;
             if step.action.iter().any(|a| !a.is_finite()) {
                 bail!("{}: non-finite action at step {}", path.display(), index + 1);
             }
@@ -199,11 +195,12 @@ pub fn replay(trajectory: &RecordedTrajectory, per_step: bool) -> anyhow::Result
     let mut returns = [0.0f64; 2];
     let mut comparisons = Vec::new();
     let mut steps = 0;
-    for (index, recorded) in trajectory.steps.iter().enumerate() {
-        let outcome = env.step(&recorded.action, &mut obs)?;
+    for (index, step) in trajectory.steps.iter().enumerate() {
+        let recorded = &step.readings;
+        let outcome = env.step(&step.action, &mut obs)?;
         steps += 1;
         let ours: WalkerReadings = env.readings();
-        let obs_diff: Vec<f32> = obs.iter().zip(&recorded.obs).map(|(a, b)| a - b).collect();
+        let obs_diff: Vec<f32> = obs.iter().zip(&step.obs).map(|(a, b)| a - b).collect();
         let joint_gap = max_abs_diff(&ours.joint_positions, &recorded.joint_positions);
         let gaps = [
             (ours.torso_z - recorded.torso_z).abs(),
@@ -225,21 +222,21 @@ pub fn replay(trajectory: &RecordedTrajectory, per_step: bool) -> anyhow::Result
             *sum += f64::from(gap);
         }
         returns[0] += f64::from(outcome.reward);
-        returns[1] += f64::from(recorded.reward);
+        returns[1] += f64::from(step.reward);
         if per_step {
             comparisons.push(StepComparison {
                 step: index + 1,
                 torso_z: [ours.torso_z, recorded.torso_z],
                 pitch: [ours.pitch, recorded.pitch],
                 forward_velocity: [ours.forward_velocity, recorded.forward_velocity],
-                reward: [outcome.reward, recorded.reward],
+                reward: [outcome.reward, step.reward],
                 joint_positions: [ours.joint_positions, recorded.joint_positions.clone()],
                 joint_velocities: [ours.joint_velocities, recorded.joint_velocities.clone()],
                 feet_contact: [ours.feet_contact, recorded.feet_contact.clone()],
                 obs_diff,
             });
         }
-        if outcome.terminated || outcome.truncated || recorded.done {
+        if outcome.terminated || outcome.truncated || step.done {
             break;
         }
     }
@@ -292,17 +289,11 @@ mod tests {
         for _ in 0..steps {
             let action: Vec<f32> = (0..spec.act_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
             let outcome = env.step(&action, &mut obs).expect("step");
-            let readings = env.readings();
             recorded.push(RecordedStep {
                 action,
                 obs: obs.clone(),
                 reward: outcome.reward,
-                torso_z: readings.torso_z,
-                pitch: readings.pitch,
-                forward_velocity: readings.forward_velocity,
-                joint_positions: readings.joint_positions,
-                joint_velocities: readings.joint_velocities,
-                feet_contact: readings.feet_contact,
+                readings: env.readings(),
                 done: outcome.terminated || outcome.truncated,
             });
             if outcome.terminated || outcome.truncated {
@@ -345,9 +336,10 @@ mod tests {
     #[test]
     fn a_gap_breaks_only_its_quantitys_streak_from_that_step() {
         let mut recorded = record_ours("half_cheetah", 4, 60);
-        recorded.steps[9].torso_z += 0.1;
+        recorded.steps[9].readings.torso_z += 0.1;
         recorded.steps[19].obs[5] += 1.0;
-        recorded.steps[29].feet_contact[0] = 1.0 - recorded.steps[29].feet_contact[0];
+        let contact = &mut recorded.steps[29].readings.feet_contact[0];
+        *contact = 1.0 - *contact;
         let report = replay(&recorded, false).expect("replay");
         assert_eq!(report.steps_within.torso_z, 9);
         assert_eq!(report.steps_within.obs, 19);
@@ -372,7 +364,7 @@ mod tests {
     #[test]
     fn bad_files_are_refused_with_the_reason() {
         let mut recorded = record_ours("hopper", 6, 3);
-        recorded.steps[1].joint_positions.pop();
+        recorded.steps[1].readings.joint_positions.pop();
         let error = RecordedTrajectory::from_file(&write(&recorded, "short")).expect_err("short joints");
         let message = format!("{error:#}");
         assert!(message.contains("joint_positions has 2 entries at step 2, hopper needs 3"), "{message}");

@@ -43,8 +43,8 @@ struct TorsoReading {
 }
 
 /// The physical quantities the open-loop comparison with PyBullet reads after a step (the
-/// observation aside), as PyBullet's robot objects report them.
-#[derive(Debug, Clone, PartialEq)]
+/// observation aside), as PyBullet's robot objects report them (and its recorder writes them).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct WalkerReadings {
     /// Torso COM height (`robot_body.pose().xyz()[2]`).
     pub torso_z: f32,
