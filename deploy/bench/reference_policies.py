@@ -399,6 +399,8 @@ def evaluate(args):
 # without a policy (passive drop, a periodic full-torque sweep, uniform noise).
 SINE_HZ = 1.5
 OPEN_LOOP = ("zero", "sine", "random")
+# The walkers' env step in seconds (4 substeps of 0.004125 s).
+ENV_DT = 0.0165
 
 
 def open_loop_actor(kind, act_dim, seed):
@@ -406,7 +408,7 @@ def open_loop_actor(kind, act_dim, seed):
     step = [0]
 
     def act(_obs):
-        t = step[0] * counterparts_dt()
+        t = step[0] * ENV_DT
         step[0] += 1
         if kind == "zero":
             return np.zeros(act_dim, dtype=np.float32)
@@ -414,11 +416,6 @@ def open_loop_actor(kind, act_dim, seed):
             return np.sin(2 * np.pi * SINE_HZ * t + np.arange(act_dim) * np.pi / 2).astype(np.float32)
         return rng.uniform(-1, 1, act_dim).astype(np.float32)
     return act
-
-
-def counterparts_dt():
-    """The walkers' env step in seconds (4 substeps of 0.004125 s)."""
-    return 0.0165
 
 
 def record_trajectory(args):
