@@ -1,29 +1,30 @@
 //! The rapier side of a walker: builds the multibody of a [`Robot`] on a ground plane, applies
-//! hinge torques and Bullet's drag and limit behaviour, steps, and reads back the state.
-//! Differences from PyBullet are marked `[M]` where they arise.
+//! hinge torques and Bullet's drag, steps it substep by substep with Bullet's constraint pass
+//! ([`super::constraint_pass`]) for the ground contacts and joint limits, and reads back the
+//! state. Differences from PyBullet are marked `[M]` where they arise.
 
 use rapier3d::prelude::*;
 
+use super::constraint_pass::{BodyFrame, ConstraintPass, ContactShape, LimitSpec, breaking_threshold};
 use super::robot::{Robot, Root, Shape};
-use crate::bullet::{drag_factor, limit_softness, limit_violation};
+use crate::bullet::drag_factor;
 use crate::world_copy::WorldCopy;
 
-/// PyBullet's env step: 4 substeps of 0.004125 s. Rapier's `num_solver_iterations` are TGS
-/// substeps, so one rapier step of 0.0165 s with 4 iterations runs the same substeps with a
-/// single collision pass, about 4× faster than 4 steps (`../shared/ENVS.md` §4).
-// [M] PyBullet runs 5 PGS iterations per substep and detects collisions every substep.
+/// PyBullet's env step: 4 substeps of 0.004125 s, each a rapier step of the multibody alone
+/// (no rapier contacts or limits) followed by Bullet's constraint pass. The contacts and limits
+/// act within every substep as Bullet's do; rapier's own solver (soft contacts, limits engaged
+/// after a violation, one collision pass per step) gave the reference gaits no forward progress
+/// (`deploy/reports/env_fidelity.md` §4).
 pub(crate) const TIMESTEP: f32 = 0.0165;
 pub(crate) const SUBSTEPS: usize = 4;
+const SUBSTEP: f32 = TIMESTEP / SUBSTEPS as f32;
 const GRAVITY: f32 = 9.8;
 /// Ground friction (`plane_stadium.sdf` after `changeDynamics`); Bullet multiplies coefficients.
 const GROUND_FRICTION: f32 = 0.8;
 // [M] The ground's restitution 0.5 times the MJCF geoms' 0 is 0 under Bullet's product rule too.
-/// A link touches the ground if a contact point lies within this distance: Bullet keeps manifold
-/// points up to its contact breaking threshold 0.02 m, and `getContactPoints` reports them.
-const CONTACT_DISTANCE: f32 = 0.02;
-/// Robot shapes collide with the ground only (PyBullet showed no self-contacts [M]).
+/// The robot's shapes are in the world for the renderer only: rapier collides nothing and the
+/// ground is the constraint pass's plane z = 0 (PyBullet showed no self-contacts [M]).
 const ROBOT_GROUP: Group = Group::GROUP_1;
-const GROUND_GROUP: Group = Group::GROUP_2;
 
 /// One rapier body: a hinged link, or the torso, with any links welded to it.
 struct Body {
@@ -92,13 +93,12 @@ pub(crate) struct PhysicsState {
 /// A robot's rapier world: the ground, its bodies and its multibody.
 pub(crate) struct Articulation {
     world: PhysicsWorld,
-    ground: ColliderHandle,
     bodies: Vec<Body>,
     /// For every robot link, the index of the body that carries it.
     link_body: Vec<usize>,
-    /// For every robot link, its colliders.
-    link_colliders: Vec<Vec<ColliderHandle>>,
     hinges: Vec<HingeJoint>,
+    /// Bullet's contacts and joint limits.
+    constraints: ConstraintPass,
     /// Per body, its frame origin at the reset pose.
     origins: Vec<Vector>,
     /// Any joint of the multibody, to reach it.
@@ -111,27 +111,12 @@ impl Articulation {
     /// Builds `robot` at its reset pose (all hinges at 0), at rest.
     pub fn new(robot: &Robot) -> Self {
         let integration_parameters = IntegrationParameters {
-            dt: TIMESTEP,
-            num_solver_iterations: SUBSTEPS,
+            dt: SUBSTEP,
+            num_solver_iterations: 1,
             max_ccd_substeps: 0,
             ..IntegrationParameters::default()
         };
         let mut world = crate::bullet::z_up_world(GRAVITY, integration_parameters);
-        let ground_body = world.insert_body(RigidBodyBuilder::fixed());
-        let ground = world.insert_collider(
-            ColliderBuilder::new(SharedShape::halfspace(Vector::Z))
-                .friction(GROUND_FRICTION)
-                .friction_combine_rule(CoefficientCombineRule::Multiply)
-                .restitution(0.0)
-                .restitution_combine_rule(CoefficientCombineRule::Multiply)
-                .collision_groups(InteractionGroups::new(
-                    GROUND_GROUP,
-                    ROBOT_GROUP,
-                    InteractionTestMode::And,
-                )),
-            Some(ground_body),
-        );
-
         // Which body carries each link: its own if hinged (or the torso), else its parent's.
         let mut link_body = Vec::with_capacity(robot.links.len());
         let mut body_links: Vec<usize> = Vec::new();
@@ -178,38 +163,24 @@ impl Articulation {
             });
         }
 
-        let robot_groups = InteractionGroups::new(ROBOT_GROUP, GROUND_GROUP, InteractionTestMode::And);
-        let mut link_colliders = Vec::with_capacity(robot.links.len());
+        // Shapes for the renderer: massless (PyBullet's masses are set on the body) and colliding
+        // with nothing.
+        let robot_groups = InteractionGroups::new(ROBOT_GROUP, Group::NONE, InteractionTestMode::And);
         for (link, &body) in robot.links.iter().zip(&link_body) {
             let origin = origins[body];
-            let colliders = link
-                .shapes
-                .iter()
-                .map(|shape| {
-                    let builder = match *shape {
-                        Shape::Capsule { from, to, radius } => ColliderBuilder::capsule_from_endpoints(
-                            Vector::from_array(from) - origin,
-                            Vector::from_array(to) - origin,
-                            radius,
-                        ),
-                        Shape::Sphere { center, radius } => {
-                            ColliderBuilder::ball(radius).translation(Vector::from_array(center) - origin)
-                        }
-                    };
-                    world.insert_collider(
-                        builder
-                            // PyBullet's masses are set on the body; the shapes add none.
-                            .density(0.0)
-                            .friction(robot.friction)
-                            .friction_combine_rule(CoefficientCombineRule::Multiply)
-                            .restitution(0.0)
-                            .restitution_combine_rule(CoefficientCombineRule::Multiply)
-                            .collision_groups(robot_groups),
-                        Some(bodies[body].handle),
-                    )
-                })
-                .collect();
-            link_colliders.push(colliders);
+            for shape in &link.shapes {
+                let builder = match *shape {
+                    Shape::Capsule { from, to, radius } => ColliderBuilder::capsule_from_endpoints(
+                        Vector::from_array(from) - origin,
+                        Vector::from_array(to) - origin,
+                        radius,
+                    ),
+                    Shape::Sphere { center, radius } => {
+                        ColliderBuilder::ball(radius).translation(Vector::from_array(center) - origin)
+                    }
+                };
+                world.insert_collider(builder.density(0.0).collision_groups(robot_groups), Some(bodies[body].handle));
+            }
         }
         for body in &bodies {
             world.bodies[body.handle].recompute_mass_properties_from_colliders(&world.colliders);
@@ -233,7 +204,6 @@ impl Articulation {
             let axis = Vector::from_array(hinge.axis).normalize();
             let joint = RevoluteJointBuilder::new(axis)
                 .local_anchor1(Vector::from_array(hinge.anchor) - origins[parent_body])
-                .limits(hinge.range)
                 .contacts_enabled(false);
             let handle = world
                 .insert_multibody_joint(bodies[parent_body].handle, bodies[child_body].handle, joint)
@@ -258,8 +228,65 @@ impl Articulation {
                 .id;
         }
 
+        let constraints = Self::constraint_pass(robot, &world, multibody_key, &bodies, &link_body, &hinges, &origins);
         let pristine = WorldCopy::of(&world);
-        Self { world, ground, bodies, link_body, link_colliders, hinges, origins, multibody_key, pristine }
+        Self { world, bodies, link_body, hinges, constraints, origins, multibody_key, pristine }
+    }
+
+    /// Bullet's constraint pass for `robot` as built: every shape with its link's breaking
+    /// threshold, every hinge's limits.
+    fn constraint_pass(
+        robot: &Robot,
+        world: &PhysicsWorld,
+        multibody_key: MultibodyJointHandle,
+        bodies: &[Body],
+        link_body: &[usize],
+        hinges: &[HingeJoint],
+        origins: &[Vector],
+    ) -> ConstraintPass {
+        let (multibody, _) = world.multibody_joints.get(multibody_key).expect("just built");
+        let mut shapes = Vec::new();
+        for (index, link) in robot.links.iter().enumerate() {
+            let body = link_body[index];
+            let spheres: Vec<(Vector, f32)> = link
+                .shapes
+                .iter()
+                .flat_map(|shape| match *shape {
+                    Shape::Capsule { from, to, radius } => {
+                        vec![(Vector::from_array(from), radius), (Vector::from_array(to), radius)]
+                    }
+                    Shape::Sphere { center, radius } => vec![(Vector::from_array(center), radius)],
+                })
+                .collect();
+            let threshold = breaking_threshold(&spheres, Vector::from_array(link.com));
+            let origin = origins[body];
+            shapes.extend(link.shapes.iter().map(|shape| {
+                let (from, to, radius) = match *shape {
+                    Shape::Capsule { from, to, radius } => (from, to, radius),
+                    Shape::Sphere { center, radius } => (center, center, radius),
+                };
+                ContactShape {
+                    link: index,
+                    body,
+                    from: Vector::from_array(from) - origin,
+                    to: Vector::from_array(to) - origin,
+                    radius,
+                    threshold,
+                }
+            }));
+        }
+        let limits = hinges
+            .iter()
+            .map(|hinge| LimitSpec { link_id: bodies[hinge.child_body].link_id, range: hinge.range })
+            .collect();
+        let frames = bodies
+            .iter()
+            .map(|body| BodyFrame {
+                link_id: body.link_id,
+                local_com: world.bodies[body.handle].mass_properties().local_mprops.local_com,
+            })
+            .collect();
+        ConstraintPass::new(shapes, limits, frames, robot.friction * GROUND_FRICTION, multibody.ndofs())
     }
 
     /// Index into [`PhysicsState::bodies`] of the body that carries robot link `link`.
@@ -330,7 +357,7 @@ impl Articulation {
 
     /// Sets this step's forces from the state at its start (rapier keeps user forces until
     /// reset): Bullet's drag on every body, and each hinge torque as equal and opposite torques
-    /// on child and parent (TORQUE_CONTROL). Also sets each limit's Bullet-like softness.
+    /// on child and parent (TORQUE_CONTROL), kept over the step's substeps as PyBullet keeps them.
     // [M] Bullet recomputes the drag every substep, and applies it per link where we apply it per
     // body (the Ant's welded hip stubs share the torso's); here it is constant over the 4 substeps.
     pub fn apply_forces(&mut self, state: &PhysicsState, torques: &[f32]) {
@@ -352,23 +379,25 @@ impl Articulation {
             self.world.bodies[self.bodies[hinge.child_body].handle].add_torque(torque * axis, false);
             self.world.bodies[self.bodies[hinge.parent_body].handle].add_torque(-torque * axis, false);
         }
-        let substep_dt = TIMESTEP / SUBSTEPS as f32;
-        let (multibody, _) = self
-            .world
-            .multibody_joints
-            .get_mut(self.multibody_key)
-            .expect("the multibody lives as long as the world");
-        for (hinge, &q) in self.hinges.iter().zip(&state.q) {
-            let link = multibody
-                .link_mut(self.bodies[hinge.child_body].link_id)
-                .expect("a hinge's link belongs to the multibody");
-            link.joint.data.softness = limit_softness(limit_violation(q, hinge.range), substep_dt);
-        }
     }
 
-    /// Advances one env step.
+    /// Advances one env step: per substep, the contacts and limits at its start, rapier's
+    /// unconstrained dynamics, then the constraint impulses.
     pub fn step(&mut self) {
-        self.world.step();
+        for _ in 0..SUBSTEPS {
+            let (multibody, _) =
+                self.world.multibody_joints.get(self.multibody_key).expect("the multibody lives as long as the world");
+            self.constraints.prepare(multibody);
+            self.world.step();
+            let (multibody, _) = self
+                .world
+                .multibody_joints
+                .get_mut(self.multibody_key)
+                .expect("the multibody lives as long as the world");
+            self.constraints.solve(multibody, SUBSTEP);
+            multibody.forward_kinematics(&self.world.bodies, false);
+            multibody.update_rigid_bodies(&mut self.world.bodies, true);
+        }
     }
 
     /// Puts the robot back at its reset pose with the hinges at `q` (action order), all at rest.
@@ -376,6 +405,7 @@ impl Articulation {
     /// quarantine included, so a seed fixes the trajectory bit for bit whatever came before.
     pub fn reset(&mut self, q: &[f32]) {
         self.pristine.restore(&mut self.world);
+        self.constraints.clear();
         let (multibody, _) = self
             .world
             .multibody_joints
@@ -394,15 +424,10 @@ impl Articulation {
         multibody.update_rigid_bodies(&mut self.world.bodies, true);
     }
 
-    /// Whether any collider of robot link `link` touches the ground.
+    /// Whether robot link `link` has a contact point with the ground (a point of its manifolds,
+    /// within its breaking threshold, as PyBullet's `getContactPoints` reports them).
     pub fn touches_ground(&self, link: usize) -> bool {
-        self.link_colliders[link].iter().any(|&collider| {
-            self.world.narrow_phase.contact_pair(collider, self.ground).is_some_and(|pair| {
-                pair.manifolds()
-                    .iter()
-                    .any(|manifold| manifold.points.iter().any(|point| point.dist <= CONTACT_DISTANCE))
-            })
-        })
+        self.constraints.touches_ground(link)
     }
 
     /// The rapier world, read-only (the renderer draws its colliders).

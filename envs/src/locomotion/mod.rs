@@ -3,6 +3,7 @@
 //! PyBullet's observation and reward by [`core`].
 
 mod articulation;
+mod constraint_pass;
 mod core;
 pub mod robot;
 pub mod robots;
