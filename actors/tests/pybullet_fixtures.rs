@@ -109,10 +109,10 @@ fn reference_actors_load_through_policy_exactly_as_their_files_hold_them() {
     }
 }
 
-/// Issue 18's target, not met yet (see deploy/reports/env_fidelity.md, "Cross-play"): run it
-/// with `cargo test --release -p cocrit-actors --test pybullet_fixtures -- --ignored`.
+/// Issue 18's target (deploy/reports/env_fidelity.md, "Cross-play"): every reference gait,
+/// trained on PyBullet, runs on ours from the same initial states with its mean return and its
+/// progress term within the band of its PyBullet figures.
 #[test]
-#[ignore = "issue 18: the reference gaits do not run on ours yet (cross-play report)"]
 fn reference_policies_on_ours_land_within_the_band_of_their_pybullet_figures() {
     let mut outside = Vec::new();
     for dir in reference_dirs() {

@@ -6,6 +6,7 @@
 use rapier3d::prelude::*;
 
 use super::constraint_pass::{BodyFrame, ConstraintPass, ContactShape, LimitSpec, breaking_threshold};
+use super::explicit_dynamics::{ExplicitDynamics, InertialBody};
 use super::robot::{Robot, Root, Shape};
 use crate::bullet::drag_factor;
 use crate::world_copy::WorldCopy;
@@ -97,7 +98,9 @@ pub(crate) struct Articulation {
     /// For every robot link, the index of the body that carries it.
     link_body: Vec<usize>,
     hinges: Vec<HingeJoint>,
-    /// Bullet's contacts and joint limits.
+    /// Bullet's unconstrained substep, and its contacts and joint limits.
+    dynamics: ExplicitDynamics,
+    inertial: Vec<InertialBody>,
     constraints: ConstraintPass,
     /// Per body, its frame origin at the reset pose.
     origins: Vec<Vector>,
@@ -110,13 +113,8 @@ pub(crate) struct Articulation {
 impl Articulation {
     /// Builds `robot` at its reset pose (all hinges at 0), at rest.
     pub fn new(robot: &Robot) -> Self {
-        let integration_parameters = IntegrationParameters {
-            dt: SUBSTEP,
-            num_solver_iterations: 1,
-            max_ccd_substeps: 0,
-            ..IntegrationParameters::default()
-        };
-        let mut world = crate::bullet::z_up_world(GRAVITY, integration_parameters);
+        // A world to hold the bodies and the multibody; rapier never steps it (see `step`).
+        let mut world = crate::bullet::z_up_world(GRAVITY, IntegrationParameters::default());
         // Which body carries each link: its own if hinged (or the torso), else its parent's.
         let mut link_body = Vec::with_capacity(robot.links.len());
         let mut body_links: Vec<usize> = Vec::new();
@@ -229,8 +227,30 @@ impl Articulation {
         }
 
         let constraints = Self::constraint_pass(robot, &world, multibody_key, &bodies, &link_body, &hinges, &origins);
+        let ndofs = world.multibody_joints.get(multibody_key).expect("just built").0.ndofs();
+        let inertial = bodies
+            .iter()
+            .map(|body| InertialBody {
+                handle: body.handle,
+                link_id: body.link_id,
+                mass: body.mass,
+                principal_inertia: body.principal_inertia,
+                inertia_frame: body.inertia_frame,
+            })
+            .collect();
         let pristine = WorldCopy::of(&world);
-        Self { world, bodies, link_body, hinges, constraints, origins, multibody_key, pristine }
+        Self {
+            world,
+            bodies,
+            link_body,
+            hinges,
+            dynamics: ExplicitDynamics::new(ndofs),
+            inertial,
+            constraints,
+            origins,
+            multibody_key,
+            pristine,
+        }
     }
 
     /// Bullet's constraint pass for `robot` as built: every shape with its link's breaking
@@ -381,20 +401,22 @@ impl Articulation {
         }
     }
 
-    /// Advances one env step: per substep, the contacts and limits at its start, rapier's
-    /// unconstrained dynamics, then the constraint impulses.
+    /// Advances one env step: per substep, the contacts and limits at its start, the explicit
+    /// unconstrained velocity update, the constraint impulses, then the coordinates move with
+    /// the new velocities (semi-implicit Euler, as Bullet's).
     pub fn step(&mut self) {
+        let gravity = self.world.gravity;
         for _ in 0..SUBSTEPS {
-            let (multibody, _) =
-                self.world.multibody_joints.get(self.multibody_key).expect("the multibody lives as long as the world");
-            self.constraints.prepare(multibody);
-            self.world.step();
             let (multibody, _) = self
                 .world
                 .multibody_joints
                 .get_mut(self.multibody_key)
                 .expect("the multibody lives as long as the world");
+            self.constraints.prepare(multibody);
+            self.dynamics.unconstrained_velocity(multibody, &self.world.bodies, &self.inertial, gravity, SUBSTEP);
             self.constraints.solve(multibody, SUBSTEP);
+            let displacement: Vec<f32> = multibody.generalized_velocity().iter().map(|v| v * SUBSTEP).collect();
+            multibody.apply_displacements(&displacement);
             multibody.forward_kinematics(&self.world.bodies, false);
             multibody.update_rigid_bodies(&mut self.world.bodies, true);
         }
@@ -435,18 +457,6 @@ impl Articulation {
         &self.world
     }
 
-    /// The rapier world, for tests that break the state on purpose.
-    #[cfg(test)]
-    pub fn world_mut(&mut self) -> &mut PhysicsWorld {
-        &mut self.world
-    }
-
-    /// The rapier body carrying robot link `link`.
-    #[cfg(test)]
-    pub fn body_handle(&self, link: usize) -> RigidBodyHandle {
-        self.bodies[self.link_body[link]].handle
-    }
-
     /// The multibody, for tests that break the state on purpose.
     #[cfg(test)]
     pub fn multibody_mut(&mut self) -> &mut Multibody {
@@ -455,11 +465,6 @@ impl Articulation {
             .get_mut(self.multibody_key)
             .expect("the multibody lives as long as the world")
             .0
-    }
-
-    /// True if rapier quarantined a body for a non-finite state during the last step.
-    pub fn quarantined(&self) -> bool {
-        !self.world.quarantine().is_empty()
     }
 }
 

@@ -6,10 +6,10 @@
 //! one row per joint at or past a limit and, per contact point, one normal row and two friction
 //! rows solved together as a cone, then runs projected Gauss-Seidel over the rows on the
 //! velocities the unconstrained dynamics left, folding each position error into the velocity.
-//! Here rapier integrates the unconstrained substep (its multibody without limits or contacts);
-//! [`ConstraintPass::prepare`] takes the contacts and Jacobians at the substep's start, and
-//! [`ConstraintPass::solve`] applies the impulses to the generalized velocities and moves the
-//! coordinates by their change times the substep, as Bullet's integration after its solve does.
+//! Here [`ConstraintPass::prepare`] takes the contacts and Jacobians at the substep's start and,
+//! once the unconstrained velocities are known ([`super::explicit_dynamics`]),
+//! [`ConstraintPass::solve`] applies the impulses to the generalized velocities; the coordinates
+//! then move with the result, as Bullet's integration after its solve does.
 //! The constants are PyBullet 3.2.7's as its envs leave them (`[M]`: read in its source).
 
 use rapier3d::na::DVector;
@@ -63,7 +63,7 @@ pub(crate) struct ContactShape {
 /// The contact breaking threshold of a link's manifolds: 0.02 times the angular motion disc of
 /// its compound shape, the half diagonal of the compound's bounding box in the link's inertial
 /// frame plus the box centre's distance from the centre of mass. Each multi-sphere child's box
-/// is its spheres' box grown by twice the convex margin (once cached, once when placed).
+/// is its spheres' box grown by the convex margin (added when the child is placed).
 /// `spheres` are (centre, radius) in any frame, `com` the link's centre of mass in it.
 // [M] the inertial frame's rotation is taken as the world's at the reset pose.
 pub(crate) fn breaking_threshold(spheres: &[(Vector, f32)], com: Vector) -> f32 {
@@ -289,9 +289,9 @@ impl ConstraintPass {
         }
     }
 
-    /// After rapier's unconstrained substep of `dt` seconds: solves the rows on the velocities
-    /// it left and applies the change to the generalized velocities and coordinates. The caller
-    /// then runs the forward kinematics.
+    /// After the unconstrained velocity update of a substep of `dt` seconds (the mass matrix
+    /// factored at the substep's start): solves the rows on the velocities it left and adds the
+    /// change to the generalized velocities. The caller then integrates the coordinates.
     pub fn solve(&mut self, multibody: &mut Multibody, dt: f32) {
         if self.limit_rows.is_empty() && self.normal_rows.is_empty() {
             return;
@@ -360,8 +360,6 @@ impl ConstraintPass {
         for (v, dv) in velocity_out.iter_mut().zip(&self.delta_velocity) {
             *v += dv;
         }
-        let displacement: Vec<f32> = self.delta_velocity.iter().map(|dv| dv * dt).collect();
-        multibody.apply_displacements(&displacement);
     }
 }
 

@@ -333,7 +333,7 @@ impl Env for LocomotionEnv {
         self.steps += 1;
         self.physics.read_state(&mut self.state);
         self.pose_lag = OBSERVATION_LAG;
-        if self.physics.quarantined() || !self.state.is_sane(ARENA_RADIUS) {
+        if !self.state.is_sane(ARENA_RADIUS) {
             return Ok(self.blow_up(obs));
         }
 
@@ -781,21 +781,12 @@ mod tests {
             let actions = random_actions(1, 50, act_dim);
             assert_eq!(rollout(&mut env, &actions), rollout(&mut fresh, &actions), "{name}");
 
-            // A body thrown far outside the arena also counts as a blow-up.
+            // A body thrown far outside the arena also counts as a blow-up: the root's first
+            // coordinate (the planar root's x slider, the free root's x) moved 5 km.
             let (mut env, mut obs) = reset_env(robot, 6);
-            let torso = env.physics.body_handle(0);
-            let world = env.physics.world_mut();
-            let mut pose = *world.bodies[torso].position();
-            pose.translation.x += 5000.0;
-            world.bodies[torso].set_position(pose, false);
-            if let Some(root) = world.multibody_joints.rigid_body_link(torso).map(|link| link.id)
-                && root != 0
-            {
-                // A planar root: move its slider coordinate instead of the body.
-                let mut displacement = vec![0.0; env.physics.multibody_mut().ndofs()];
-                displacement[0] = 5000.0;
-                env.physics.multibody_mut().apply_displacements(&displacement);
-            }
+            let mut displacement = vec![0.0; env.physics.multibody_mut().ndofs()];
+            displacement[0] = 5000.0;
+            env.physics.multibody_mut().apply_displacements(&displacement);
             let outcome = env.step(&vec![0.0; act_dim], &mut obs).expect("step");
             assert!(outcome.terminated && env.blew_up(), "{name}: thrown away");
         }

@@ -4,6 +4,7 @@
 
 mod articulation;
 mod constraint_pass;
+mod explicit_dynamics;
 mod core;
 pub mod robot;
 pub mod robots;
