@@ -14,6 +14,10 @@ dependencies. Envs are named as ours; the PyBullet classes and reward-term names
         Runs an actor dir in our layout on PyBullet: one JSON line per episode, as
         `cocrit-env rollout` prints them. With --initial-states, each episode starts from the
         file's joint positions for its seed (a pybullet.json, or our rollout's JSON lines).
+    refigure --fixture DIR [--episodes 30]
+        Re-runs DIR's actor on PyBullet for seeds 0..episodes-1 and rewrites DIR/pybullet.json's
+        test figures (more episodes, a steadier mean for the cross-play band); the training
+        record stays.
     record-trajectory --env half_cheetah --policy DIR|zero|sine|random --seed 0 [--steps 200] --out FILE.json
         One PyBullet episode, step by step (actions, observations, torso, joints, contacts), for
         open-loop replay on ours. Floats are rounded to 6 significant digits, except the initial
@@ -342,14 +346,7 @@ def train(args):
     train_seconds = time.perf_counter() - start
     export_actor(policy.actor.mu, out, args.env, hidden, args.steps, args.seed)
 
-    # Test figures of the exported file (numpy forward), on a fresh env.
-    test_env = make_env(args.env)
-    actor = load_actor(test_env, out, args.env)
-    episodes = [run_episode(test_env, args.env, actor, seed) for seed in range(args.test_episodes)]
-    for episode in episodes:
-        episode.pop("env")
-        for field in ("truncated", "blew_up"):
-            episode.pop(field)
+    episodes = test_episodes(args.env, out, args.test_episodes)
     figures = {
         "env": args.env,
         "pybullet_env": counterparts.ENVS[args.env][0].__name__,
@@ -370,6 +367,31 @@ def train(args):
     (out / "pybullet.json").write_text(json.dumps(figures, indent=1) + "\n")
     print(json.dumps({k: figures[k] for k in ("env", "train_seconds", "mean_return", "std_return", "mean_length",
                                               "mean_components")}))
+
+
+def test_episodes(env_name, policy_dir, count):
+    """Test figures of an exported actor (numpy forward) on a fresh env, seeds 0..count-1."""
+    env = make_env(env_name)
+    actor = load_actor(env, policy_dir, env_name)
+    episodes = [run_episode(env, env_name, actor, seed) for seed in range(count)]
+    for episode in episodes:
+        episode.pop("env")
+        for field in ("truncated", "blew_up"):
+            episode.pop(field)
+    return episodes
+
+
+def refigure(args):
+    """Re-runs a fixture's actor for --episodes test episodes and rewrites its pybullet.json
+    figures (episodes and means); the training record stays as it was."""
+    path = Path(args.fixture) / "pybullet.json"
+    if not path.is_file():
+        fail(f"--fixture {args.fixture}: no pybullet.json (a dir written by `train`)")
+    figures = json.loads(path.read_text())
+    episodes = test_episodes(figures["env"], Path(args.fixture), args.episodes)
+    figures.update({"episodes": episodes, **summary(episodes)})
+    path.write_text(json.dumps(figures, indent=1) + "\n")
+    print(json.dumps({k: figures[k] for k in ("env", "mean_return", "std_return", "mean_length", "mean_components")}))
 
 
 def pybullet_version():
@@ -469,6 +491,9 @@ def main():
     e.add_argument("--episodes", type=int, default=10)
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--initial-states")
+    f = commands.add_parser("refigure", help="re-run a fixture's actor and rewrite its PyBullet test figures")
+    f.add_argument("--fixture", required=True, help="a dir written by train (config.toml, networks/, pybullet.json)")
+    f.add_argument("--episodes", type=int, default=30)
     r = commands.add_parser("record-trajectory", help="record one PyBullet episode step by step")
     r.add_argument("--env", required=True)
     r.add_argument("--policy", required=True,
@@ -477,8 +502,9 @@ def main():
     r.add_argument("--steps", type=int, default=200)
     r.add_argument("--out", required=True)
     args = parser.parse_args()
-    check_env(args.env)
-    {"train": train, "evaluate": evaluate, "record-trajectory": record_trajectory}[args.command](args)
+    if args.command != "refigure":
+        check_env(args.env)
+    {"train": train, "evaluate": evaluate, "refigure": refigure, "record-trajectory": record_trajectory}[args.command](args)
 
 
 if __name__ == "__main__":

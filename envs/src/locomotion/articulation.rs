@@ -228,12 +228,15 @@ impl Articulation {
 
         let constraints = Self::constraint_pass(robot, &world, multibody_key, &bodies, &link_body, &hinges, &origins);
         let ndofs = world.multibody_joints.get(multibody_key).expect("just built").0.ndofs();
-        let inertial = bodies
+        let inertial: Vec<InertialBody> = bodies
             .iter()
-            .map(|body| InertialBody {
+            .enumerate()
+            .map(|(index, body)| InertialBody {
                 handle: body.handle,
                 link_id: body.link_id,
+                parent: hinges.iter().find(|hinge| hinge.child_body == index).map(|hinge| hinge.parent_body),
                 mass: body.mass,
+                local_com: world.bodies[body.handle].mass_properties().local_mprops.local_com,
                 principal_inertia: body.principal_inertia,
                 inertia_frame: body.inertia_frame,
             })
@@ -244,7 +247,7 @@ impl Articulation {
             bodies,
             link_body,
             hinges,
-            dynamics: ExplicitDynamics::new(ndofs),
+            dynamics: ExplicitDynamics::new(ndofs, inertial.len()),
             inertial,
             constraints,
             origins,
@@ -455,6 +458,14 @@ impl Articulation {
     /// The rapier world, read-only (the renderer draws its colliders).
     pub fn world(&self) -> &PhysicsWorld {
         &self.world
+    }
+
+    /// The multibody, the bodies and their inertia, for the dynamics' tests.
+    #[cfg(test)]
+    pub fn dynamics_parts(&mut self) -> (&mut Multibody, &RigidBodySet, &[InertialBody]) {
+        let (multibody, _) =
+            self.world.multibody_joints.get_mut(self.multibody_key).expect("the multibody lives as long as the world");
+        (multibody, &self.world.bodies, &self.inertial)
     }
 
     /// The multibody, for tests that break the state on purpose.
