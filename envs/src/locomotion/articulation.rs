@@ -45,15 +45,16 @@ struct HingeJoint {
     /// Unit axis in the parent body's frame.
     axis: Vector,
     range: [f32; 2],
-    /// What a hinge torque is multiplied by: 1 / |axis|² of the axis as the model gives it.
-    /// Bullet's multibody keeps a revolute axis unnormalized in the joint's motion subspace (it
-    /// turns the links by the coordinate about the unit axis, but velocities and the mass matrix
-    /// use the axis as given) [M: `getJointInfo` reports the Ant's ankles as (−1, 1, 0)], so a
-    /// torque on such a joint accelerates its coordinate |axis|² times less. Measured in free
-    /// fall, the Ant's ankles reach 2.24 rad/s after one step at full torque where a unit axis
-    /// gives 4.49, and 2.24 with this scale; the random-policy return moved from +29 % to +3 %
-    /// of PyBullet's. (Contact torques on the foot still act at the unit axis's rate.)
-    torque_scale: f32,
+    /// Length of the axis as the model gives it. Bullet's multibody keeps a revolute axis
+    /// unnormalized [M: `getJointInfo` reports the Ant's ankles as (−1, 1, 0)]: the joint's
+    /// velocity maps to the link's angular velocity through the axis as given, so the dynamics
+    /// (mass matrix, contact and limit Jacobians) see the link turn at |axis|·q̇, while the
+    /// coordinate q, which turns the link about the unit axis, advances by q̇ only. Here the
+    /// multibody's coordinate rate is that physical rate u̇ = |axis|·q̇: a hinge torque τ acts as
+    /// τ / |axis| about the unit axis, the coordinate advances by u̇ / |axis| per unit time, and
+    /// q̇ reads u̇ / |axis|. Measured in free fall, the Ant's ankles reach 2.24 rad/s after one
+    /// step at full torque (a unit axis gives 4.49), as here.
+    axis_length: f32,
 }
 
 /// Pose and velocity of one body after a step.
@@ -101,6 +102,9 @@ pub(crate) struct Articulation {
     /// Bullet's unconstrained substep, and its contacts and joint limits.
     dynamics: ExplicitDynamics,
     inertial: Vec<InertialBody>,
+    /// Per generalized velocity, the rate at which its coordinate advances with it: 1, or
+    /// 1 / |axis| for a hinge on an unnormalized axis (see [`HingeJoint::axis_length`]).
+    coordinate_rates: Vec<f32>,
     constraints: ConstraintPass,
     /// Per body, its frame origin at the reset pose.
     origins: Vec<Vector>,
@@ -207,8 +211,8 @@ impl Articulation {
                 .insert_multibody_joint(bodies[parent_body].handle, bodies[child_body].handle, joint)
                 .expect("each link is a fresh body with one parent, so no hinge closes a loop");
             multibody_key = Some(handle);
-            let torque_scale = 1.0 / Vector::from_array(hinge.axis).length_squared();
-            hinges.push(HingeJoint { parent_body, child_body, axis, range: hinge.range, torque_scale });
+            let axis_length = Vector::from_array(hinge.axis).length();
+            hinges.push(HingeJoint { parent_body, child_body, axis, range: hinge.range, axis_length });
         }
         let multibody_key = multibody_key.expect("every robot has a planar root or a hinge");
 
@@ -241,6 +245,14 @@ impl Articulation {
                 inertia_frame: body.inertia_frame,
             })
             .collect();
+        let mut coordinate_rates = vec![1.0; ndofs];
+        {
+            let (multibody, _) = world.multibody_joints.get(multibody_key).expect("just built");
+            for hinge in &hinges {
+                let link = multibody.link(bodies[hinge.child_body].link_id).expect("a hinge's link belongs to the multibody");
+                coordinate_rates[link.assembly_id()] = 1.0 / hinge.axis_length;
+            }
+        }
         let pristine = WorldCopy::of(&world);
         Self {
             world,
@@ -249,6 +261,7 @@ impl Articulation {
             hinges,
             dynamics: ExplicitDynamics::new(ndofs, inertial.len()),
             inertial,
+            coordinate_rates,
             constraints,
             origins,
             multibody_key,
@@ -300,7 +313,11 @@ impl Articulation {
         }
         let limits = hinges
             .iter()
-            .map(|hinge| LimitSpec { link_id: bodies[hinge.child_body].link_id, range: hinge.range })
+            .map(|hinge| LimitSpec {
+                link_id: bodies[hinge.child_body].link_id,
+                range: hinge.range,
+                coordinate_rate: 1.0 / hinge.axis_length,
+            })
             .collect();
         let frames = bodies
             .iter()
@@ -368,7 +385,7 @@ impl Articulation {
         for (index, hinge) in self.hinges.iter().enumerate() {
             let link = self.hinge_link(multibody, hinge);
             state.q[index] = link.joint().coords()[3];
-            state.q_dot[index] = multibody.joint_velocity(link)[0];
+            state.q_dot[index] = multibody.joint_velocity(link)[0] / hinge.axis_length;
         }
     }
 
@@ -397,7 +414,7 @@ impl Articulation {
             rigid_body.add_torque(to_principal * drag_torque, false);
         }
         for (hinge, &torque) in self.hinges.iter().zip(torques) {
-            let torque = torque * hinge.torque_scale;
+            let torque = torque / hinge.axis_length;
             let axis = state.bodies[hinge.parent_body].pose.rotation * hinge.axis;
             self.world.bodies[self.bodies[hinge.child_body].handle].add_torque(torque * axis, false);
             self.world.bodies[self.bodies[hinge.parent_body].handle].add_torque(-torque * axis, false);
@@ -418,7 +435,12 @@ impl Articulation {
             self.constraints.prepare(multibody);
             self.dynamics.unconstrained_velocity(multibody, &self.world.bodies, &self.inertial, gravity, SUBSTEP);
             self.constraints.solve(multibody, SUBSTEP);
-            let displacement: Vec<f32> = multibody.generalized_velocity().iter().map(|v| v * SUBSTEP).collect();
+            let displacement: Vec<f32> = multibody
+                .generalized_velocity()
+                .iter()
+                .zip(&self.coordinate_rates)
+                .map(|(v, rate)| v * rate * SUBSTEP)
+                .collect();
             multibody.apply_displacements(&displacement);
             multibody.forward_kinematics(&self.world.bodies, false);
             multibody.update_rigid_bodies(&mut self.world.bodies, true);

@@ -96,6 +96,9 @@ pub(crate) struct LimitSpec {
     /// The multibody link of the hinge's child body.
     pub link_id: usize,
     pub range: [f32; 2],
+    /// How fast the coordinate moves per unit of its generalized velocity (1 / |axis| for a
+    /// Bullet hinge on an unnormalized axis): the row's Jacobian entry.
+    pub coordinate_rate: f32,
 }
 
 /// A body of the multibody as the pass reads it.
@@ -209,7 +212,7 @@ impl ConstraintPass {
                 }
                 let offset = self.jacobians.len();
                 self.jacobians.resize(offset + n, 0.0);
-                self.jacobians[offset + dof] = direction;
+                self.jacobians[offset + dof] = direction * limit.coordinate_rate;
                 self.limit_rows.push(Row { offset, depth: penetration, lower: 0.0, upper: LIMIT_MAX_IMPULSE, ..Row::default() });
             }
         }

@@ -200,13 +200,24 @@ impl LocomotionEnv {
     /// body (see [`OBSERVATION_LAG`]).
     fn observed_point(&self, link: usize, point: Vector) -> Vector {
         let body: &BodyState = &self.state.bodies[self.physics.body_of_link(link)];
-        point - body.point_velocity(point) * self.pose_lag
+        point - body.point_velocity(point) * self.lag_of(link)
     }
 
     /// The orientation PyBullet's cached transforms give robot link `link`'s body.
     fn observed_rotation(&self, link: usize) -> Rotation {
         let body = &self.state.bodies[self.physics.body_of_link(link)];
-        Rotation::from_scaled_axis(-body.angvel * self.pose_lag) * body.pose.rotation
+        Rotation::from_scaled_axis(-body.angvel * self.lag_of(link)) * body.pose.rotation
+    }
+
+    /// How far behind the physics PyBullet observes robot link `link`: a free root's torso is
+    /// the multibody's base, read with `getBasePositionAndOrientation`, which is current [M: the
+    /// Ant's zero-action drop reads 0.74833 after one step, the lagged pose 0.74900]; every
+    /// other link goes through `getLinkState` (see [`OBSERVATION_LAG`]).
+    fn lag_of(&self, link: usize) -> f32 {
+        match self.robot.root {
+            Root::Free { .. } if link == 0 => 0.0,
+            _ => self.pose_lag,
+        }
     }
 
     /// Mean x and y over PyBullet's `parts` as it observes them: link COMs, hinge anchors, the
