@@ -1,0 +1,119 @@
+"""Compares groups of finished training runs by their evaluation curves (evals.csv), as markdown
+tables.
+
+Per run: the best mean test return (Table I's figure), the mean of the last five evaluations,
+and the area under the curve (the mean test return averaged over the run by the trapezoid rule
+on env steps, so it is in return units). Per group: the mean and standard deviation over runs of
+each. Between the first group and every other: the difference of the means and a two-sided
+permutation test p-value (exact over every split of the pooled runs when there are at most
+20000, else 20000 random splits with a fixed seed).
+
+    python3 deploy/experiments/compare.py ddpg='runs/idp/ddpg-s*' ddpg-cos='runs/idp/ddpg-cos-s*'
+"""
+import csv
+import glob
+import itertools
+import math
+import random
+import statistics
+import sys
+from pathlib import Path
+
+METRICS = ("best", "last5", "auc")
+EXACT_LIMIT = 20000
+
+
+def fail(message):
+    print(f"compare.py: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
+def curve(run_dir):
+    path = Path(run_dir) / "evals.csv"
+    try:
+        rows = list(csv.DictReader(open(path)))
+    except OSError as error:
+        fail(f"{path}: {error.strerror} (each run dir needs its evals.csv)")
+    try:
+        points = [(int(r["env_steps"]), float(r["mean_return"])) for r in rows]
+    except (KeyError, ValueError) as error:
+        fail(f"{path}: not an evals.csv of ours ({error})")
+    if len(points) < 2:
+        fail(f"{path}: {len(points)} evaluation(s); a curve needs at least two")
+    return points
+
+
+def metrics(points):
+    returns = [r for _, r in points]
+    area = sum((s1 - s0) * (r0 + r1) / 2 for (s0, r0), (s1, r1) in zip(points, points[1:]))
+    return {
+        "best": max(returns),
+        "last5": statistics.mean(returns[-5:]),
+        "auc": area / (points[-1][0] - points[0][0]),
+    }
+
+
+def permutation_p(a, b):
+    """Two-sided p-value of |mean(a) - mean(b)| under random relabelling of the pooled runs."""
+    pooled, k = a + b, len(a)
+    observed = abs(statistics.mean(a) - statistics.mean(b))
+    total = sum(pooled)
+
+    def extreme(chosen_sum):
+        rest = (total - chosen_sum) / (len(pooled) - k)
+        return abs(chosen_sum / k - rest) >= observed - 1e-12
+
+    if math.comb(len(pooled), k) <= EXACT_LIMIT:
+        splits = list(itertools.combinations(range(len(pooled)), k))
+        hits = sum(extreme(sum(pooled[i] for i in split)) for split in splits)
+        return hits / len(splits)
+    rng = random.Random(0)
+    hits = sum(extreme(sum(rng.sample(pooled, k))) for _ in range(EXACT_LIMIT))
+    return (hits + 1) / (EXACT_LIMIT + 1)
+
+
+def main():
+    groups = {}
+    for argument in sys.argv[1:]:
+        name, _, pattern = argument.partition("=")
+        if not pattern:
+            fail(f"'{argument}': each argument is NAME=GLOB of run dirs")
+        # Finished runs only: a run writes summary.json when it ends.
+        dirs = sorted(d for d in glob.glob(pattern) if Path(d, "summary.json").is_file())
+        if not dirs:
+            fail(f"'{pattern}' matches no finished run dir (one with a summary.json)")
+        groups[name] = {d: metrics(curve(d)) for d in dirs}
+    if len(groups) < 1:
+        fail("usage: compare.py NAME=GLOB [NAME=GLOB ...]")
+
+    print("| group | run | best | mean of last 5 | area under the curve |")
+    print("|---|---|---:|---:|---:|")
+    for name, runs in groups.items():
+        for run, m in runs.items():
+            print(f"| {name} | {Path(run).name} | {m['best']:.1f} | {m['last5']:.1f} | {m['auc']:.1f} |")
+    print()
+    print("| group | runs | best | mean of last 5 | area under the curve |")
+    print("|---|---:|---:|---:|---:|")
+    for name, runs in groups.items():
+        cells = []
+        for metric in METRICS:
+            values = [m[metric] for m in runs.values()]
+            spread = statistics.stdev(values) if len(values) > 1 else float("nan")
+            cells.append(f"{statistics.mean(values):.1f} ± {spread:.1f}")
+        print(f"| {name} | {len(runs)} | " + " | ".join(cells) + " |")
+    names = list(groups)
+    if len(names) > 1:
+        print()
+        print("| comparison | metric | difference of means | permutation p |")
+        print("|---|---|---:|---:|")
+        base = names[0]
+        for other in names[1:]:
+            for metric in METRICS:
+                a = [m[metric] for m in groups[base].values()]
+                b = [m[metric] for m in groups[other].values()]
+                diff = statistics.mean(b) - statistics.mean(a)
+                print(f"| {other} − {base} | {metric} | {diff:+.1f} | {permutation_p(a, b):.3f} |")
+
+
+if __name__ == "__main__":
+    main()
