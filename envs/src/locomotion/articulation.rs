@@ -105,6 +105,8 @@ pub(crate) struct Articulation {
     /// Per generalized velocity, the rate at which its coordinate advances with it: 1, or
     /// 1 / |axis| for a hinge on an unnormalized axis (see [`HingeJoint::axis_length`]).
     coordinate_rates: Vec<f32>,
+    /// Scratch: a substep's coordinate change.
+    displacement: Vec<f32>,
     constraints: ConstraintPass,
     /// Per body, its frame origin at the reset pose.
     origins: Vec<Vector>,
@@ -262,6 +264,7 @@ impl Articulation {
             dynamics: ExplicitDynamics::new(ndofs, inertial.len()),
             inertial,
             coordinate_rates,
+            displacement: Vec::with_capacity(ndofs),
             constraints,
             origins,
             multibody_key,
@@ -435,13 +438,11 @@ impl Articulation {
             self.constraints.prepare(multibody);
             self.dynamics.unconstrained_velocity(multibody, &self.world.bodies, &self.inertial, gravity, SUBSTEP);
             self.constraints.solve(multibody, SUBSTEP);
-            let displacement: Vec<f32> = multibody
-                .generalized_velocity()
-                .iter()
-                .zip(&self.coordinate_rates)
-                .map(|(v, rate)| v * rate * SUBSTEP)
-                .collect();
-            multibody.apply_displacements(&displacement);
+            self.displacement.clear();
+            self.displacement.extend(
+                multibody.generalized_velocity().iter().zip(&self.coordinate_rates).map(|(v, rate)| v * rate * SUBSTEP),
+            );
+            multibody.apply_displacements(&self.displacement);
             multibody.forward_kinematics(&self.world.bodies, false);
             multibody.update_rigid_bodies(&mut self.world.bodies, true);
         }

@@ -151,6 +151,8 @@ pub(crate) struct ConstraintPass {
     jacobians: Vec<f32>,
     responses: Vec<f32>,
     delta_velocity: Vec<f32>,
+    /// The generalized velocities the rows are solved on.
+    velocity: Vec<f32>,
     scratch: Scratch,
 }
 
@@ -176,6 +178,7 @@ impl ConstraintPass {
             jacobians: Vec::new(),
             responses: Vec::new(),
             delta_velocity: vec![0.0; ndofs],
+            velocity: Vec::with_capacity(ndofs),
             scratch: Scratch::zeros(ndofs),
         }
     }
@@ -307,13 +310,14 @@ impl ConstraintPass {
             multibody.inv_augmented_mass().solve_mut(&mut self.scratch);
             self.responses[offset..offset + n].copy_from_slice(self.scratch.as_slice());
         }
-        let velocity: Vec<f32> = multibody.generalized_velocity().iter().copied().collect();
-        let (jacobians, responses) = (&self.jacobians, &self.responses);
+        self.velocity.clear();
+        self.velocity.extend(multibody.generalized_velocity().iter());
+        let (jacobians, responses, velocity) = (&self.jacobians, &self.responses, &self.velocity);
         let setup = |row: &mut Row| {
             let jacobian = &jacobians[row.offset..row.offset + n];
             let effective_inverse_mass = dot(jacobian, &responses[row.offset..row.offset + n]);
             row.inv_effective_mass = if effective_inverse_mass > SINGULAR_ROW { 1.0 / effective_inverse_mass } else { 0.0 };
-            dot(jacobian, &velocity)
+            dot(jacobian, velocity)
         };
         for row in &mut self.limit_rows {
             let relative_velocity = setup(row);
