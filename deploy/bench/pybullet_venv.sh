@@ -3,8 +3,9 @@
 # python. It lives outside the repo (${COCRIT_PYBULLET_VENV:-$TMPDIR/cocrit-pybullet-venv}) and is
 # never a build or test dependency: only deploy/env.sh bench --with-pybullet, deploy/bench/fidelity.sh
 # and deploy/bench/reference_policies.sh use it. It holds pybullet==3.2.7 gym==0.26.2 numpy==1.26.4,
-# and for the reference policies Stable-Baselines3 (--no-deps, so it pulls no second torch) with
-# gymnasium, cloudpickle, pandas and safetensors; torch comes from the project's own .venv
+# and for the reference policies and the whole-run comparison Stable-Baselines3 (--no-deps, so it
+# pulls no second torch) with gymnasium, cloudpickle, pandas, safetensors and
+# pybullet-envs-gymnasium (PyBullet's envs registered with Gymnasium); torch comes from the project's own .venv
 # (deploy/setup.sh) through a .pth file. Progress goes to stderr, the interpreter's path to stdout.
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/../setup.sh" >&2
@@ -33,5 +34,9 @@ if ! "$venv/bin/python" -c "import stable_baselines3, gymnasium, cloudpickle, pa
     # numpy pinned again so that no dependency moves it.
     "$venv/bin/python" -m pip install "${pip_quiet[@]}" numpy==1.26.4 gymnasium==1.4.0 cloudpickle==3.1.3 pandas==3.0.6 \
         safetensors==0.8.0 >&2
+fi
+if ! "$venv/bin/python" -c "import pybullet_envs_gymnasium" 2>/dev/null; then
+    echo "pybullet_venv: installing pybullet-envs-gymnasium==0.6.0 (no deps) into $venv" >&2
+    "$venv/bin/python" -m pip install "${pip_quiet[@]}" --no-deps pybullet-envs-gymnasium==0.6.0 >&2
 fi
 echo "$venv/bin/python"

@@ -32,16 +32,18 @@ impl Adam {
         Self { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, step: 0, exp_avg: zeros(), exp_avg_sq: zeros(), scratch: zeros(), numels: parameters.numels() }
     }
 
-    /// Computes the gradients of `loss` with respect to `parameters` and takes one step.
+    /// Computes the gradients of `loss` with respect to `parameters` by autograd and takes one
+    /// step (tests).
+    #[cfg(test)]
     pub fn backward_step(&mut self, parameters: &mut FlatParameters, loss: &Tensor) {
         parameters.compute_gradients(loss);
-        self.step_with(parameters);
+        self.step(parameters);
     }
 
     /// One step with the gradients in `parameters`' gradient buffer:
     ///   m <- m + (1 - beta1) (g - m),  v <- v + (1 - beta2) (g^2 - v)
     ///   theta <- theta - lr / (1 - beta1^t) m / (sqrt(v) / sqrt(1 - beta2^t) + eps)
-    fn step_with(&mut self, parameters: &mut FlatParameters) {
+    pub fn step(&mut self, parameters: &mut FlatParameters) {
         self.step += 1;
         let t = self.step as i32;
         let step_size = self.lr / (1.0 - self.beta1.powi(t));

@@ -68,6 +68,12 @@ pub fn weighted_critic_loss(q: &Tensor, target: &Tensor, rates: &Tensor) -> Tens
     (rates * (q - target).square()).mean(Kind::Float)
 }
 
+/// The weight of each row's TD error, [B, 1]: the mean of its rates (the rate itself with one
+/// rate per row). `weighted_critic_loss` = mean_i weight_i (y_i - Q_i)^2.
+pub fn row_weights(rates: &Tensor) -> Tensor {
+    if rates.size()[1] == 1 { rates.shallow_clone() } else { rates.mean_dim(1, true, Kind::Float) }
+}
+
 /// The baseline: mean energy over every element of the buffer's weighed rows (all rows, or
 /// those not from the warm-up), in batched forward passes without gradients. NaN when no row
 /// is weighed.

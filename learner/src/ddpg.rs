@@ -10,8 +10,11 @@
 //!   theta' <- tau theta + (1 - tau) theta'                        (both targets)
 //!
 //! Time-limit truncation is not termination: those rows carry terminated = 0 and bootstrap.
+//! The gradients come from passes written out (`backprop`) into buffers made once, without
+//! autograd; a test pins a whole update to autograd's.
 
 use crate::adam::Adam;
+use crate::backprop::{Pass, Wanted};
 use crate::compatible::{self, Weighting};
 use crate::figures::UpdateFigures;
 use crate::networks::{ActorNet, CriticNet};
@@ -27,11 +30,6 @@ pub fn td_target(reward: &Tensor, terminated: &Tensor, q_next: &Tensor, gamma: f
     reward + (1.0 - terminated) * q_next * gamma
 }
 
-/// Mean squared TD error.
-pub fn critic_loss(q: &Tensor, target: &Tensor) -> Tensor {
-    (q - target).square().mean(Kind::Float)
-}
-
 /// A batch's TD targets with what the target pass also gives.
 pub struct Targets {
     pub y: Tensor,
@@ -42,12 +40,40 @@ pub struct Targets {
     mu_target: Option<Tensor>,
 }
 
-/// A critic loss with what it was made of.
-struct CriticLoss {
+/// What a critic step's gradient pass leaves besides the gradients.
+struct CriticStep {
     loss: Tensor,
-    q: Tensor,
-    targets: Targets,
+    mean_q: Tensor,
+    clipped_share: Option<Tensor>,
     rates: Option<compatible::RateFigures>,
+}
+
+/// The buffers of an update's passes (see `backprop`), for batches of one size.
+struct Passes {
+    /// mu'(s'), or mu'([s; s']) for the compatible critic.
+    target_actor: Pass,
+    target_critic: Pass,
+    critic: Pass,
+    actor: Pass,
+    /// Q(s, mu(s)) of the actor step.
+    critic_of_actor: Pass,
+    /// dL/dQ of the actor step (L = -mean Q): -1 / rows everywhere.
+    actor_q_grad: Tensor,
+}
+
+impl Passes {
+    fn new(rows: usize, actor: &ActorNet, critic: &CriticNet, target_actor_rows: usize) -> Self {
+        let device = actor.device();
+        let (a, c) = (actor.mlp.sizes(), critic.mlp.sizes());
+        Self {
+            target_actor: Pass::new(target_actor_rows, a, device),
+            target_critic: Pass::new(rows, c, device),
+            critic: Pass::new(rows, c, device),
+            actor: Pass::new(rows, a, device),
+            critic_of_actor: Pass::new(rows, c, device),
+            actor_q_grad: Tensor::full([rows as i64, 1], -1.0 / rows as f64, (Kind::Float, device)),
+        }
+    }
 }
 
 /// Online and target networks with their optimizers, and the variant's switches.
@@ -65,6 +91,8 @@ pub struct Ddpg {
     /// The compatible critic's baseline: NaN until first computed, and while the buffer holds
     /// no row it weighs (then every rate is 1).
     pub baseline: f64,
+    /// Made for the first batch size seen, and again when it changes.
+    passes: Option<Passes>,
 }
 
 impl Ddpg {
@@ -85,6 +113,7 @@ impl Ddpg {
             algo,
             weighting: Weighting::of(config),
             baseline: f64::NAN,
+            passes: None,
         })
     }
 
@@ -106,72 +135,118 @@ impl Ddpg {
         t0.elapsed()
     }
 
+    /// The passes' buffers for batches of `rows`.
+    fn ensure_passes(&mut self, rows: usize) {
+        if self.passes.as_ref().is_none_or(|p| p.critic.rows() != rows) {
+            // The compatible critic's energies need mu'(s) too: one target-actor pass over s and s'.
+            let target_actor_rows = if self.algo.compatible_critic() { 2 * rows } else { rows };
+            self.passes = Some(Passes::new(rows, &self.actor, &self.critic, target_actor_rows));
+        }
+    }
+
     /// The TD targets of a batch with the target networks, clipped to Q_max where the variant
     /// says so, and the share clipped.
-    pub fn targets(&self, batch: &Batch, q_max: &QMax) -> Targets {
+    fn targets(&self, passes: &Passes, batch: &Batch, q_max: &QMax) -> Targets {
         let b = batch.size() as i64;
-        let (y, mu_target) = tch::no_grad(|| {
-            // The compatible critic's energies need mu'(s) too: one pass over s and s'.
-            let (next_action, mu_target) = if self.algo.compatible_critic() {
-                let both = self.actor_target.forward(&batch.states);
-                (both.narrow(0, b, b), Some(both.narrow(0, 0, b)))
-            } else {
-                (self.actor_target.forward(&batch.next_obs), None)
-            };
-            let q_next = self.critic_target.forward(&batch.next_obs, &next_action);
-            (td_target(&batch.reward, &batch.terminated, &q_next, self.gamma), mu_target)
-        });
+        let (next_action, mu_target) = if self.algo.compatible_critic() {
+            let both = passes.target_actor.forward(&self.actor_target.mlp, ActorNet::ACTIVATIONS, &batch.states);
+            (both.narrow(0, b, b), Some(both.narrow(0, 0, b)))
+        } else {
+            (passes.target_actor.forward(&self.actor_target.mlp, ActorNet::ACTIVATIONS, &batch.next_obs).shallow_clone(), None)
+        };
+        let x = passes.target_critic.assemble_input(&[&batch.next_obs, &next_action]);
+        let q_next = passes.target_critic.forward(&self.critic_target.mlp, CriticNet::ACTIVATIONS, x);
+        let y = td_target(&batch.reward, &batch.terminated, q_next, self.gamma);
         let (y, clipped_share) = if self.algo.clips_to_q_max() { q_max.clip(&y) } else { (y, None) };
         Targets { y, clipped_share, mu_target }
     }
 
-    /// The critic loss of a batch; `mu` = mu(s) on its states (compatible critic only; read
-    /// without gradient).
-    fn critic_loss(&self, batch: &Batch, q_max: &QMax, mu: Option<&Tensor>) -> CriticLoss {
-        let targets = self.targets(batch, q_max);
-        let q = self.critic.forward(&batch.obs, &batch.action);
-        let (Some(mu), Some(mu_target)) = (mu, &targets.mu_target) else {
-            return CriticLoss { loss: critic_loss(&q, &targets.y), q, targets, rates: None };
+    /// The critic loss of a batch, with its parameter gradients written into the critic's
+    /// gradient buffer; `mu` = mu(s) on its states (compatible critic only).
+    fn critic_gradients(&self, passes: &Passes, batch: &Batch, q_max: &QMax, mu: Option<&Tensor>) -> CriticStep {
+        let targets = self.targets(passes, batch, q_max);
+        let x = passes.critic.assemble_input(&[&batch.obs, &batch.action]);
+        let q = passes.critic.forward(&self.critic.mlp, CriticNet::ACTIVATIONS, x);
+        let error = q - &targets.y;
+        // dL/dQ = 2 (Q - y) / B, each row weighed by its rate where the critic is compatible.
+        let mut q_grad = &error * (2.0 / batch.size() as f64);
+        let (loss, rates) = match (mu, &targets.mu_target) {
+            (Some(mu), Some(mu_target)) => {
+                let rates = compatible::batch_rates(batch, mu, mu_target, self.baseline, &self.weighting);
+                q_grad *= compatible::row_weights(&rates.rates);
+                (compatible::weighted_critic_loss(q, &targets.y, &rates.rates), rates.figures)
+            }
+            _ => (error.square().mean(Kind::Float), None),
         };
-        let rates = compatible::batch_rates(batch, &mu.detach(), mu_target, self.baseline, &self.weighting);
-        let loss = compatible::weighted_critic_loss(&q, &targets.y, &rates.rates);
-        CriticLoss { loss, q, targets, rates: rates.figures }
+        passes.critic.backward(&self.critic.mlp, CriticNet::ACTIVATIONS, x, &q_grad, Wanted::ParameterGradients);
+        CriticStep { loss, mean_q: q.mean(Kind::Float), clipped_share: targets.clipped_share, rates }
     }
 
-    /// The critic loss of a batch as the variant defines it (tests and tools).
-    pub fn critic_loss_of(&self, batch: &Batch, q_max: &QMax) -> f64 {
-        let mu = tch::no_grad(|| self.actor.forward(&batch.obs));
-        self.critic_loss(batch, q_max, Some(&mu)).loss.double_value(&[])
+    /// L_mu = -mean Q(s, mu(s)) through the critic as it stands, with the actor's parameter
+    /// gradients written into its gradient buffer (the critic's are not computed). Reads mu(s)
+    /// from the latest actor pass, which must have been on `obs`.
+    fn actor_gradients(&self, passes: &Passes, obs: &Tensor) -> Tensor {
+        let mu = passes.actor.output();
+        let x = passes.critic_of_actor.assemble_input(&[obs, mu]);
+        let q = passes.critic_of_actor.forward(&self.critic.mlp, CriticNet::ACTIVATIONS, x);
+        let actor_loss = -q.mean(Kind::Float);
+        passes.critic_of_actor.backward(&self.critic.mlp, CriticNet::ACTIVATIONS, x, &passes.actor_q_grad, Wanted::InputGradient);
+        let (obs_dim, act_dim) = (obs.size()[1], mu.size()[1]);
+        let mu_grad = passes.critic_of_actor.input_grad().narrow(1, obs_dim, act_dim);
+        passes.actor.backward(&self.actor.mlp, ActorNet::ACTIVATIONS, obs, &mu_grad, Wanted::ParameterGradients);
+        actor_loss
     }
 
-    /// One critic step per batch in `critic_batches`, one actor step on the last of them,
-    /// then both soft target updates. The figures stay on tensors.
+    /// The TD targets of a batch (tests and tools).
+    pub fn targets_of(&mut self, batch: &Batch, q_max: &QMax) -> Targets {
+        self.ensure_passes(batch.size());
+        tch::no_grad(|| self.targets(self.passes.as_ref().expect("made above"), batch, q_max))
+    }
+
+    /// The critic loss of a batch as the variant defines it (tests and tools; the critic's
+    /// gradient buffer is overwritten, its parameters are not).
+    pub fn critic_loss_of(&mut self, batch: &Batch, q_max: &QMax) -> f64 {
+        self.ensure_passes(batch.size());
+        let passes = self.passes.as_ref().expect("made above");
+        tch::no_grad(|| {
+            let mu = self.algo.compatible_critic().then(|| passes.actor.forward(&self.actor.mlp, ActorNet::ACTIVATIONS, &batch.obs).shallow_clone());
+            self.critic_gradients(passes, batch, q_max, mu.as_ref()).loss.double_value(&[])
+        })
+    }
+
+    /// One critic step per batch in `critic_batches` (all of one size), one actor step on the
+    /// last of them, then both soft target updates. The figures stay on tensors.
     pub fn update(&mut self, critic_batches: &[Batch], q_max: &QMax) -> UpdateFigures {
         let (last, earlier) = critic_batches.split_last().expect("at least one batch per update");
-        for batch in earlier {
-            let mu = self.algo.compatible_critic().then(|| tch::no_grad(|| self.actor.forward(&batch.obs)));
-            let c = self.critic_loss(batch, q_max, mu.as_ref());
-            self.critic_opt.backward_step(&mut self.critic.mlp.flat, &c.loss);
-        }
-        // mu(s) of the actor step, with its graph: the critic step does not change the actor,
-        // so the energies read the same actions (without gradient).
-        let mu = self.actor.forward(&last.obs);
-        let c = self.critic_loss(last, q_max, Some(&mu));
-        self.critic_opt.backward_step(&mut self.critic.mlp.flat, &c.loss);
-        // Through the updated critic; only the actor's parameter gradients are computed.
-        let actor_loss = -self.critic.forward(&last.obs, &mu).mean(Kind::Float);
-        self.actor_opt.backward_step(&mut self.actor.mlp.flat, &actor_loss);
+        self.ensure_passes(last.size());
+        let compatible = self.algo.compatible_critic();
+        tch::no_grad(|| {
+            let passes = self.passes.as_ref().expect("made above");
+            for batch in earlier {
+                let mu = compatible.then(|| passes.actor.forward(&self.actor.mlp, ActorNet::ACTIVATIONS, &batch.obs).shallow_clone());
+                self.critic_gradients(passes, batch, q_max, mu.as_ref());
+                self.critic_opt.step(&mut self.critic.mlp.flat);
+            }
+            // mu(s) of the actor step: the critic step does not change the actor, so the
+            // energies read the same actions.
+            let mu = passes.actor.forward(&self.actor.mlp, ActorNet::ACTIVATIONS, &last.obs).shallow_clone();
+            let critic_step = self.critic_gradients(passes, last, q_max, compatible.then_some(&mu));
+            self.critic_opt.step(&mut self.critic.mlp.flat);
+            // Through the updated critic.
+            let actor_loss = self.actor_gradients(passes, &last.obs);
+            self.actor_opt.step(&mut self.actor.mlp.flat);
 
-        self.actor_target.mlp.soft_update_from(&self.actor.mlp, self.tau);
-        self.critic_target.mlp.soft_update_from(&self.critic.mlp, self.tau);
-        UpdateFigures {
-            mean_q: tch::no_grad(|| c.q.mean(Kind::Float)),
-            critic_loss: c.loss,
-            actor_loss,
-            target_clipped_share: c.targets.clipped_share,
-            rates: c.rates,
-            warmup_share: last.warmup_share(),
-        }
+            self.actor_target.mlp.soft_update_from(&self.actor.mlp, self.tau);
+            self.critic_target.mlp.soft_update_from(&self.critic.mlp, self.tau);
+            UpdateFigures {
+                mean_q: critic_step.mean_q,
+                critic_loss: critic_step.loss,
+                actor_loss,
+                target_clipped_share: critic_step.clipped_share,
+                rates: critic_step.rates,
+                warmup_share: last.warmup_share(),
+            }
+        })
     }
 }
 
@@ -179,6 +254,7 @@ impl Ddpg {
 mod tests {
     use super::*;
     use crate::figures::{FigureLog, PeriodFigures};
+    use crate::networks::Mlp;
     use cocrit_protocol::messages::TransitionRow;
 
     /// The figures of one update as a log period reads them.
@@ -212,7 +288,7 @@ mod tests {
         let batch = buf.gather(&(0..128).collect::<Vec<_>>(), Device::Cpu);
         let q_max = QMax::default();
         tch::manual_seed(12);
-        let plain = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), Algo::Ddpg).unwrap();
+        let mut plain = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), Algo::Ddpg).unwrap();
         let ddpg_loss = plain.critic_loss_of(&batch, &q_max);
         for energy_reduction in [EnergyReduction::Mean, EnergyReduction::Sum, EnergyReduction::Elementwise] {
             for warmup_rows_in_baseline in [true, false] {
@@ -244,7 +320,7 @@ mod tests {
         for algo in Algo::ALL {
             let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, algo).unwrap();
             ddpg.recompute_baseline(&buf);
-            let targets = ddpg.targets(&batch, &q_max);
+            let targets = ddpg.targets_of(&batch, &q_max);
             let top = targets.y.max().double_value(&[]);
             let share = targets.clipped_share.map(|s| s.double_value(&[]));
             if algo.clips_to_q_max() {
@@ -286,21 +362,124 @@ mod tests {
         for algo in Algo::ALL {
             let mut ddpg = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), algo).unwrap();
             ddpg.recompute_baseline(&buf);
+            ddpg.ensure_passes(128);
             let critic_gradients_before = ddpg.critic.mlp.flat.gradients().copy();
-            let mu = ddpg.actor.forward(&batch.obs);
-            let actor_loss = -ddpg.critic.forward(&batch.obs, &mu).mean(Kind::Float);
             let critic_before = ddpg.critic.mlp.flat.values().copy();
-            ddpg.actor_opt.backward_step(&mut ddpg.actor.mlp.flat, &actor_loss);
-            for p in ddpg.critic.mlp.parameters().iter().chain(ddpg.critic_target.mlp.parameters()) {
-                assert!(!p.grad().defined(), "{algo}: a critic parameter has a gradient");
-            }
+            tch::no_grad(|| {
+                let passes = ddpg.passes.as_ref().unwrap();
+                passes.actor.forward(&ddpg.actor.mlp, ActorNet::ACTIVATIONS, &batch.obs);
+                let _ = ddpg.actor_gradients(passes, &batch.obs);
+            });
+            ddpg.actor_opt.step(&mut ddpg.actor.mlp.flat);
             assert!(ddpg.critic.mlp.flat.gradients().equal(&critic_gradients_before), "{algo}: the critic's gradient buffer moved");
             assert!(ddpg.critic.mlp.flat.values().equal(&critic_before), "{algo}: the critic moved");
             assert!(ddpg.actor.mlp.flat.gradients().abs().sum(Kind::Float).double_value(&[]) > 0.0, "{algo}: the actor got its gradient");
-            // A whole update leaves no gradient in any parameter's own field either.
+            // A whole update leaves no gradient in any parameter's own (autograd) field.
             ddpg.update(std::slice::from_ref(&batch), &QMax::default());
             for net in [&ddpg.actor.mlp, &ddpg.critic.mlp, &ddpg.actor_target.mlp, &ddpg.critic_target.mlp] {
                 assert!(net.parameters().iter().all(|p| !p.grad().defined()), "{algo}");
+            }
+        }
+    }
+
+    /// The critic and actor losses of a batch as autograd sees them (the update before the
+    /// written-out passes): the reference for the passes' gradients.
+    fn autograd_losses(d: &Ddpg, batch: &Batch, q_max: &QMax) -> (Tensor, Tensor) {
+        let b = batch.size() as i64;
+        let (y, mu_target) = tch::no_grad(|| {
+            let (next_action, mu_target) = if d.algo.compatible_critic() {
+                let both = d.actor_target.forward(&batch.states);
+                (both.narrow(0, b, b), Some(both.narrow(0, 0, b)))
+            } else {
+                (d.actor_target.forward(&batch.next_obs), None)
+            };
+            let q_next = d.critic_target.forward(&batch.next_obs, &next_action);
+            (td_target(&batch.reward, &batch.terminated, &q_next, d.gamma), mu_target)
+        });
+        let y = if d.algo.clips_to_q_max() { q_max.clip(&y).0 } else { y };
+        let mu = d.actor.forward(&batch.obs);
+        let q = d.critic.forward(&batch.obs, &batch.action);
+        let critic_loss = match mu_target {
+            Some(mu_target) => {
+                let rates = compatible::batch_rates(batch, &mu.detach(), &mu_target, d.baseline, &d.weighting).rates;
+                (rates * (&q - &y).square()).mean(Kind::Float)
+            }
+            None => (&q - &y).square().mean(Kind::Float),
+        };
+        (critic_loss, -d.critic.forward(&batch.obs, &mu).mean(Kind::Float))
+    }
+
+    #[test]
+    fn the_written_out_gradients_equal_autograds_for_every_variant_and_energy() {
+        use cocrit_protocol::EnergyReduction;
+        let layout = ActorLayout { obs_dim: 5, hidden: 32, act_dim: 3 };
+        let buf = random_buffer(400, 5, 3, 18);
+        let batch = buf.gather(&(100..228).collect::<Vec<_>>(), Device::Cpu);
+        let mut q_max = QMax::default();
+        q_max.observe(&cocrit_protocol::EpisodeSummary { max_discounted_return: 4.0, ..Default::default() });
+        let close = |ours: &Tensor, theirs: &Tensor, what: &str| {
+            let scale = theirs.abs().max().double_value(&[]);
+            let diff = (ours - theirs).abs().max().double_value(&[]);
+            assert!(scale > 0.0 && diff <= 1e-5 * scale, "{what}: {diff} against a scale of {scale}");
+        };
+        for algo in Algo::ALL {
+            for energy_reduction in [EnergyReduction::Mean, EnergyReduction::Sum, EnergyReduction::Elementwise] {
+                let case = format!("{algo}, {energy_reduction:?}");
+                tch::manual_seed(19);
+                let config = LearnerSection { energy_reduction, ..Default::default() };
+                let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, algo).unwrap();
+                ddpg.recompute_baseline(&buf);
+                ddpg.ensure_passes(128);
+                let (critic_loss, actor_loss) = autograd_losses(&ddpg, &batch, &q_max);
+                let (critic_grad, actor_grad) = {
+                    let reference = |net: &mut Mlp, loss: &Tensor| {
+                        net.flat.compute_gradients(loss);
+                        net.flat.gradients().copy()
+                    };
+                    (reference(&mut ddpg.critic.mlp, &critic_loss), reference(&mut ddpg.actor.mlp, &actor_loss))
+                };
+                let passes = ddpg.passes.as_ref().unwrap();
+                let (step, ours_actor_loss) = tch::no_grad(|| {
+                    let mu = passes.actor.forward(&ddpg.actor.mlp, ActorNet::ACTIVATIONS, &batch.obs).shallow_clone();
+                    let step = ddpg.critic_gradients(passes, &batch, &q_max, algo.compatible_critic().then_some(&mu));
+                    (step, ddpg.actor_gradients(passes, &batch.obs))
+                });
+                assert!((step.loss.double_value(&[]) - critic_loss.double_value(&[])).abs() <= 1e-5 * critic_loss.double_value(&[]).abs(), "{case}: critic loss");
+                assert!((ours_actor_loss.double_value(&[]) - actor_loss.double_value(&[])).abs() <= 1e-5 * actor_loss.double_value(&[]).abs(), "{case}: actor loss");
+                close(ddpg.critic.mlp.flat.gradients(), &critic_grad, &format!("{case}: critic gradients"));
+                close(ddpg.actor.mlp.flat.gradients(), &actor_grad, &format!("{case}: actor gradients"));
+            }
+        }
+    }
+
+    #[test]
+    fn updates_follow_the_autograd_update_closely_over_several_steps() {
+        let layout = ActorLayout { obs_dim: 4, hidden: 32, act_dim: 2 };
+        let buf = random_buffer(512, 4, 2, 20);
+        let batches: Vec<Batch> = (0..4).map(|k| buf.gather(&(k * 128..k * 128 + 128).collect::<Vec<_>>(), Device::Cpu)).collect();
+        for algo in Algo::ALL {
+            tch::manual_seed(22);
+            let mut ours = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), algo).unwrap();
+            tch::manual_seed(22);
+            let mut theirs = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), algo).unwrap();
+            ours.recompute_baseline(&buf);
+            theirs.baseline = ours.baseline;
+            for batch in &batches {
+                ours.update(std::slice::from_ref(batch), &QMax::default());
+                let (critic_loss, _) = autograd_losses(&theirs, batch, &QMax::default());
+                theirs.critic.mlp.flat.compute_gradients(&critic_loss);
+                theirs.critic_opt.step(&mut theirs.critic.mlp.flat);
+                let (_, actor_loss) = autograd_losses(&theirs, batch, &QMax::default());
+                theirs.actor.mlp.flat.compute_gradients(&actor_loss);
+                theirs.actor_opt.step(&mut theirs.actor.mlp.flat);
+                theirs.actor_target.mlp.soft_update_from(&theirs.actor.mlp, theirs.tau);
+                theirs.critic_target.mlp.soft_update_from(&theirs.critic.mlp, theirs.tau);
+            }
+            // Adam's first steps are about lr sign(g): a gradient at rounding level may flip an
+            // element, so the networks are compared by their mean difference.
+            for (name, a, b) in [("actor", &ours.actor.mlp, &theirs.actor.mlp), ("critic", &ours.critic.mlp, &theirs.critic.mlp), ("critic target", &ours.critic_target.mlp, &theirs.critic_target.mlp)] {
+                let moved = (a.flat.values() - b.flat.values()).abs().mean(Kind::Float).double_value(&[]);
+                assert!(moved < 2e-6, "{algo} {name}: mean difference {moved}");
             }
         }
     }
@@ -318,13 +497,6 @@ mod tests {
     }
 
     #[test]
-    fn critic_loss_is_the_mean_squared_error() {
-        let q = Tensor::from_slice(&[1.0f32, 2.0, 3.0]).view([3, 1]);
-        let y = Tensor::from_slice(&[0.0f32, 4.0, 3.0]).view([3, 1]);
-        assert!((critic_loss(&q, &y).double_value(&[]) - 5.0 / 3.0).abs() < 1e-6);
-    }
-
-    #[test]
     fn targets_use_the_target_networks_and_updates_move_them_by_tau() {
         tch::manual_seed(1);
         let layout = ActorLayout { obs_dim: 3, hidden: 16, act_dim: 2 };
@@ -339,7 +511,7 @@ mod tests {
             buf.push_row(&row);
         }
         let batch = buf.gather(&(0..64).collect::<Vec<_>>(), Device::Cpu);
-        let y = ddpg.targets(&batch, &QMax::default()).y;
+        let y = ddpg.targets_of(&batch, &QMax::default()).y;
         let q_next = ddpg.critic_target.forward(&batch.next_obs, &ddpg.actor_target.forward(&batch.next_obs));
         let manual = td_target(&batch.reward, &batch.terminated, &q_next, config.gamma);
         assert!(f64::try_from((&y - &manual).abs().max()).unwrap() < 1e-6);

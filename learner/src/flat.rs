@@ -14,11 +14,15 @@ use tch::{Device, Kind, Tensor};
 pub struct FlatParameters {
     /// Every parameter, end to end (no gradient of its own).
     values: Tensor,
-    /// d loss / d values of the latest [`Self::compute_gradients`].
+    /// d loss / d values of the latest backward pass (see `backprop`).
     gradients: Tensor,
     /// The parameters as the network uses them: leaves of autograd whose data are views of
     /// `values`.
     views: Vec<Tensor>,
+    /// The same views without autograd, for passes written out (`backprop`).
+    value_views: Vec<Tensor>,
+    /// Views of `gradients` in the parameters' shapes.
+    gradient_views: Vec<Tensor>,
     /// Page-locked host copy of `values` for the broadcast, on devices other than the CPU.
     host_staging: Option<Tensor>,
 }
@@ -30,19 +34,30 @@ impl FlatParameters {
         let device = variables.first().map_or(Device::Cpu, Tensor::device);
         let total: i64 = variables.iter().map(|v| v.numel() as i64).sum();
         let values = Tensor::zeros([total], (Kind::Float, device));
-        let mut offset = 0;
+        let gradients = values.zeros_like();
+        let shapes: Vec<Vec<i64>> = variables.iter().map(Tensor::size).collect();
+        let view_of = |buffer: &Tensor| {
+            let mut offset = 0;
+            shapes
+                .iter()
+                .map(|shape| {
+                    let numel: i64 = shape.iter().product();
+                    offset += numel;
+                    buffer.narrow(0, offset - numel, numel).view(shape.as_slice())
+                })
+                .collect::<Vec<_>>()
+        };
+        let (value_views, gradient_views) = (view_of(&values), view_of(&gradients));
         let views = variables
             .into_iter()
-            .map(|mut variable| {
-                let numel = variable.numel() as i64;
-                let mut view = values.narrow(0, offset, numel).view(variable.size().as_slice());
-                tch::no_grad(|| view.copy_(&variable));
-                variable.set_data(&view);
-                offset += numel;
+            .zip(&value_views)
+            .map(|(mut variable, view)| {
+                tch::no_grad(|| view.shallow_clone().copy_(&variable));
+                variable.set_data(view);
                 variable
             })
             .collect();
-        Self { gradients: values.zeros_like(), values, views, host_staging: None }
+        Self { gradients, values, views, value_views, gradient_views, host_staging: None }
     }
 
     /// The whole buffer, [len].
@@ -60,6 +75,18 @@ impl FlatParameters {
         &self.views
     }
 
+    /// The parameters' values as views of the buffer that autograd does not track, in buffer
+    /// order.
+    pub fn value_views(&self) -> &[Tensor] {
+        &self.value_views
+    }
+
+    /// The parameters' gradients as views of the gradient buffer, in buffer order: a pass that
+    /// writes into them writes the buffer an optimizer step reads.
+    pub fn gradient_views(&self) -> &[Tensor] {
+        &self.gradient_views
+    }
+
     /// Number of values of each parameter, in buffer order.
     pub fn numels(&self) -> Vec<usize> {
         self.views.iter().map(Tensor::numel).collect()
@@ -73,10 +100,12 @@ impl FlatParameters {
         self.len() == 0
     }
 
-    /// Writes d loss / d parameters into the gradient buffer. Only these parameters' gradients
-    /// are computed (autograd's `grad` over them, not `backward`): a loss that runs through
-    /// another network computes none of that network's parameter gradients and leaves its
-    /// gradient fields untouched.
+    /// Writes d loss / d parameters into the gradient buffer by autograd (the reference the
+    /// written-out passes are tested against). Only these parameters' gradients are computed
+    /// (autograd's `grad` over them, not `backward`): a loss that runs through another network
+    /// computes none of that network's parameter gradients and leaves its gradient fields
+    /// untouched.
+    #[cfg(test)]
     pub fn compute_gradients(&mut self, loss: &Tensor) {
         let per_parameter = Tensor::run_backward(&[loss], &self.views, false, false);
         let flat: Vec<Tensor> = per_parameter.iter().map(|g| g.view([-1])).collect();
@@ -134,6 +163,9 @@ mod tests {
         let mut flat = FlatParameters::adopt(vec![w.set_requires_grad(true), b.set_requires_grad(true)]);
         assert_eq!(values(flat.values()), expected, "weight then bias, row-major");
         assert_eq!(flat.numels(), vec![6, 3]);
+        assert!(flat.value_views().iter().zip(flat.views()).all(|(v, w)| !v.requires_grad() && v.data_ptr() == w.data_ptr() && v.size() == w.size()), "untracked views of the same values");
+        let _ = flat.gradient_views()[1].shallow_clone().fill_(5.0);
+        assert_eq!(values(flat.gradients()), [vec![0.0; 6], vec![5.0; 3]].concat(), "gradient views write the gradient buffer");
         assert!(flat.views().iter().all(Tensor::requires_grad), "still leaves that track gradients");
 
         // A write through the buffer shows in the view...

@@ -3,6 +3,7 @@
 //! metrics and the learner loop that ties them to the actors.
 
 pub mod adam;
+pub mod backprop;
 pub mod checkpoint;
 pub mod compat;
 pub mod compatible;

@@ -74,6 +74,12 @@ impl Mlp {
         [h1, h2, h3]
     }
 
+    /// Inputs, the two hidden widths and outputs.
+    pub fn sizes(&self) -> [i64; 4] {
+        let [l1, l2, l3] = &self.layers;
+        [l1.ws.size()[1], l1.ws.size()[0], l2.ws.size()[0], l3.ws.size()[0]]
+    }
+
     pub fn layers(&self) -> &[nn::Linear; 3] {
         &self.layers
     }

@@ -1,0 +1,202 @@
+//! The networks' forward and backward passes written out for the update: every layer's
+//! output and the gradients flowing back through it go into buffers allocated once, with
+//! out= operations and no autograd graph (the per-operation book-keeping that an eager
+//! update spends most of its non-matmul time on). Tests pin every gradient to autograd's.
+//!
+//! For a layer z = x W^T + b, h = f(z), given g = dL/dh:
+//!   dL/dz = g f'(z)      ReLU: g [h > 0];  tanh: g (1 - h^2);  identity: g
+//!   dL/dW = (dL/dz)^T x,   dL/db = sum over rows of dL/dz,   dL/dx = (dL/dz) W
+
+use crate::networks::{Activation, Mlp};
+use tch::{Device, Kind, Tensor};
+
+/// The buffers of one pass of `rows` inputs through one network.
+#[derive(Debug)]
+pub struct Pass {
+    /// The network's input where it is assembled from parts (the critic's [obs, action]).
+    input: Tensor,
+    /// Each layer's output after its activation; the last is the network's output.
+    outputs: [Tensor; 3],
+    /// dL/dz of each layer (an identity layer's is its dL/dh, and its buffer goes unused).
+    pre_activation_grads: [Tensor; 3],
+    /// dL/dh of the two hidden layers.
+    hidden_grads: [Tensor; 2],
+    /// dL/dx.
+    input_grad: Tensor,
+}
+
+/// What a backward pass computes besides the pre-activation gradients.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wanted {
+    /// dL/d parameters, into the network's gradient buffer.
+    ParameterGradients,
+    /// dL/dx only (a loss that runs through this network to another's parameters); the
+    /// network's gradient buffer is left as it was.
+    InputGradient,
+}
+
+impl Pass {
+    /// Buffers for `rows` inputs through a network of layer sizes `sizes` (inputs, hidden,
+    /// hidden, outputs).
+    pub fn new(rows: usize, sizes: [i64; 4], device: Device) -> Self {
+        let buffer = |cols: i64| Tensor::zeros([rows as i64, cols], (Kind::Float, device));
+        Self {
+            input: buffer(sizes[0]),
+            outputs: [buffer(sizes[1]), buffer(sizes[2]), buffer(sizes[3])],
+            pre_activation_grads: [buffer(sizes[1]), buffer(sizes[2]), buffer(sizes[3])],
+            hidden_grads: [buffer(sizes[1]), buffer(sizes[2])],
+            input_grad: buffer(sizes[0]),
+        }
+    }
+
+    pub fn rows(&self) -> usize {
+        self.input.size()[0] as usize
+    }
+
+    /// Writes the parts side by side into the input buffer and returns it.
+    pub fn assemble_input(&self, parts: &[&Tensor]) -> &Tensor {
+        let _ = Tensor::cat_out(&self.input, parts, 1);
+        &self.input
+    }
+
+    /// The network's output of the latest forward pass.
+    pub fn output(&self) -> &Tensor {
+        &self.outputs[2]
+    }
+
+    /// dL/dx of the latest [`Wanted::InputGradient`] backward pass.
+    pub fn input_grad(&self) -> &Tensor {
+        &self.input_grad
+    }
+
+    /// Runs `x` ([rows, inputs]) through `net`; returns the output buffer.
+    pub fn forward(&self, net: &Mlp, activations: [Activation; 3], x: &Tensor) -> &Tensor {
+        let p = net.flat.value_views();
+        let mut input = x;
+        for (k, activation) in activations.into_iter().enumerate() {
+            let out = &self.outputs[k];
+            let _ = p[2 * k + 1].addmm_out(out, input, &p[2 * k].tr());
+            let mut out = out.shallow_clone();
+            match activation {
+                Activation::Relu => drop(out.relu_()),
+                Activation::Tanh => drop(out.tanh_()),
+                Activation::Identity => {}
+            }
+            input = &self.outputs[k];
+        }
+        self.output()
+    }
+
+    /// Propagates `output_grad` = dL/d output back through the latest forward pass of `net`
+    /// on `x`, computing what `wanted` says.
+    pub fn backward(&self, net: &Mlp, activations: [Activation; 3], x: &Tensor, output_grad: &Tensor, wanted: Wanted) {
+        let (p, grads) = (net.flat.value_views(), net.flat.gradient_views());
+        let mut grad_h = output_grad;
+        for k in (0..3).rev() {
+            let buffer = &self.pre_activation_grads[k];
+            let grad_z = match activations[k] {
+                Activation::Relu => {
+                    let _ = self.outputs[k].threshold_backward_grad_input(buffer, grad_h, 0.0);
+                    buffer
+                }
+                Activation::Tanh => {
+                    let _ = Tensor::tanh_backward_grad_input(buffer, grad_h, &self.outputs[k]);
+                    buffer
+                }
+                Activation::Identity => grad_h,
+            };
+            let input = if k == 0 { x } else { &self.outputs[k - 1] };
+            if wanted == Wanted::ParameterGradients {
+                let _ = grad_z.tr().mm_out(&grads[2 * k], input);
+                let _ = grad_z.sum_intlist_out(&grads[2 * k + 1], [0i64].as_slice(), false, Kind::Float);
+            }
+            if k > 0 {
+                let _ = grad_z.mm_out(&self.hidden_grads[k - 1], &p[2 * k]);
+                grad_h = &self.hidden_grads[k - 1];
+            } else if wanted == Wanted::InputGradient {
+                let _ = grad_z.mm_out(&self.input_grad, &p[0]);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::networks::{ActorNet, CriticNet};
+    use cocrit_protocol::{ActorLayout, NetworkInit};
+
+    fn max_abs_diff(a: &Tensor, b: &Tensor) -> f64 {
+        (a - b).abs().max().double_value(&[])
+    }
+
+    /// A loss that weighs every output differently: L = sum(c * out), dL/d out = c.
+    fn weights_like(out: &Tensor) -> Tensor {
+        Tensor::randn(out.size().as_slice(), (Kind::Float, Device::Cpu))
+    }
+
+    #[test]
+    fn outputs_and_every_gradient_equal_autograds_for_the_actor_and_the_critic() {
+        tch::manual_seed(21);
+        let layout = ActorLayout { obs_dim: 5, hidden: 24, act_dim: 3 };
+        let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
+        let mut critic = CriticNet::new(Device::Cpu, 5, 3, 24, NetworkInit::Pytorch);
+        let rows = 17;
+        let obs = Tensor::randn([rows, 5], (Kind::Float, Device::Cpu)) * 2.0;
+        let action = Tensor::rand([rows, 3], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
+
+        // The actor: outputs and parameter gradients.
+        let pass = Pass::new(rows as usize, [5, 24, 24, 3], Device::Cpu);
+        let out = tch::no_grad(|| pass.forward(&actor.mlp, ActorNet::ACTIVATIONS, &obs).copy());
+        let reference = actor.forward(&obs);
+        assert!(max_abs_diff(&out, &reference) < 1e-6);
+        let c = weights_like(&out);
+        tch::no_grad(|| pass.backward(&actor.mlp, ActorNet::ACTIVATIONS, &obs, &c, Wanted::ParameterGradients));
+        let ours = actor.mlp.flat.gradients().copy();
+        let mut actor = actor;
+        actor.mlp.flat.compute_gradients(&(&reference * &c).sum(Kind::Float));
+        assert!(max_abs_diff(&ours, actor.mlp.flat.gradients()) < 1e-5, "actor parameter gradients");
+
+        // The critic: parameter gradients, then the input gradient alone.
+        let pass = Pass::new(rows as usize, [8, 24, 24, 1], Device::Cpu);
+        let x = pass.assemble_input(&[&obs, &action]).copy();
+        assert!(x.equal(&Tensor::cat(&[&obs, &action], 1)));
+        let q = tch::no_grad(|| pass.forward(&critic.mlp, CriticNet::ACTIVATIONS, &x).copy());
+        let action_leaf = action.copy().set_requires_grad(true);
+        let reference = critic.forward(&obs, &action_leaf);
+        assert!(max_abs_diff(&q, &reference) < 1e-6);
+        let c = weights_like(&q);
+        tch::no_grad(|| pass.backward(&critic.mlp, CriticNet::ACTIVATIONS, &x, &c, Wanted::ParameterGradients));
+        let ours = critic.mlp.flat.gradients().copy();
+        critic.mlp.flat.compute_gradients(&(&reference * &c).sum(Kind::Float));
+        assert!(max_abs_diff(&ours, critic.mlp.flat.gradients()) < 1e-5, "critic parameter gradients");
+
+        let before = critic.mlp.flat.gradients().copy();
+        tch::no_grad(|| pass.backward(&critic.mlp, CriticNet::ACTIVATIONS, &x, &c, Wanted::InputGradient));
+        assert!(critic.mlp.flat.gradients().equal(&before), "an input-gradient pass leaves the parameter gradients alone");
+        let reference = critic.forward(&obs, &action_leaf);
+        let expected = Tensor::run_backward(&[(&reference * &c).sum(Kind::Float)], &[&action_leaf], false, false).remove(0);
+        assert!(max_abs_diff(&pass.input_grad().narrow(1, 5, 3), &expected) < 1e-5, "dL/d action");
+    }
+
+    #[test]
+    fn relu_units_that_are_off_pass_no_gradient() {
+        // One unit per layer, ReLU everywhere, and a negative pre-activation in layer 1.
+        let layout = ActorLayout { obs_dim: 1, hidden: 1, act_dim: 1 };
+        let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
+        tch::no_grad(|| {
+            let _ = actor.mlp.flat.values().shallow_clone().copy_(&Tensor::from_slice(&[1.0f32, -1.0, 1.0, 0.0, 1.0, 0.0]));
+        });
+        let pass = Pass::new(2, [1, 1, 1, 1], Device::Cpu);
+        let relu = [Activation::Relu; 3];
+        let x = Tensor::from_slice(&[0.5f32, 3.0]).view([2, 1]);
+        // z1 = x - 1: off for 0.5, on (2) for 3; the output is relu(relu(z1)) = [0, 2].
+        let out = tch::no_grad(|| pass.forward(&actor.mlp, relu, &x).copy());
+        assert_eq!(Vec::<f32>::try_from(out.flatten(0, -1)).unwrap(), vec![0.0, 2.0]);
+        let g = Tensor::ones([2, 1], (Kind::Float, Device::Cpu));
+        tch::no_grad(|| pass.backward(&actor.mlp, relu, &x, &g, Wanted::ParameterGradients));
+        // dL/dW1 = sum over rows that are on of x: 3; dL/db1 = 1 (the row at 0.5 passes none).
+        let grads = Vec::<f32>::try_from(actor.mlp.flat.gradients()).unwrap();
+        assert_eq!(&grads[..2], &[3.0, 1.0]);
+    }
+}
