@@ -127,6 +127,8 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
         // need, a second thread made updates 14-18x slower here (2 cores, one actor).
         tracing::warn!(threads = lc.threads, actors, cores, "learner.threads + actors exceed the cores: expect far slower updates; 1 thread is the measured best here");
     }
+    // Before the first tensor operation and libtorch's thread pool: see `denormals`.
+    crate::denormals::flush_to_zero();
     tch::set_num_threads(lc.threads as i32);
     tch::manual_seed(config.run.seed as i64);
     let mut rng = ChaCha8Rng::seed_from_u64(config.run.seed ^ 0x006c_6561_726e_6572);

@@ -8,6 +8,7 @@ pub mod checkpoint;
 pub mod compat;
 pub mod compatible;
 pub mod ddpg;
+pub mod denormals;
 pub mod device;
 pub mod evaluation;
 pub mod figures;

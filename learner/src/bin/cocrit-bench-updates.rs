@@ -3,8 +3,8 @@
 //! a replay buffer of random transitions of the given env's sizes. Compare with a run's
 //! `updates_per_s` in train.csv to get the cost of ingesting and broadcasting.
 //!
-//!   target/release/cocrit-bench-updates [--env NAME] [--updates N] [--rounds R] [--threads T]
-//!       [--device cpu|cuda|auto] [--json]
+//!   target/release/cocrit-bench-updates [--env NAME] [--algo NAME ...] [--updates N]
+//!       [--rounds R] [--threads T] [--device cpu|cuda|auto] [--json]
 //!
 //! With `--json` it prints only the update rates, one JSON line per algorithm
 //! (`deploy/bench/updates.sh` sets them beside PyTorch's).
@@ -33,6 +33,9 @@ const WARMUP_UPDATES: usize = 50;
 struct Args {
     #[arg(long, default_value = "inverted_pendulum_swingup")]
     env: String,
+    /// Algorithms to time (repeat the flag for several) [default: every one]
+    #[arg(long = "algo", value_parser = |s: &str| Algo::parse(s))]
+    algos: Vec<Algo>,
     /// Updates per timed round.
     #[arg(long, default_value_t = 1000)]
     updates: usize,
@@ -78,6 +81,11 @@ fn main() -> Result<()> {
     let spec = cocrit_envs::spec(&args.env)?;
     let config = LearnerSection::default();
     let threads = args.threads.unwrap_or(config.threads);
+    // As the learner does (see `denormals`); `COCRIT_BENCH_KEEP_DENORMALS=1` leaves them, to
+    // measure what flushing them is worth.
+    if std::env::var_os("COCRIT_BENCH_KEEP_DENORMALS").is_none() {
+        cocrit_learner::denormals::flush_to_zero();
+    }
     tch::set_num_threads(threads as i32);
     let device = cocrit_learner::device::resolve(args.device)?;
     let layout = ActorLayout { obs_dim: spec.obs_dim, hidden: config.hidden, act_dim: spec.act_dim };
@@ -101,7 +109,8 @@ fn main() -> Result<()> {
         println!("|---|---|---|---|---|");
     }
     let mut ddpg_rate = None;
-    for algo in Algo::ALL {
+    let algos = if args.algos.is_empty() { Algo::ALL.to_vec() } else { args.algos.clone() };
+    for algo in algos {
         tch::manual_seed(0);
         let mut learner = Ddpg::new(device, layout, &config, algo)?;
         let baseline_ms = learner.recompute_baseline(&replay).as_secs_f64() * 1e3;
