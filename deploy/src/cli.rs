@@ -4,6 +4,7 @@
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use cocrit_protocol::config::ActorCount;
+use cocrit_protocol::messages::TransitionRow;
 use cocrit_protocol::{Algo, LearnerDevice, RunConfig};
 use std::path::PathBuf;
 
@@ -74,6 +75,7 @@ impl Args {
         if let Some(run_dir) = &self.resume {
             let config = RunConfig::from_file(&run_dir.join("config.toml")).with_context(|| format!("{} is not a run dir to resume", run_dir.display()))?;
             config.validate()?;
+            check_replay_memory(&config, available_memory())?;
             let actors = config.run.actors.resolve(std::thread::available_parallelism().map_or(1, |n| n.get()));
             return Ok(Plan { config, actors, run_dir: run_dir.clone(), resume: true });
         }
@@ -120,6 +122,7 @@ impl Args {
         }
         cocrit_envs::spec(&config.run.env).map_err(|e| anyhow::anyhow!("config field `run.env`: {e}"))?;
         config.validate()?;
+        check_replay_memory(&config, available_memory())?;
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let actors = config.run.actors.resolve(cores);
         config.run.actors = ActorCount::Fixed(actors);
@@ -137,6 +140,34 @@ impl Args {
     }
 }
 
+/// The replay buffer's rows must fit in the memory the machine has available (`available`
+/// bytes; unknown: not checked), or the learner dies on its first allocation.
+fn check_replay_memory(config: &RunConfig, available: Option<u64>) -> Result<()> {
+    let spec = cocrit_envs::spec(&config.run.env).map_err(|e| anyhow::anyhow!("config field `run.env`: {e}"))?;
+    let row_bytes = (TransitionRow::width(spec.obs_dim, spec.act_dim) * std::mem::size_of::<f32>()) as u64;
+    let capacity = config.learner.replay_capacity as u64;
+    let needed = capacity.saturating_mul(row_bytes);
+    match available {
+        Some(available) if needed > available => bail!(
+            "config field `learner.replay_capacity` = {capacity}: the replay buffer needs {:.1} GiB ({row_bytes} bytes a row on {}), more than the {:.1} GiB this machine has available; allowed here: at most {} rows",
+            needed as f64 / GIB,
+            spec.name,
+            available as f64 / GIB,
+            available / row_bytes
+        ),
+        _ => Ok(()),
+    }
+}
+
+const GIB: f64 = (1u64 << 30) as f64;
+
+/// MemAvailable of /proc/meminfo in bytes (None where there is no such file).
+fn available_memory() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let kib: u64 = text.lines().find_map(|l| l.strip_prefix("MemAvailable:"))?.trim().strip_suffix("kB")?.trim().parse().ok()?;
+    Some(kib * 1024)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -150,6 +181,26 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("cocrit-cli-{}-{name}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         dir
+    }
+
+    #[test]
+    fn a_replay_buffer_larger_than_the_available_memory_is_refused_with_the_field_named() {
+        let dir = temp_dir("replay-memory");
+        std::fs::create_dir_all(&dir).unwrap();
+        let cfg = dir.join("c.toml");
+        std::fs::write(&cfg, "[learner]\nreplay_capacity = 100000000000\n").unwrap();
+        let e = args(&["--config", cfg.to_str().unwrap(), "--run-dir", dir.join("run").to_str().unwrap()]).resolve().unwrap_err().to_string();
+        assert!(e.contains("learner.replay_capacity") && e.contains("100000000000") && e.contains("GiB") && e.contains("at most"), "{e}");
+        assert!(!dir.join("run").exists(), "nothing is created for a refused run");
+        // The figures: the swing-up's rows are 2 * 5 + 1 + 3 = 14 floats, 56 bytes.
+        let mut config = RunConfig::default();
+        config.learner.replay_capacity = 1000;
+        check_replay_memory(&config, Some(56_000)).unwrap();
+        let e = check_replay_memory(&config, Some(55_999)).unwrap_err().to_string();
+        assert!(e.contains("56 bytes a row on inverted_pendulum_swingup") && e.contains("at most 999 rows"), "{e}");
+        check_replay_memory(&config, None).unwrap();
+        assert!(available_memory().is_some_and(|b| b > 1 << 20), "this machine reports MemAvailable");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
@@ -176,7 +227,7 @@ mod tests {
         let dir = temp_dir("override");
         std::fs::create_dir_all(&dir).unwrap();
         let cfg = dir.join("c.toml");
-        std::fs::write(&cfg, "[run]\nsteps = 5000\nseed = 3\n[learner]\nbatch_size = 64\n").unwrap();
+        std::fs::write(&cfg, "[run]\nsteps = 5000\nwarmup = 1000\nseed = 3\n[learner]\nbatch_size = 64\n").unwrap();
         let run_dir = dir.join("run");
         let plan = args(&["--config", cfg.to_str().unwrap(), "--seed", "9", "--actors", "2", "--run-dir", run_dir.to_str().unwrap()])
             .resolve()

@@ -338,11 +338,61 @@ impl Supervisor {
 }
 
 /// The last error a process reported in its log (`Error: ...`, as its `main` prints it).
+/// The last failure a process wrote to its log: an `Error: ...` line (an error returned from
+/// main), a panic with its message, or an abort's reason (an allocation that failed, a C++
+/// exception from libtorch).
 fn last_error(log: &Path) -> Option<String> {
     let text = std::fs::read_to_string(log).ok()?;
-    text.lines().rev().find_map(|l| l.strip_prefix("Error: ")).map(str::to_string)
+    last_failure(&text)
+}
+
+fn last_failure(text: &str) -> Option<String> {
+    let lines: Vec<&str> = text.lines().collect();
+    lines.iter().enumerate().rev().find_map(|(i, line)| {
+        let next = || lines.get(i + 1).map(|l| l.trim()).filter(|l| !l.is_empty());
+        if let Some(error) = line.strip_prefix("Error: ") {
+            Some(error.to_string())
+        } else if let Some(at) = line.find("panicked at ") {
+            // thread 'main' panicked at src/x.rs:1:2:\nthe message
+            let location = line[at + "panicked at ".len()..].trim_end_matches(':');
+            Some(match next() {
+                Some(message) => format!("panicked at {location}: {message}"),
+                None => format!("panicked at {location}"),
+            })
+        } else if line.starts_with("memory allocation of ") {
+            Some(line.trim().to_string())
+        } else if line.starts_with("terminate called after throwing") {
+            let what = lines[i + 1..].iter().find_map(|l| l.trim().strip_prefix("what():")).map(str::trim);
+            Some(match what {
+                Some(what) => format!("aborted by a C++ exception: {what}"),
+                None => line.trim().to_string(),
+            })
+        } else {
+            None
+        }
+    })
 }
 
 fn append(path: &Path) -> Result<std::fs::File> {
     std::fs::OpenOptions::new().create(true).append(true).open(path).with_context(|| format!("opening {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::last_failure;
+
+    #[test]
+    fn the_last_failure_of_a_log_is_quoted_with_its_message() {
+        let log = "2026 INFO learner started\nError: config field `run.env`: no env 'x'\n";
+        assert_eq!(last_failure(log).as_deref(), Some("config field `run.env`: no env 'x'"));
+        let panic = "INFO started\n\nthread 'main' (123) panicked at learner/src/replay.rs:40:9:\nindex out of bounds: the len is 3 but the index is 7\nnote: run with `RUST_BACKTRACE=1`\n";
+        assert_eq!(last_failure(panic).as_deref(), Some("panicked at learner/src/replay.rs:40:9: index out of bounds: the len is 3 but the index is 7"));
+        let oom = "INFO learner started\nmemory allocation of 5200000000000 bytes failed\n";
+        assert_eq!(last_failure(oom).as_deref(), Some("memory allocation of 5200000000000 bytes failed"));
+        let torch = "terminate called after throwing an instance of 'c10::Error'\n  what():  mat1 and mat2 shapes cannot be multiplied\nException raised from meta at ...\n";
+        assert_eq!(last_failure(torch).as_deref(), Some("aborted by a C++ exception: mat1 and mat2 shapes cannot be multiplied"));
+        // The newest failure wins; a clean log has none.
+        assert_eq!(last_failure(&format!("{oom}{panic}")).unwrap().split(':').next(), Some("panicked at learner/src/replay.rs"));
+        assert_eq!(last_failure("INFO all well\n"), None);
+    }
 }

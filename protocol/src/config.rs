@@ -397,6 +397,9 @@ impl RunConfig {
             return Err(ConfigError::Invalid { field: "run.lockstep", value: format!("true with actors = {}", r.actors), allowed: "true only with actors = 1" });
         }
         check("run.steps", r.steps as f64, r.steps > 0, "an integer > 0")?;
+        if r.warmup >= r.steps {
+            return Err(ConfigError::Invalid { field: "run.warmup", value: format!("{} with run.steps = {}", r.warmup, r.steps), allowed: "an integer below run.steps (a run whose warm-up is its whole budget never updates)" });
+        }
         check("run.eval_every", r.eval_every as f64, r.eval_every > 0, "an integer > 0")?;
         check("run.eval_episodes", r.eval_episodes as f64, r.eval_episodes > 0, "an integer > 0")?;
         check("learner.hidden", l.hidden as f64, (1..=4096).contains(&l.hidden), "an integer in 1..=4096")?;
@@ -457,6 +460,16 @@ mod tests {
         assert!(Algo::DdpgCos.compatible_critic() && Algo::DdpgCos.clips_to_q_max());
         assert_eq!(RunConfig::default().run.algo, Algo::DdpgCos);
         assert!(Algo::parse("td4").unwrap_err().to_string().contains("ddpg, ddpg-c, ddpg-os, ddpg-cos"));
+    }
+
+    #[test]
+    fn a_warm_up_as_long_as_the_run_is_refused_with_both_fields_named() {
+        let mut c = RunConfig::default();
+        c.run.steps = 3000;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("run.warmup") && e.contains("10000 with run.steps = 3000") && e.contains("below run.steps"), "{e}");
+        c.run.warmup = 2999;
+        c.validate().unwrap();
     }
 
     #[test]
