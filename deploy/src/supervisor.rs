@@ -238,6 +238,23 @@ impl Supervisor {
         // other process, the log goes to the role's file.
         let stderr = if role == Role::Learner && std::io::stderr().is_terminal() { Stdio::inherit() } else { Stdio::from(log.try_clone()?) };
         cmd.stdin(Stdio::null()).stdout(Stdio::from(log)).stderr(stderr).kill_on_drop(true);
+        // Nothing outlives the launcher, however it dies: the kernel sends the child SIGTERM
+        // (its graceful stop) when the launcher's thread that started it, the only thread of
+        // its current-thread runtime, ends. A launcher that died before the child set this up
+        // has left it with another parent: then the child does not start.
+        let launcher = nix::unistd::getpid();
+        // SAFETY: between fork and exec the closure only makes two system calls (prctl and
+        // getppid), both async-signal-safe, and allocates nothing (its error is an errno).
+        unsafe {
+            cmd.pre_exec(move || {
+                nix::sys::prctl::set_pdeathsig(Signal::SIGTERM)?;
+                if nix::unistd::getppid() != launcher {
+                    // ESRCH: the parent is no more (an errno, so nothing is allocated here).
+                    return Err(nix::errno::Errno::ESRCH.into());
+                }
+                Ok(())
+            });
+        }
         let mut child = cmd.spawn().with_context(|| format!("starting {}", role.log_name()))?;
         let pid = child.id().context("child has no pid")?;
         self.live.insert(role, pid);
