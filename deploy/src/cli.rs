@@ -132,6 +132,9 @@ impl Args {
             PathBuf::from("runs").join(format!("{}-{}-s{}-{stamp}", config.run.env, config.run.algo, config.run.seed))
         });
         if run_dir.exists() {
+            if crate::ownership::is_held(&run_dir) {
+                bail!("{}", crate::ownership::in_use(&run_dir));
+            }
             bail!("run dir {} already exists; pick a new --run-dir (a run never overwrites another)", run_dir.display());
         }
         std::fs::create_dir_all(run_dir.join("logs")).with_context(|| format!("creating run dir {}", run_dir.display()))?;

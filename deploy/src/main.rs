@@ -3,6 +3,7 @@
 //! `deploy/launch.sh` builds the binaries and runs this.
 
 mod cli;
+mod ownership;
 mod supervisor;
 
 use anyhow::Result;
@@ -18,7 +19,14 @@ fn main() -> Result<()> {
             std::process::exit(2);
         }
     };
+    let lock = match ownership::RunLock::acquire(&plan.run_dir) {
+        Ok(lock) => lock,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::exit(2);
+        }
+    };
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-    let code = runtime.block_on(supervisor::supervise(plan))?;
+    let code = runtime.block_on(supervisor::supervise(plan, &lock))?;
     std::process::exit(code);
 }

@@ -15,6 +15,7 @@
 //! nodes they removed (`dead_nodes_cleaned` in supervisor.json and summary.json).
 
 use crate::cli::Plan;
+use crate::ownership::RunLock;
 use anyhow::{Context, Result, bail};
 use cocrit_protocol::RunNamespace;
 use cocrit_protocol::services::clean_dead_nodes;
@@ -67,6 +68,8 @@ struct Exit {
 
 struct Supervisor {
     plan: Plan,
+    /// The run dir's lock, which the learner holds too (see `ownership`).
+    lock_fd: std::os::fd::RawFd,
     /// The run namespace of `plan.run_dir`.
     namespace: RunNamespace,
     bin_dir: PathBuf,
@@ -104,7 +107,7 @@ impl Counts {
 }
 
 /// Runs the plan to its end; returns the launcher's exit code.
-pub async fn supervise(plan: Plan) -> Result<i32> {
+pub async fn supervise(plan: Plan, lock: &RunLock) -> Result<i32> {
     let exe = std::env::current_exe().context("locating the launcher binary")?;
     let bin_dir = exe.parent().context("launcher binary has no folder")?.to_path_buf();
     for bin in ["cocrit-learner", "cocrit-actor"] {
@@ -124,6 +127,7 @@ pub async fn supervise(plan: Plan) -> Result<i32> {
     let counts = if plan.resume { Counts::read(&plan.run_dir) } else { Counts::default() };
     let mut sup = Supervisor {
         plan,
+        lock_fd: lock.raw_fd(),
         namespace: namespace.clone(),
         bin_dir,
         exits: tx,
@@ -243,11 +247,19 @@ impl Supervisor {
         // its current-thread runtime, ends. A launcher that died before the child set this up
         // has left it with another parent: then the child does not start.
         let launcher = nix::unistd::getpid();
-        // SAFETY: between fork and exec the closure only makes two system calls (prctl and
-        // getppid), both async-signal-safe, and allocates nothing (its error is an errno).
+        // The learner holds the run dir's lock too: its copy of the descriptor stays open
+        // across exec (an orphaned learner keeps the dir locked until it ends).
+        let inherit_lock = (role == Role::Learner).then_some(self.lock_fd);
+        // SAFETY: between fork and exec the closure only makes system calls (prctl, fcntl and
+        // getppid), all async-signal-safe, and allocates nothing (its error is an errno).
         unsafe {
             cmd.pre_exec(move || {
                 nix::sys::prctl::set_pdeathsig(Signal::SIGTERM)?;
+                if let Some(fd) = inherit_lock {
+                    // SAFETY: the launcher's lock descriptor, open for the launcher's life.
+                    let fd = std::os::fd::BorrowedFd::borrow_raw(fd);
+                    nix::fcntl::fcntl(fd, nix::fcntl::FcntlArg::F_SETFD(nix::fcntl::FdFlag::empty()))?;
+                }
                 if nix::unistd::getppid() != launcher {
                     // ESRCH: the parent is no more (an errno, so nothing is allocated here).
                     return Err(nix::errno::Errno::ESRCH.into());

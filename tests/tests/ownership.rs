@@ -1,12 +1,15 @@
-//! One run, one owner: the run's processes do not outlive their launcher.
+//! One run, one owner: a second launcher on a run dir in use is refused, and the run's
+//! processes do not outlive their launcher.
 
-use cocrit_tests::{fresh_run_dir, launch, pids_matching};
+use cocrit_tests::{bin_dir, fresh_run_dir, launch, pids_matching};
+use nix::fcntl::{Flock, FlockArg};
+use std::process::{Command, Stdio};
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use std::time::{Duration, Instant};
 
 #[test]
-fn a_launcher_killed_with_sigkill_leaves_no_process_of_its_run() {
+fn a_run_dir_in_use_refuses_a_second_launcher_and_sigkill_of_the_launcher_leaves_no_process() {
     let run_dir = fresh_run_dir("launcher-kill");
     let args = ["--steps", "200000", "--actors", "1", "--warmup", "500", "--eval-every", "1000", "--eval-episodes", "1", "--seed", "6"];
     let mut launcher = launch(&run_dir, &args);
@@ -19,6 +22,14 @@ fn a_launcher_killed_with_sigkill_leaves_no_process_of_its_run() {
         std::thread::sleep(Duration::from_millis(100));
     }
 
+    // A second launcher, resuming or starting anew on the same dir, is refused with the pid.
+    for second in [vec!["--resume", dir], vec!["--steps", "3000", "--warmup", "500", "--run-dir", dir]] {
+        let out = Command::new(bin_dir().join("cocrit-launch")).args(&second).stdin(Stdio::null()).output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{second:?}: {stderr}");
+        assert!(stderr.contains("is in use") && stderr.contains(&format!("launcher pid {}", launcher.id())), "{second:?}: {stderr}");
+    }
+
     kill(Pid::from_raw(launcher.id() as i32), Signal::SIGKILL).unwrap();
     launcher.wait().unwrap();
     let start = Instant::now();
@@ -27,5 +38,8 @@ fn a_launcher_killed_with_sigkill_leaves_no_process_of_its_run() {
         std::thread::sleep(Duration::from_millis(100));
     }
     eprintln!("every process of the run ended {:?} after the launcher", start.elapsed());
+    // With its owners gone the kernel has released the lock.
+    let lock = std::fs::File::open(run_dir.join("run.lock")).unwrap();
+    assert!(Flock::lock(lock, FlockArg::LockExclusiveNonblock).is_ok(), "the run dir is free again");
     std::fs::remove_dir_all(&run_dir).unwrap();
 }
