@@ -57,8 +57,11 @@ const WATCHDOG_PERIOD: Duration = Duration::from_secs(1);
 const EARLY_DEATH: Duration = Duration::from_secs(3);
 /// Early deaths in a row after which the run is stopped.
 const MAX_EARLY_DEATHS: u32 = 5;
-/// How long processes get to stop after SIGTERM before SIGKILL.
+/// How long actors and the evaluator get to stop after SIGTERM before SIGKILL.
 const STOP_GRACE: Duration = Duration::from_secs(5);
+/// How long the learner gets: its final checkpoint (a full buffer of 1e6 half_cheetah rows is
+/// 0.27 GB).
+const LEARNER_STOP_GRACE: Duration = Duration::from_secs(60);
 
 struct Exit {
     role: Role,
@@ -340,33 +343,39 @@ impl Supervisor {
         for &pid in self.live.values() {
             let _ = kill(Pid::from_raw(pid as i32), Signal::SIGTERM);
         }
-        let deadline = tokio::time::Instant::now() + STOP_GRACE;
-        while !self.live.is_empty() {
-            match tokio::time::timeout_at(deadline, rx.recv()).await {
-                Ok(Some(exit)) => {
+        let now = tokio::time::Instant::now();
+        // Actors and the evaluator first; the learner may still be writing its final checkpoint.
+        self.wait_or_kill(rx, now + STOP_GRACE, |role| role != Role::Learner).await;
+        self.wait_or_kill(rx, now + LEARNER_STOP_GRACE, |_| true).await;
+    }
+
+    /// Waits until no live process is `selected`, and past `deadline` kills those left.
+    async fn wait_or_kill(&mut self, rx: &mut mpsc::UnboundedReceiver<Exit>, deadline: tokio::time::Instant, selected: impl Fn(Role) -> bool) {
+        let mut killed = false;
+        while self.live.keys().any(|&role| selected(role)) {
+            let exit = if killed { rx.recv().await } else {
+                match tokio::time::timeout_at(deadline, rx.recv()).await {
+                    Ok(exit) => exit,
+                    Err(_) => {
+                        for (role, &pid) in self.live.iter().filter(|(role, _)| selected(**role)) {
+                            tracing::warn!(?role, "did not stop in time; killing it");
+                            let _ = kill(Pid::from_raw(pid as i32), Signal::SIGKILL);
+                        }
+                        killed = true;
+                        continue;
+                    }
+                }
+            };
+            match exit {
+                Some(exit) => {
                     self.live.remove(&exit.role);
                 }
-                Ok(None) => break,
-                Err(_) => {
-                    for (role, &pid) in &self.live {
-                        tracing::warn!(?role, "did not stop in time; killing it");
-                        let _ = kill(Pid::from_raw(pid as i32), Signal::SIGKILL);
-                    }
-                    while !self.live.is_empty() {
-                        match rx.recv().await {
-                            Some(exit) => {
-                                self.live.remove(&exit.role);
-                            }
-                            None => break,
-                        }
-                    }
-                }
+                None => break,
             }
         }
     }
 }
 
-/// The last error a process reported in its log (`Error: ...`, as its `main` prints it).
 /// The last failure a process wrote to its log: an `Error: ...` line (an error returned from
 /// main), a panic with its message, or an abort's reason (an allocation that failed, a C++
 /// exception from libtorch).

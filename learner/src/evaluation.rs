@@ -67,6 +67,19 @@ impl Evaluations {
         Some(row)
     }
 
+    /// Forgets the requests not answered yet (a stop: their evaluator is stopping too) and
+    /// makes the earliest of them due again, so that a resumed run evaluates at its first
+    /// step instead of leaving a gap. Returns how many were forgotten.
+    pub fn cancel_pending(&mut self) -> usize {
+        let cancelled = self.pending.len();
+        if let Some(earliest) = self.pending.values().map(|p| p.env_steps).min() {
+            self.next_at = self.next_at.min(earliest);
+            self.last_requested_env_steps = None;
+        }
+        self.pending.clear();
+        cancelled
+    }
+
     pub fn pending(&self) -> usize {
         self.pending.len()
     }
@@ -85,6 +98,20 @@ impl Evaluations {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cancelled_requests_are_due_again_and_their_late_answers_are_ignored() {
+        let mut e = Evaluations::new(1000);
+        let id = e.request(1000, 500);
+        assert!(!e.due(1500) && e.requested_at(1000));
+        assert_eq!(e.cancel_pending(), 1);
+        assert_eq!(e.pending(), 0);
+        assert!(e.due(1500) && !e.requested_at(1000), "the stopped evaluation is made good at the next step");
+        assert!(e.answer(&result(id, 1.0), None).is_none(), "an answer to a cancelled request is dropped");
+        e.request(1500, 1000);
+        assert!(!e.due(1999) && e.due(2000), "the cadence goes on");
+        assert_eq!(Evaluations::new(1000).cancel_pending(), 0);
+    }
 
     fn result(id: u64, mean: f64) -> EvalResultHeader {
         EvalResultHeader { request_id: id, mean_return: mean, episodes: 10, ..Default::default() }

@@ -308,6 +308,16 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
             let state = learner_state(&totals, epoch, started, &q_max, &ddpg, next_baseline_at, next_log_at, next_checkpoint_at, &rng, &book, &last_compat, replay);
             replay = write_checkpoint(run_dir, &ddpg, state, &mut totals)?;
         }
+    } else {
+        // A graceful stop (SIGINT, SIGTERM) checkpoints where it stands, so that `--resume`
+        // continues from here; evaluations in flight are made good after the resume.
+        let cancelled = book.evals.cancel_pending();
+        book.critics.clear();
+        if cancelled > 0 {
+            tracing::info!(cancelled, "evaluations in flight at the stop will be made at the resume's first step");
+        }
+        let state = learner_state(&totals, epoch, started, &q_max, &ddpg, next_baseline_at, next_log_at, next_checkpoint_at, &rng, &book, &last_compat, replay);
+        replay = write_checkpoint(run_dir, &ddpg, state, &mut totals)?;
     }
     log.finish();
     save_networks(run_dir, &ddpg, &replay)?;

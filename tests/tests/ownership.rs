@@ -43,3 +43,43 @@ fn a_run_dir_in_use_refuses_a_second_launcher_and_sigkill_of_the_launcher_leaves
     assert!(Flock::lock(lock, FlockArg::LockExclusiveNonblock).is_ok(), "the run dir is free again");
     std::fs::remove_dir_all(&run_dir).unwrap();
 }
+
+/// The env steps of the run's newest train.csv row (0 before the first).
+fn logged_env_steps(run_dir: &std::path::Path) -> u64 {
+    let text = std::fs::read_to_string(run_dir.join("train.csv")).unwrap_or_default();
+    text.lines().skip(1).last().and_then(|l| l.split(',').next()?.parse().ok()).unwrap_or(0)
+}
+
+#[test]
+fn sigint_writes_a_checkpoint_at_the_stop_and_the_resume_continues_from_its_env_step() {
+    let run_dir = fresh_run_dir("graceful-stop");
+    // No periodic checkpoint before the stop: the only one is the stop's.
+    let args = ["--steps", "6000", "--actors", "1", "--warmup", "500", "--eval-every", "1000", "--eval-episodes", "1", "--checkpoint-every", "100000", "--seed", "7"];
+    let mut launcher = launch(&run_dir, &args);
+    let start = Instant::now();
+    while logged_env_steps(&run_dir) < 2000 {
+        assert!(start.elapsed() < Duration::from_secs(120), "the run did not reach 2000 env steps");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    kill(Pid::from_raw(launcher.id() as i32), Signal::SIGINT).unwrap();
+    let status = cocrit_tests::wait_with_limit(&mut launcher, Duration::from_secs(90));
+    assert_eq!(status.code(), Some(130), "an interrupted run exits 130");
+    let stopped = cocrit_tests::summary(&run_dir);
+    assert_eq!(stopped["completed"], false, "{stopped}");
+    let stopped_at = stopped["env_steps"].as_u64().unwrap();
+    assert!((2000..6000).contains(&stopped_at), "{stopped}");
+    let checkpoint = run_dir.join("checkpoints").join(format!("ckpt-{stopped_at:012}"));
+    assert!(checkpoint.join("state.bin").exists(), "the stop wrote its checkpoint at {stopped_at}");
+
+    let mut resumed = cocrit_tests::launch_raw(&["--resume", run_dir.to_str().unwrap()]);
+    assert!(cocrit_tests::wait_with_limit(&mut resumed, Duration::from_secs(240)).success());
+    let resumes = std::fs::read_to_string(run_dir.join("resumes.jsonl")).unwrap();
+    let resume: serde_json::Value = serde_json::from_str(resumes.lines().next().unwrap()).unwrap();
+    assert_eq!(resume["env_steps"], stopped_at, "the resume starts where the stop was: {resume}");
+    assert_eq!(resume["updates"], stopped["updates"], "{resume}");
+    let done = cocrit_tests::summary(&run_dir);
+    assert_eq!(done["completed"], true, "{done}");
+    let steps: Vec<u64> = cocrit_tests::csv_rows(&run_dir.join("evals.csv")).iter().map(|r| r["env_steps"].parse().unwrap()).collect();
+    assert!(steps.windows(2).all(|w| w[0] < w[1]), "evaluations strictly increasing, none twice: {steps:?}");
+    std::fs::remove_dir_all(&run_dir).unwrap();
+}
