@@ -245,6 +245,7 @@ impl Supervisor {
         // other process, the log goes to the role's file.
         let stderr = if role == Role::Learner && std::io::stderr().is_terminal() { Stdio::inherit() } else { Stdio::from(log.try_clone()?) };
         cmd.stdin(Stdio::null()).stdout(Stdio::from(log)).stderr(stderr).kill_on_drop(true);
+        cmd.env(cocrit_protocol::services::LAUNCHER_PID_ENV, std::process::id().to_string());
         // Nothing outlives the launcher, however it dies: the kernel sends the child SIGTERM
         // (its graceful stop) when the launcher's thread that started it, the only thread of
         // its current-thread runtime, ends. A launcher that died before the child set this up

@@ -63,6 +63,18 @@ pub enum ServiceError {
 pub struct RunServices {
     pub node: Node<Ipc>,
     pub namespace: RunNamespace,
+    /// The process that started this one: the launcher named by [`LAUNCHER_PID_ENV`] or, for a
+    /// process started otherwise, its parent when it opened its services.
+    parent: nix::unistd::Pid,
+}
+
+/// The environment variable in which the launcher gives its children its pid, so that a child
+/// whose launcher died even before the child started notices.
+pub const LAUNCHER_PID_ENV: &str = "COCRIT_LAUNCHER_PID";
+
+/// The process that started this one (see [`RunServices::termination_requested`]).
+fn starting_process() -> nix::unistd::Pid {
+    std::env::var(LAUNCHER_PID_ENV).ok().and_then(|v| v.parse().ok()).map_or_else(nix::unistd::getppid, nix::unistd::Pid::from_raw)
 }
 
 /// Prefix of the iceoryx2 node names of one run.
@@ -104,12 +116,14 @@ impl RunServices {
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<Ipc>()
             .map_err(|e| ServiceError::Node { name, cause: format!("{e:?}") })?;
-        Ok(Self { node, namespace })
+        Ok(Self { node, namespace, parent: starting_process() })
     }
 
-    /// True once SIGTERM or SIGINT reached this process.
+    /// True once SIGTERM or SIGINT reached this process, or once the process that started it
+    /// has died (its parent changed: the second line behind the launcher's parent-death
+    /// signal, so that no process of a run outlives its launcher).
     pub fn termination_requested(&self) -> bool {
-        self.node.wait(Duration::ZERO).is_err()
+        self.node.wait(Duration::ZERO).is_err() || nix::unistd::getppid() != self.parent
     }
 
     fn name(&self, service: &str) -> Result<ServiceName, ServiceError> {

@@ -83,3 +83,24 @@ fn sigint_writes_a_checkpoint_at_the_stop_and_the_resume_continues_from_its_env_
     assert!(steps.windows(2).all(|w| w[0] < w[1]), "evaluations strictly increasing, none twice: {steps:?}");
     std::fs::remove_dir_all(&run_dir).unwrap();
 }
+
+#[test]
+fn an_actor_whose_parent_dies_stops_on_its_own() {
+    // The second line behind the parent-death signal: an actor started by a shell that exits at
+    // once (no launcher, so no parent-death signal is set up) notices its parent is gone.
+    let run_dir = fresh_run_dir("orphan-actor");
+    std::fs::create_dir_all(&run_dir).unwrap();
+    std::fs::write(run_dir.join("config.toml"), "[run]\nsteps = 100000\nwarmup = 500\nactors = 1\n").unwrap();
+    let actor = bin_dir().join("cocrit-actor");
+    // The shell names itself as the actor's launcher, as the launcher does.
+    let script = format!("{}=$$ '{}' --run-dir '{}' --actor-id 0 > /dev/null 2>&1 & echo $!", cocrit_protocol::services::LAUNCHER_PID_ENV, actor.display(), run_dir.display());
+    let out = Command::new("sh").args(["-c", &script]).output().unwrap();
+    let pid: i32 = String::from_utf8_lossy(&out.stdout).trim().parse().expect("the actor's pid");
+    let alive = || std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| !s.contains(") Z "));
+    let start = Instant::now();
+    while alive() {
+        assert!(start.elapsed() < Duration::from_secs(10), "the orphaned actor {pid} still runs after 10 s");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::fs::remove_dir_all(&run_dir).unwrap();
+}
