@@ -101,7 +101,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace) -> Result<()> {
     let requests_rx = services::slice_subscriber(&requests)?;
     let results = services.eval_results()?;
     let probe_width = EvalResultHeader::probe_width(spec.obs_dim, spec.act_dim);
-    let max_payload = max_episodes as usize * (2 + spec.max_episode_steps * probe_width);
+    let max_payload = EvalResultHeader::max_payload(max_episodes as usize, spec.max_episode_steps, spec.obs_dim, spec.act_dim);
     let results_tx = services::latest_slice_publisher(&results, max_payload)?;
     let wakeup = services.learner_wakeup()?;
     let notifier = wakeup.notifier_builder().create().map_err(|e| anyhow::anyhow!("learner wake-up notifier: {e:?}"))?;

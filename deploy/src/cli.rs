@@ -5,6 +5,8 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use cocrit_protocol::config::ActorCount;
 use cocrit_protocol::messages::TransitionRow;
+use cocrit_protocol::shm_budget::{self, RunSizes};
+use cocrit_protocol::shm_fault;
 use cocrit_protocol::{Algo, LearnerDevice, RunConfig};
 use std::path::PathBuf;
 
@@ -163,6 +165,35 @@ fn check_replay_memory(config: &RunConfig, available: Option<u64>) -> Result<()>
 }
 
 const GIB: f64 = (1u64 << 30) as f64;
+const MIB: f64 = (1u64 << 20) as f64;
+
+/// The run's shared memory (`shm_budget`) must fit in what /dev/shm has free (`free` bytes;
+/// unknown: not checked), or its first samples would die of SIGBUS.
+pub fn check_shared_memory(config: &RunConfig, actors: usize, free: Option<u64>) -> Result<()> {
+    let spec = cocrit_envs::spec(&config.run.env).map_err(|e| anyhow::anyhow!("config field `run.env`: {e}"))?;
+    let layout = cocrit_protocol::ActorLayout { obs_dim: spec.obs_dim, hidden: config.learner.hidden, act_dim: spec.act_dim };
+    let sizes = RunSizes {
+        actors,
+        obs_dim: spec.obs_dim,
+        act_dim: spec.act_dim,
+        batch_rows: config.actor.batch_rows,
+        param_count: layout.param_count(),
+        eval_episodes: config.run.eval_episodes as usize,
+        max_episode_steps: spec.max_episode_steps,
+    };
+    let needed = shm_budget::run_bytes(&sizes);
+    match free {
+        Some(free) if needed > free => bail!(
+            "the run needs {:.1} MiB of shared memory but {} has {:.1} MiB free (it grows with `run.eval_episodes` = {}, `learner.hidden` = {} and `run.actors` = {actors}); free space there (stale iox2_* files of other programs), enlarge it (mount -o remount,size=1G {0}, or docker --shm-size) or lower those fields",
+            needed as f64 / MIB,
+            shm_fault::SHM_DIR,
+            free as f64 / MIB,
+            config.run.eval_episodes,
+            config.learner.hidden,
+        ),
+        _ => Ok(()),
+    }
+}
 
 /// MemAvailable of /proc/meminfo in bytes (None where there is no such file).
 fn available_memory() -> Option<u64> {
@@ -204,6 +235,19 @@ mod tests {
         check_replay_memory(&config, None).unwrap();
         assert!(available_memory().is_some_and(|b| b > 1 << 20), "this machine reports MemAvailable");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_run_whose_shared_memory_exceeds_dev_shms_free_space_is_refused_with_the_fields_named() {
+        let mut config = RunConfig::default();
+        config.run.env = "half_cheetah".into();
+        // Measured: 40.8 MiB for one actor and 10 test episodes.
+        check_shared_memory(&config, 1, Some(42 << 20)).unwrap();
+        let e = check_shared_memory(&config, 1, Some(40 << 20)).unwrap_err().to_string();
+        assert!(e.contains("needs 41.") && e.contains("/dev/shm has 40.0 MiB free") && e.contains("run.eval_episodes` = 10"), "{e}");
+        config.run.eval_episodes = 100;
+        assert!(check_shared_memory(&config, 1, Some(64 << 20)).is_err(), "100 test episodes need ~170 MiB");
+        check_shared_memory(&config, 1, None).unwrap();
     }
 
     #[test]

@@ -123,6 +123,8 @@ pub async fn supervise(plan: Plan, lock: &RunLock) -> Result<i32> {
     if !cleaned.is_empty() {
         tracing::info!(?cleaned, "removed stale shared memory of this run");
     }
+    // After the clean-up, which may have freed some of it.
+    crate::cli::check_shared_memory(&plan.config, plan.actors, shm_fault::space(shm_fault::SHM_DIR).map(|(free, _)| free))?;
     tracing::info!(run_dir = %plan.run_dir.display(), env = %plan.config.run.env, algo = %plan.config.run.algo, actors = plan.actors, "starting run");
 
     let (tx, mut rx) = mpsc::unbounded_channel();

@@ -11,6 +11,7 @@ pub mod logging;
 pub mod messages;
 pub mod namespace;
 pub mod services;
+pub mod shm_budget;
 pub mod shm_fault;
 
 pub use config::{Algo, ConfigError, EnergyReduction, LearnerDevice, NetworkInit, NoiseKind, RunConfig};

@@ -212,6 +212,12 @@ impl EvalResultHeader {
         obs_dim + act_dim + 1
     }
 
+    /// The longest result payload of an evaluation of `episodes` episodes of at most
+    /// `max_episode_steps` steps: each episode's return and length, then a probe row per step.
+    pub const fn max_payload(episodes: usize, max_episode_steps: usize, obs_dim: usize, act_dim: usize) -> usize {
+        episodes * (2 + max_episode_steps * Self::probe_width(obs_dim, act_dim))
+    }
+
     /// Checks the payload's length and values; returns the probe rows' part of it.
     pub fn probe<'a>(&self, payload: &'a [f32], obs_dim: usize, act_dim: usize) -> Result<&'a [f32], MessageError> {
         let width = Self::probe_width(obs_dim, act_dim);

@@ -39,6 +39,34 @@ const EVAL_QUEUE_DEPTH: usize = 4;
 const MAX_PUBLISHERS: usize = MAX_ACTORS + 2;
 /// Nodes per service: every process of a run plus tools, with room for restarts.
 const MAX_NODES: usize = 2 * MAX_ACTORS + 8;
+/// How a publish-subscribe service queues samples: what iceoryx2 sizes each publisher's
+/// shared-memory segment by (`shm_budget`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct QueueShape {
+    pub max_publishers: usize,
+    pub max_subscribers: usize,
+    pub history: usize,
+    pub subscriber_buffer: usize,
+    pub subscriber_borrowed: usize,
+}
+
+/// Samples each of our publishers may hold loaned at once.
+pub const PUBLISHER_LOANS: usize = 1;
+
+impl QueueShape {
+    /// Samples in one publisher's data segment, as iceoryx2 0.10 counts them: every
+    /// subscriber's buffer and borrowed samples, the history and the publisher's loans.
+    pub const fn samples_per_publisher(&self) -> usize {
+        self.max_subscribers * (self.subscriber_buffer + self.subscriber_borrowed) + self.history + PUBLISHER_LOANS
+    }
+}
+
+pub const TRANSITIONS: QueueShape = QueueShape { max_publishers: MAX_PUBLISHERS, max_subscribers: 2, history: 0, subscriber_buffer: TRANSITION_QUEUE_DEPTH, subscriber_borrowed: 1 };
+pub const EPISODES: QueueShape = QueueShape { max_publishers: MAX_PUBLISHERS, max_subscribers: 2, history: 0, subscriber_buffer: EPISODE_QUEUE_DEPTH, subscriber_borrowed: 1 };
+pub const WEIGHTS: QueueShape = QueueShape { max_publishers: 2, max_subscribers: MAX_PUBLISHERS, history: 1, subscriber_buffer: 1, subscriber_borrowed: 1 };
+pub const EVAL_REQUESTS: QueueShape = QueueShape { max_publishers: 2, max_subscribers: 4, history: EVAL_QUEUE_DEPTH, subscriber_buffer: EVAL_QUEUE_DEPTH, subscriber_borrowed: 1 };
+pub const EVAL_RESULTS: QueueShape = QueueShape { max_publishers: 4, max_subscribers: 2, history: 0, subscriber_buffer: EVAL_QUEUE_DEPTH, subscriber_borrowed: 1 };
+
 /// How long a blocked publisher retries before its `send` returns, so that it can look at
 /// signals and the learner's liveness and then try again with the same data.
 pub const SEND_RETRY_WINDOW: Duration = Duration::from_millis(250);
@@ -138,12 +166,12 @@ impl RunServices {
             .service_builder(&name)
             .publish_subscribe::<[f32]>()
             .user_header::<TransitionHeader>()
-            .max_publishers(MAX_PUBLISHERS)
-            .max_subscribers(2)
+            .max_publishers(TRANSITIONS.max_publishers)
+            .max_subscribers(TRANSITIONS.max_subscribers)
             .max_nodes(MAX_NODES)
-            .history_size(0)
-            .subscriber_max_buffer_size(TRANSITION_QUEUE_DEPTH)
-            .subscriber_max_borrowed_samples(1)
+            .history_size(TRANSITIONS.history)
+            .subscriber_max_buffer_size(TRANSITIONS.subscriber_buffer)
+            .subscriber_max_borrowed_samples(TRANSITIONS.subscriber_borrowed)
             .enable_safe_overflow(false)
             .open_or_create_with_attributes(&verifier())
             .map_err(|e| pubsub_error(&name, e))
@@ -155,12 +183,12 @@ impl RunServices {
         self.node
             .service_builder(&name)
             .publish_subscribe::<EpisodeSummary>()
-            .max_publishers(MAX_PUBLISHERS)
-            .max_subscribers(2)
+            .max_publishers(EPISODES.max_publishers)
+            .max_subscribers(EPISODES.max_subscribers)
             .max_nodes(MAX_NODES)
-            .history_size(0)
-            .subscriber_max_buffer_size(EPISODE_QUEUE_DEPTH)
-            .subscriber_max_borrowed_samples(1)
+            .history_size(EPISODES.history)
+            .subscriber_max_buffer_size(EPISODES.subscriber_buffer)
+            .subscriber_max_borrowed_samples(EPISODES.subscriber_borrowed)
             .enable_safe_overflow(false)
             .open_or_create_with_attributes(&verifier())
             .map_err(|e| pubsub_error(&name, e))
@@ -174,12 +202,12 @@ impl RunServices {
             .service_builder(&name)
             .publish_subscribe::<[f32]>()
             .user_header::<WeightsHeader>()
-            .max_publishers(2)
-            .max_subscribers(MAX_PUBLISHERS)
+            .max_publishers(WEIGHTS.max_publishers)
+            .max_subscribers(WEIGHTS.max_subscribers)
             .max_nodes(MAX_NODES)
-            .history_size(1)
-            .subscriber_max_buffer_size(1)
-            .subscriber_max_borrowed_samples(1)
+            .history_size(WEIGHTS.history)
+            .subscriber_max_buffer_size(WEIGHTS.subscriber_buffer)
+            .subscriber_max_borrowed_samples(WEIGHTS.subscriber_borrowed)
             .enable_safe_overflow(true)
             .open_or_create_with_attributes(&verifier())
             .map_err(|e| pubsub_error(&name, e))
@@ -192,12 +220,12 @@ impl RunServices {
             .service_builder(&name)
             .publish_subscribe::<[f32]>()
             .user_header::<EvalRequestHeader>()
-            .max_publishers(2)
-            .max_subscribers(4)
+            .max_publishers(EVAL_REQUESTS.max_publishers)
+            .max_subscribers(EVAL_REQUESTS.max_subscribers)
             .max_nodes(MAX_NODES)
-            .history_size(EVAL_QUEUE_DEPTH)
-            .subscriber_max_buffer_size(EVAL_QUEUE_DEPTH)
-            .subscriber_max_borrowed_samples(1)
+            .history_size(EVAL_REQUESTS.history)
+            .subscriber_max_buffer_size(EVAL_REQUESTS.subscriber_buffer)
+            .subscriber_max_borrowed_samples(EVAL_REQUESTS.subscriber_borrowed)
             .enable_safe_overflow(true)
             .open_or_create_with_attributes(&verifier())
             .map_err(|e| pubsub_error(&name, e))
@@ -210,12 +238,12 @@ impl RunServices {
             .service_builder(&name)
             .publish_subscribe::<[f32]>()
             .user_header::<EvalResultHeader>()
-            .max_publishers(4)
-            .max_subscribers(2)
+            .max_publishers(EVAL_RESULTS.max_publishers)
+            .max_subscribers(EVAL_RESULTS.max_subscribers)
             .max_nodes(MAX_NODES)
-            .history_size(0)
-            .subscriber_max_buffer_size(EVAL_QUEUE_DEPTH)
-            .subscriber_max_borrowed_samples(1)
+            .history_size(EVAL_RESULTS.history)
+            .subscriber_max_buffer_size(EVAL_RESULTS.subscriber_buffer)
+            .subscriber_max_borrowed_samples(EVAL_RESULTS.subscriber_borrowed)
             .enable_safe_overflow(true)
             .open_or_create_with_attributes(&verifier())
             .map_err(|e| pubsub_error(&name, e))
@@ -263,7 +291,7 @@ pub fn blocking_slice_publisher<H: std::fmt::Debug + ZeroCopySend + Default>(
     service
         .publisher_builder()
         .initial_max_slice_len(max_len)
-        .max_loaned_samples(1)
+        .max_loaned_samples(PUBLISHER_LOANS)
         .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
         .set_backpressure_handler(give_up_after_window)
         .create()
@@ -279,7 +307,7 @@ pub fn latest_slice_publisher<H: std::fmt::Debug + ZeroCopySend + Default>(
     service
         .publisher_builder()
         .initial_max_slice_len(max_len)
-        .max_loaned_samples(1)
+        .max_loaned_samples(PUBLISHER_LOANS)
         .create()
         .map_err(|e| port_error(service.name(), "publisher", e))
 }
@@ -295,7 +323,7 @@ pub fn slice_subscriber<H: std::fmt::Debug + ZeroCopySend + Default>(
 pub fn episode_publisher(service: &EpisodeService) -> Result<Publisher<Ipc, EpisodeSummary, ()>, ServiceError> {
     service
         .publisher_builder()
-        .max_loaned_samples(1)
+        .max_loaned_samples(PUBLISHER_LOANS)
         .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
         .set_backpressure_handler(give_up_after_window)
         .create()

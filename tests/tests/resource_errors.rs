@@ -26,16 +26,42 @@ fn launch_capturing(shell_prefix: Option<&str>, run_dir: &std::path::Path) -> (b
     (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned())
 }
 
-#[test]
-fn a_full_dev_shm_stops_the_run_with_the_cause_named() {
-    // A private mount namespace with a 256 KiB /dev/shm: the run's shared memory cannot fit.
+/// Whether this machine lets a test mount a private tmpfs over /dev/shm (root, `unshare`).
+fn private_dev_shm_possible() -> bool {
     let probe = Command::new("unshare").args(["--mount", "--propagation", "private", "sh", "-c", "mount -t tmpfs -o size=256k tmpfs /dev/shm"]).output();
-    if !probe.is_ok_and(|o| o.status.success()) {
+    let possible = probe.is_ok_and(|o| o.status.success());
+    if !possible {
         eprintln!("skipped: this test needs `unshare --mount` and tmpfs mounts (root)");
+    }
+    possible
+}
+
+#[test]
+fn a_dev_shm_too_small_for_the_run_is_refused_before_it_starts() {
+    if !private_dev_shm_possible() {
         return;
     }
-    let run_dir = fresh_run_dir("shm-full");
+    // A private mount namespace with a 256 KiB /dev/shm: the swing-up run needs ~28 MiB.
+    let run_dir = fresh_run_dir("shm-small");
     let (ok, stderr) = launch_capturing(Some("mount -t tmpfs -o size=256k tmpfs /dev/shm"), &run_dir);
+    assert!(!ok, "the run cannot start: {stderr}");
+    assert!(stderr.contains("the run needs 2") && stderr.contains("MiB of shared memory but /dev/shm has 0.2 MiB free"), "{stderr}");
+    assert!(!stderr.contains("restarting it"), "nothing is started: {stderr}");
+    std::fs::remove_dir_all(&run_dir).unwrap();
+}
+
+#[test]
+fn a_dev_shm_that_fills_up_during_the_run_stops_it_with_the_cause_named() {
+    if !private_dev_shm_possible() {
+        return;
+    }
+    // Room for the run's segments (~28 MiB, checked before the start), then, two seconds in,
+    // another program fills the rest: tmpfs hands out pages only when first written, so the
+    // run's next new page is a SIGBUS.
+    let run_dir = fresh_run_dir("shm-full");
+    // (Its first evaluation result, written at the end, needs fresh pages at the latest.)
+    let prefix = "mount -t tmpfs -o size=30m tmpfs /dev/shm && { (sleep 2; dd if=/dev/zero of=/dev/shm/filler bs=1M 2>/dev/null) & }";
+    let (ok, stderr) = launch_capturing(Some(prefix), &run_dir);
     assert!(!ok, "the run cannot succeed: {stderr}");
     assert!(stderr.contains("ran out of shared memory") && stderr.contains("/dev/shm has") && stderr.contains("MiB free"), "{stderr}");
     assert!(!stderr.contains("restarting it"), "no restart loop on a full /dev/shm: {stderr}");
