@@ -86,3 +86,25 @@ fn a_service_that_cannot_be_created_stops_the_run_with_its_name() {
     assert!(stderr.contains("another protocol"), "the cause is named: {stderr}");
     std::fs::remove_dir_all(&run_dir).unwrap();
 }
+
+#[test]
+fn a_learner_that_panics_at_its_start_is_reported_with_its_panic_message() {
+    // The launcher starts the learner found next to itself: a copy of the launcher beside a
+    // stand-in learner that panics as a Rust program does (message on stderr, exit 101).
+    let bin = std::env::temp_dir().join(format!("cocrit-it-panicking-bin-{}", std::process::id()));
+    std::fs::create_dir_all(&bin).unwrap();
+    std::fs::copy(bin_dir().join("cocrit-launch"), bin.join("cocrit-launch")).unwrap();
+    std::fs::copy(bin_dir().join("cocrit-actor"), bin.join("cocrit-actor")).unwrap();
+    let learner = bin.join("cocrit-learner");
+    std::fs::write(&learner, "#!/bin/sh\necho \"thread 'main' (1) panicked at learner/src/replay.rs:40:9:\" >&2\necho 'index out of bounds: the len is 3 but the index is 7' >&2\nexit 101\n").unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&learner, std::fs::Permissions::from_mode(0o755)).unwrap();
+
+    let run_dir = fresh_run_dir("learner-panics");
+    let out = Command::new(bin.join("cocrit-launch")).args(["--steps", "2000", "--warmup", "500", "--run-dir", run_dir.to_str().unwrap()]).stdin(Stdio::null()).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(stderr.contains("learner died 5 times right after starting: panicked at learner/src/replay.rs:40:9: index out of bounds: the len is 3 but the index is 7"), "{stderr}");
+    std::fs::remove_dir_all(&run_dir).unwrap();
+    std::fs::remove_dir_all(&bin).unwrap();
+}
