@@ -72,17 +72,23 @@ def permutation_p(a, b):
     return (hits + 1) / (EXACT_LIMIT + 1)
 
 
-def main():
+def run_groups(arguments, fail):
+    """The finished run dirs (those with a summary.json, which a run writes when it ends) of
+    each NAME=GLOB argument, as {name: [dirs]}."""
     groups = {}
-    for argument in sys.argv[1:]:
+    for argument in arguments:
         name, _, pattern = argument.partition("=")
         if not pattern:
             fail(f"'{argument}': each argument is NAME=GLOB of run dirs")
-        # Finished runs only: a run writes summary.json when it ends.
         dirs = sorted(d for d in glob.glob(pattern) if Path(d, "summary.json").is_file())
         if not dirs:
             fail(f"'{pattern}' matches no finished run dir (one with a summary.json)")
-        groups[name] = {d: metrics(curve(d)) for d in dirs}
+        groups[name] = dirs
+    return groups
+
+
+def main():
+    groups = {name: {d: metrics(curve(d)) for d in dirs} for name, dirs in run_groups(sys.argv[1:], fail).items()}
     if len(groups) < 1:
         fail("usage: compare.py NAME=GLOB [NAME=GLOB ...]")
 

@@ -9,13 +9,12 @@ the difference of the means and compare.py's two-sided permutation p-value.
 
     python3 deploy/experiments/summaries.py ddpg='runs/hc/ddpg-s*' ddpg-cos='runs/hc/ddpg-cos-s*'
 """
-import glob
 import json
 import statistics
 import sys
 from pathlib import Path
 
-from compare import permutation_p
+from compare import permutation_p, run_groups
 
 COMPARED = (("overestimation_share_above_max", "share above max"), ("overestimation_peak_excess_pct", "peak excess %"), ("cka", "final CKA"), ("nbs", "final NBS"))
 
@@ -27,13 +26,7 @@ def fail(message):
 
 def main():
     groups = {}
-    for argument in sys.argv[1:]:
-        name, _, pattern = argument.partition("=")
-        if not pattern:
-            fail(f"'{argument}': each argument is NAME=GLOB of run dirs")
-        dirs = sorted(d for d in glob.glob(pattern) if Path(d, "summary.json").is_file())
-        if not dirs:
-            fail(f"'{pattern}' matches no finished run dir (one with a summary.json)")
+    for name, dirs in run_groups(sys.argv[1:], fail).items():
         runs = {}
         for d in dirs:
             try:
