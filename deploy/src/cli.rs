@@ -122,7 +122,7 @@ impl Args {
         if let Some(device) = &self.device {
             config.learner.device = LearnerDevice::parse(device)?;
         }
-        cocrit_envs::spec(&config.run.env).map_err(|e| anyhow::anyhow!("config field `run.env`: {e}"))?;
+        env_spec(&config)?;
         config.validate()?;
         check_replay_memory(&config, available_memory())?;
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -145,10 +145,15 @@ impl Args {
     }
 }
 
+/// The run's env, or an error naming the field.
+fn env_spec(config: &RunConfig) -> Result<cocrit_envs::EnvSpec> {
+    cocrit_envs::spec(&config.run.env).map_err(|e| anyhow::anyhow!("config field `run.env`: {e}"))
+}
+
 /// The replay buffer's rows must fit in the memory the machine has available (`available`
 /// bytes; unknown: not checked), or the learner dies on its first allocation.
 fn check_replay_memory(config: &RunConfig, available: Option<u64>) -> Result<()> {
-    let spec = cocrit_envs::spec(&config.run.env).map_err(|e| anyhow::anyhow!("config field `run.env`: {e}"))?;
+    let spec = env_spec(config)?;
     let row_bytes = (TransitionRow::width(spec.obs_dim, spec.act_dim) * std::mem::size_of::<f32>()) as u64;
     let capacity = config.learner.replay_capacity as u64;
     let needed = capacity.saturating_mul(row_bytes);
@@ -170,7 +175,7 @@ const MIB: f64 = (1u64 << 20) as f64;
 /// The run's shared memory (`shm_budget`) must fit in what /dev/shm has free (`free` bytes;
 /// unknown: not checked), or its first samples would die of SIGBUS.
 pub fn check_shared_memory(config: &RunConfig, actors: usize, free: Option<u64>) -> Result<()> {
-    let spec = cocrit_envs::spec(&config.run.env).map_err(|e| anyhow::anyhow!("config field `run.env`: {e}"))?;
+    let spec = env_spec(config)?;
     let layout = cocrit_protocol::ActorLayout { obs_dim: spec.obs_dim, hidden: config.learner.hidden, act_dim: spec.act_dim };
     let sizes = RunSizes {
         actors,
