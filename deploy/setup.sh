@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Set-up shared by every entry point. Source it: `source deploy/setup.sh`.
 # Makes sure the project's virtual environment (.venv, git-ignored) holds torch==2.13.0, the
-# libtorch that tch links, and exports what the build needs (that python first on PATH,
-# LIBTORCH_USE_PYTORCH=1). Installs only what is missing: a second call costs a second.
+# libtorch that tch links, and the Python actors' packages, and exports what the build needs
+# (that python first on PATH, LIBTORCH_USE_PYTORCH=1). Installs only what is missing: a second call costs a second.
 COCRIT_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 COCRIT_VENV="$COCRIT_ROOT/.venv"
 COCRIT_TORCH_VERSION="2.13.0"
@@ -13,6 +13,17 @@ if ! "$COCRIT_VENV/bin/python" -c "import sys, torch; sys.exit(torch.__version__
     python3 -m venv "$COCRIT_VENV" || return 1 2>/dev/null || exit 1
     "$COCRIT_VENV/bin/pip" install --quiet --disable-pip-version-check "torch==$COCRIT_TORCH_VERSION" \
         || return 1 2>/dev/null || exit 1
+fi
+
+# The Python actors' packages (deploy/launch.sh --gym-env), and cocrit_pyactor itself on the
+# venv's path (a .pth file naming actors/python).
+COCRIT_PY_PACKAGES="numpy==2.4.6 gymnasium==1.4.0 iceoryx2==0.10.0"
+if ! "$COCRIT_VENV/bin/python" -c "import numpy, gymnasium, iceoryx2, cocrit_pyactor" 2>/dev/null; then
+    echo "setup: installing $COCRIT_PY_PACKAGES into $COCRIT_VENV" >&2
+    "$COCRIT_VENV/bin/pip" install --quiet --disable-pip-version-check $COCRIT_PY_PACKAGES \
+        || return 1 2>/dev/null || exit 1
+    "$COCRIT_VENV/bin/python" -c "import site, sys; open(site.getsitepackages()[0] + '/cocrit_pyactor.pth', 'w').write(sys.argv[1] + '\n')" \
+        "$COCRIT_ROOT/actors/python" || return 1 2>/dev/null || exit 1
 fi
 
 export PATH="$COCRIT_VENV/bin:$PATH"

@@ -7,7 +7,7 @@ use cocrit_protocol::config::ActorCount;
 use cocrit_protocol::messages::TransitionRow;
 use cocrit_protocol::shm_budget::{self, RunSizes};
 use cocrit_protocol::shm_fault;
-use cocrit_protocol::{Algo, LearnerDevice, RunConfig};
+use cocrit_protocol::{Algo, EnvShape, LearnerDevice, RunConfig};
 use std::path::PathBuf;
 
 /// Start a cocrit training run: one learner, N actors and one evaluator on this machine.
@@ -15,8 +15,16 @@ use std::path::PathBuf;
 #[command(name = "launch.sh", about, long_about = None)]
 pub struct Args {
     /// Environment name (see `deploy/env.sh list`) [default: inverted_pendulum_swingup]
-    #[arg(long)]
+    #[arg(long, conflicts_with = "gym_env")]
     pub env: Option<String>,
+    /// A Gymnasium env id (e.g. Pendulum-v1): Python actors and a Python evaluator step it in
+    /// place of the rapier ones (Box spaces only)
+    #[arg(long, value_name = "ID")]
+    pub gym_env: Option<String>,
+    /// A Python module to import before making the --gym-env (e.g. pybullet_envs_gymnasium,
+    /// which registers PyBullet's envs)
+    #[arg(long, value_name = "MODULE", requires = "gym_env")]
+    pub gym_module: Option<String>,
     /// Algorithm: ddpg, ddpg-c, ddpg-os or ddpg-cos [default: ddpg-cos]
     #[arg(long)]
     pub algo: Option<String>,
@@ -57,7 +65,7 @@ pub struct Args {
     pub config: Option<PathBuf>,
     /// Continue the run in RUN_DIR from its newest valid checkpoint (its config.toml is used;
     /// no other flag may be given)
-    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["env", "algo", "actors", "steps", "seed", "run_dir", "warmup", "eval_every", "eval_episodes", "checkpoint_every", "lockstep", "device", "config"])]
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["env", "gym_env", "gym_module", "algo", "actors", "steps", "seed", "run_dir", "warmup", "eval_every", "eval_episodes", "checkpoint_every", "lockstep", "device", "config"])]
     pub resume: Option<PathBuf>,
 }
 
@@ -122,6 +130,12 @@ impl Args {
         if let Some(device) = &self.device {
             config.learner.device = LearnerDevice::parse(device)?;
         }
+        if let Some(id) = &self.gym_env {
+            config.gym = Some(crate::python::gym_section(id, self.gym_module.as_deref())?);
+            config.run.env = id.clone();
+        } else if self.env.is_some() {
+            config.gym = None;
+        }
         env_spec(&config)?;
         config.validate()?;
         check_replay_memory(&config, available_memory())?;
@@ -145,9 +159,9 @@ impl Args {
     }
 }
 
-/// The run's env, or an error naming the field.
-fn env_spec(config: &RunConfig) -> Result<cocrit_envs::EnvSpec> {
-    cocrit_envs::spec(&config.run.env).map_err(|e| anyhow::anyhow!("config field `run.env`: {e}"))
+/// The run's env (a registered one or the `[gym]` section's), or an error naming the field.
+fn env_spec(config: &RunConfig) -> Result<EnvShape> {
+    Ok(config.env_shape(|name| cocrit_envs::spec(name).map(|s| EnvShape { name: s.name.into(), obs_dim: s.obs_dim, act_dim: s.act_dim, max_episode_steps: s.max_episode_steps }))?)
 }
 
 /// The replay buffer's rows must fit in the memory the machine has available (`available`

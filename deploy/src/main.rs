@@ -4,6 +4,7 @@
 
 mod cli;
 mod ownership;
+mod python;
 mod supervisor;
 
 use anyhow::Result;

@@ -76,6 +76,8 @@ struct Supervisor {
     /// The run namespace of `plan.run_dir`.
     namespace: RunNamespace,
     bin_dir: PathBuf,
+    /// The run's env is a Gymnasium env: actors and evaluator are Python processes.
+    python: bool,
     exits: mpsc::UnboundedSender<Exit>,
     live: HashMap<Role, u32>,
     incarnations: HashMap<Role, u32>,
@@ -131,6 +133,7 @@ pub async fn supervise(plan: Plan, lock: &RunLock) -> Result<i32> {
     // A resumed run continues its counts and starts a new learner epoch.
     let counts = if plan.resume { Counts::read(&plan.run_dir) } else { Counts::default() };
     let mut sup = Supervisor {
+        python: plan.config.gym.is_some(),
         plan,
         lock_fd: lock.raw_fd(),
         namespace: namespace.clone(),
@@ -232,14 +235,20 @@ impl Supervisor {
                 c
             }
             Role::Actor(i) => {
-                let mut c = Command::new(self.bin_dir.join("cocrit-actor"));
+                let mut c = if self.python { self.python_command("actor") } else { Command::new(self.bin_dir.join("cocrit-actor")) };
                 c.args(["--run-dir", &run_dir, "--actor-id", &i.to_string(), "--incarnation", &incarnation.to_string()]);
                 c
             }
             Role::Evaluator => {
-                let mut c = Command::new(self.bin_dir.join("cocrit-actor"));
-                c.args(["--run-dir", &run_dir, "--evaluator"]);
-                c
+                if self.python {
+                    let mut c = self.python_command("evaluator");
+                    c.args(["--run-dir", &run_dir]);
+                    c
+                } else {
+                    let mut c = Command::new(self.bin_dir.join("cocrit-actor"));
+                    c.args(["--run-dir", &run_dir, "--evaluator"]);
+                    c
+                }
             }
         };
         let log = append(&self.log_path(role))?;
@@ -283,6 +292,13 @@ impl Supervisor {
             let _ = tx.send(Exit { role, status, lived: started.elapsed() });
         });
         Ok(())
+    }
+
+    /// `python -m cocrit_pyactor <command>` for a Gymnasium run's actors and evaluator.
+    fn python_command(&self, command: &str) -> Command {
+        let mut c = Command::new(crate::python::interpreter());
+        c.args(crate::python::module_args(command));
+        c
     }
 
     fn restart(&mut self, role: Role, lived: Duration) -> Result<()> {

@@ -20,7 +20,7 @@ use anyhow::{Context, Result};
 use cocrit_protocol::messages::{EvalRequestHeader, EvalResultHeader, TransitionHeader, TransitionRow, WeightsHeader};
 use cocrit_protocol::services::{self, RunServices, SlicePublisher};
 use iceoryx2::port::update_connections::UpdateConnections;
-use cocrit_protocol::{ActorLayout, RunConfig, RunNamespace};
+use cocrit_protocol::{ActorLayout, EnvShape, RunConfig, RunNamespace};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::collections::BTreeMap;
@@ -114,7 +114,7 @@ impl EvalBook {
 /// is none).
 pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Result<Summary> {
     let mut started = Instant::now();
-    let spec = cocrit_envs::spec(&config.run.env)?;
+    let spec = config.env_shape(|name| cocrit_envs::spec(name).map(|s| EnvShape { name: s.name.into(), obs_dim: s.obs_dim, act_dim: s.act_dim, max_episode_steps: s.max_episode_steps }))?;
     let (obs_dim, act_dim) = (spec.obs_dim, spec.act_dim);
     let lc = &config.learner;
     let layout = ActorLayout { obs_dim, hidden: lc.hidden, act_dim };
@@ -209,7 +209,7 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
         if stored < lc.batch_size { 0 } else { (env_steps.saturating_sub(config.run.warmup) as f64 * lc.updates_per_step).floor() as u64 }
     };
     let mut interrupted = false;
-    tracing::info!(env = spec.name, algo = %config.run.algo, actors, steps = config.run.steps, "learner started");
+    tracing::info!(env = %spec.name, algo = %config.run.algo, actors, steps = config.run.steps, "learner started");
 
     loop {
         if services.termination_requested() {
@@ -325,7 +325,7 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
     let wall_s = started.elapsed().as_secs_f64();
     let counts = SupervisorCounts::read(run_dir);
     let summary = Summary {
-        env: spec.name.to_string(),
+        env: spec.name.clone(),
         algo: config.run.algo.to_string(),
         seed: config.run.seed,
         obs_dim,

@@ -1,7 +1,8 @@
 //! The run configuration: one serde struct per process role, every field documented with its
 //! default (the paper's value where the paper gives one, see `../shared/PAPER.md`).
 //!
-//! A config file is TOML with the sections `[run]`, `[learner]` and `[actor]`; unknown
+//! A config file is TOML with the sections `[run]`, `[learner]` and `[actor]` (and `[gym]`,
+//! which the launcher writes for a Gymnasium env); unknown
 //! fields, wrong types and out-of-range values are refused with the field named.
 
 use serde::{Deserialize, Serialize};
@@ -14,6 +15,8 @@ pub enum ConfigError {
     Invalid { field: &'static str, value: String, allowed: &'static str },
     #[error("config file {path}: {message}")]
     Parse { path: String, message: String },
+    #[error("config field `{field}`: {message}")]
+    Unknown { field: &'static str, message: String },
 }
 
 /// The training algorithm: DDPG and the paper's three variants of it.
@@ -357,6 +360,34 @@ impl Default for ActorSection {
     }
 }
 
+/// A Gymnasium environment stepped by Python actors (`actors/python/`) instead of an env of
+/// the registry: its id, the module imported first to register it, and the sizes its spaces
+/// had when the launcher looked (`deploy/launch.sh --gym-env`). `run.env` holds the same id.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GymSection {
+    /// The Gymnasium id, e.g. `Pendulum-v1`.
+    pub id: String,
+    /// A module to import before `gymnasium.make` (e.g. `pybullet_envs_gymnasium`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub module: Option<String>,
+    /// Length of the flattened Box observation.
+    pub obs_dim: usize,
+    /// Length of the Box action (the actors scale [-1, 1] to its bounds).
+    pub act_dim: usize,
+    /// The env's time limit (`env.spec.max_episode_steps`).
+    pub max_episode_steps: usize,
+}
+
+/// The name and sizes of a run's environment, wherever it runs.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct EnvShape {
+    pub name: String,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub max_episode_steps: usize,
+}
+
 /// The whole run configuration, as written to `config.toml` in the run dir.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -364,6 +395,9 @@ pub struct RunConfig {
     pub run: RunSection,
     pub learner: LearnerSection,
     pub actor: ActorSection,
+    /// Present when the run's env is a Gymnasium env stepped by Python actors.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gym: Option<GymSection>,
 }
 
 impl RunConfig {
@@ -382,6 +416,15 @@ impl RunConfig {
 
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("a RunConfig always serializes")
+    }
+
+    /// The run's env: from `[gym]` for a Gymnasium env, else from `registered`, the registry's
+    /// lookup of `run.env` (this crate does not depend on the environments).
+    pub fn env_shape<E: fmt::Display>(&self, registered: impl FnOnce(&str) -> Result<EnvShape, E>) -> Result<EnvShape, ConfigError> {
+        match &self.gym {
+            Some(g) => Ok(EnvShape { name: g.id.clone(), obs_dim: g.obs_dim, act_dim: g.act_dim, max_episode_steps: g.max_episode_steps }),
+            None => registered(&self.run.env).map_err(|e| ConfigError::Unknown { field: "run.env", message: e.to_string() }),
+        }
     }
 
     /// Checks every value's range. Environment names are checked by whoever knows the
@@ -422,6 +465,14 @@ impl RunConfig {
         check("actor.ou_theta", a.ou_theta, a.ou_theta >= 0.0 && a.ou_theta <= 1.0, "a number in [0, 1]")?;
         check("actor.ou_sigma", a.ou_sigma, a.ou_sigma >= 0.0 && a.ou_sigma.is_finite(), "a finite number >= 0")?;
         check("actor.batch_rows", a.batch_rows as f64, (1..=4096).contains(&a.batch_rows), "an integer in 1..=4096")?;
+        if let Some(g) = &self.gym {
+            if g.id != r.env {
+                return Err(ConfigError::Invalid { field: "gym.id", value: format!("'{}' with run.env = '{}'", g.id, r.env), allowed: "the same id as run.env" });
+            }
+            check("gym.obs_dim", g.obs_dim as f64, (1..=65_536).contains(&g.obs_dim), "an integer in 1..=65536")?;
+            check("gym.act_dim", g.act_dim as f64, (1..=4096).contains(&g.act_dim), "an integer in 1..=4096")?;
+            check("gym.max_episode_steps", g.max_episode_steps as f64, (1..=1_000_000).contains(&g.max_episode_steps), "an integer in 1..=1000000")?;
+        }
         Ok(())
     }
 }
@@ -460,6 +511,27 @@ mod tests {
         assert!(Algo::DdpgCos.compatible_critic() && Algo::DdpgCos.clips_to_q_max());
         assert_eq!(RunConfig::default().run.algo, Algo::DdpgCos);
         assert!(Algo::parse("td4").unwrap_err().to_string().contains("ddpg, ddpg-c, ddpg-os, ddpg-cos"));
+    }
+
+    #[test]
+    fn a_gym_section_sets_the_env_shape_and_is_checked() {
+        let mut c = RunConfig::default();
+        let registered = |name: &str| -> Result<EnvShape, String> { Ok(EnvShape { name: name.into(), obs_dim: 5, act_dim: 1, max_episode_steps: 1000 }) };
+        assert_eq!(c.env_shape(registered).unwrap().obs_dim, 5, "no [gym]: the registry's");
+        c.run.env = "Pendulum-v1".into();
+        c.gym = Some(GymSection { id: "Pendulum-v1".into(), module: None, obs_dim: 3, act_dim: 1, max_episode_steps: 200 });
+        c.validate().unwrap();
+        assert_eq!(c.env_shape(registered).unwrap(), EnvShape { name: "Pendulum-v1".into(), obs_dim: 3, act_dim: 1, max_episode_steps: 200 });
+        let back = RunConfig::from_toml(&c.to_toml(), "test").unwrap();
+        assert_eq!(back, c, "the section survives config.toml");
+        c.run.env = "Hopper-v5".into();
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("gym.id") && e.contains("run.env = 'Hopper-v5'"), "{e}");
+        c.run.env = "Pendulum-v1".into();
+        c.gym.as_mut().unwrap().obs_dim = 0;
+        assert!(c.validate().unwrap_err().to_string().contains("gym.obs_dim"));
+        let unknown = RunConfig::default().env_shape(|_| Err::<EnvShape, _>("unknown environment 'x'")).unwrap_err().to_string();
+        assert!(unknown.contains("run.env") && unknown.contains("unknown environment"), "{unknown}");
     }
 
     #[test]

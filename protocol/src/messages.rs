@@ -4,6 +4,10 @@
 //! sample carries many rows and nothing is serialized on the hot path. Every header is
 //! validated against the receiver's expectations before its payload is read: a malformed
 //! message from a buggy or foreign process is rejected, never trusted.
+//!
+//! Each type travels under an explicit iceoryx2 type name (`cocrit::TransitionHeader`, ...),
+//! not Rust's module path, so that a process in another language (the Python actors in
+//! `actors/python/`) declares the same layout under the same name.
 
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -32,6 +36,7 @@ pub enum MessageError {
 /// [`TransitionRow::width`] floats each.
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("cocrit::TransitionHeader")]
 pub struct TransitionHeader {
     /// Policy version (learner update count of its weights) that chose these actions; 0 =
     /// uniform random warm-up actions.
@@ -119,6 +124,7 @@ impl<'a> TransitionRow<'a> {
 /// Summary of one finished episode, published by the actor that ran it.
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("cocrit::EpisodeSummary")]
 pub struct EpisodeSummary {
     /// Undiscounted sum of rewards.
     pub episode_return: f64,
@@ -144,6 +150,7 @@ pub struct EpisodeSummary {
 /// Header of the actor weights; the payload is the flat parameter vector.
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("cocrit::WeightsHeader")]
 pub struct WeightsHeader {
     /// Number of learner updates these weights have seen (starts again at a learner restart,
     /// which is why the epoch travels with it).
@@ -179,6 +186,7 @@ impl WeightsHeader {
 /// in the payload (a snapshot of the actor at `env_steps`).
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("cocrit::EvalRequestHeader")]
 pub struct EvalRequestHeader {
     pub request_id: u64,
     pub env_steps: u64,
@@ -193,6 +201,7 @@ pub struct EvalRequestHeader {
 /// overestimation probe of Fig. 6-8: the learner compares its critic's Q(s, a) with them).
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("cocrit::EvalResultHeader")]
 pub struct EvalResultHeader {
     pub request_id: u64,
     pub env_steps: u64,

@@ -38,7 +38,7 @@ const EVAL_QUEUE_DEPTH: usize = 4;
 /// Publishers per service: every actor, the evaluator, and one spare for tests and tools.
 const MAX_PUBLISHERS: usize = MAX_ACTORS + 2;
 /// Nodes per service: every process of a run plus tools, with room for restarts.
-const MAX_NODES: usize = 2 * MAX_ACTORS + 8;
+pub const MAX_NODES: usize = 2 * MAX_ACTORS + 8;
 /// How a publish-subscribe service queues samples: what iceoryx2 sizes each publisher's
 /// shared-memory segment by (`shm_budget`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -338,8 +338,11 @@ fn give_up_after_window(info: &BackpressureInfo) -> BackpressureAction {
     }
 }
 
+/// The service attribute that carries [`PROTOCOL_VERSION`] (as decimal text).
+pub const PROTOCOL_VERSION_KEY: &str = "cocrit.protocol_version";
+
 fn verifier() -> AttributeVerifier {
-    let key = AttributeKey::new(b"cocrit.protocol_version").expect("a valid attribute key");
+    let key = AttributeKey::new(PROTOCOL_VERSION_KEY.as_bytes()).expect("a valid attribute key");
     let value = AttributeValue::new(PROTOCOL_VERSION.to_string().as_bytes()).expect("a valid attribute value");
     AttributeVerifier::new().require(&key, &value).expect("one attribute fits")
 }
@@ -430,7 +433,7 @@ mod tests {
     fn a_service_of_another_protocol_version_is_refused_with_a_clear_message() {
         let ns = namespace("version");
         let foreign = RunServices::new(ns.clone(), "foreign").unwrap();
-        let key = AttributeKey::new(b"cocrit.protocol_version").unwrap();
+        let key = AttributeKey::new(PROTOCOL_VERSION_KEY.as_bytes()).unwrap();
         let value = AttributeValue::new(b"0").unwrap();
         let name = ServiceName::new(&ns.service("episodes")).unwrap();
         let _old = foreign
