@@ -28,3 +28,7 @@ fi
 
 export PATH="$COCRIT_VENV/bin:$PATH"
 export LIBTORCH_USE_PYTORCH=1
+# The cocrit envs as a Gymnasium package (envs/python, built by maturin into .venv). PyO3's build
+# settings are the same for cargo and maturin, so that neither rebuilds PyO3 after the other.
+export PYO3_CONFIG_FILE="$COCRIT_ROOT/envs/python/pyo3-build-config.txt" PYO3_BUILD_EXTENSION_MODULE=1
+bash "$COCRIT_ROOT/envs/python/build.sh" || return 1 2>/dev/null || exit 1

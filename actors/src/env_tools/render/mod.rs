@@ -1,10 +1,12 @@
 //! `deploy/env.sh render`: one episode drawn to an animated GIF. The env's capsules, balls and
 //! boxes ([`cocrit_envs::Env::shapes`]) are ray-cast through an orthographic camera
 //! ([`camera`]) against a checkered floor or backdrop and shaded ([`shading`]); frames are
-//! written with the `gif` crate on one fixed palette.
+//! written with the `gif` crate on one fixed palette. [`RgbFrames`] draws the same pictures one
+//! at a time as RGB pixels instead.
 
 mod camera;
 mod geometry;
+mod rgb_frames;
 mod shading;
 
 use std::fs::File;
@@ -18,6 +20,8 @@ use self::geometry::Solid;
 use self::shading::{Scene, palette};
 use super::rollout::{EnvInstance, EpisodeRecord, EpisodeStart, run_episode};
 use super::{ActionSource, PolicyChoice};
+
+pub use self::rgb_frames::RgbFrames;
 
 /// Image size and how many env steps each frame stands for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -89,17 +93,24 @@ fn write_gif(env_name: &str, frames: &[Vec<Solid>], out: &Path, settings: Render
     let delay = (settings.steps_per_frame as f32 * ENV_STEP_SECONDS * 100.0).round().max(2.0) as u16;
     let mut pixels = vec![0u8; width * height];
     for solids in frames {
-        let pan = Camera::pan_offset(&staging, solids);
-        let scene = Scene::new(solids, &staging, pan);
-        for (row, line) in pixels.chunks_exact_mut(width).enumerate() {
-            for (column, pixel) in line.iter_mut().enumerate() {
-                *pixel = scene.trace(&camera.ray(pan, column, row, width, height));
-            }
-        }
+        draw_palette_indices(&camera, &staging, solids, width, &mut pixels);
         let frame = gif::Frame { width: settings.width, height: settings.height, delay, buffer: (&pixels).into(), ..Default::default() };
         encoder.write_frame(&frame).with_context(|| format!("writing {}", out.display()))?;
     }
     Ok(())
+}
+
+/// Draws `solids` through `camera` into `pixels`, rows of `width` palette indices (row 0 at the
+/// top), the camera panned to this frame.
+fn draw_palette_indices(camera: &Camera, staging: &Staging, solids: &[Solid], width: usize, pixels: &mut [u8]) {
+    let height = pixels.len() / width;
+    let pan = Camera::pan_offset(staging, solids);
+    let scene = Scene::new(solids, staging, pan);
+    for (row, line) in pixels.chunks_exact_mut(width).enumerate() {
+        for (column, pixel) in line.iter_mut().enumerate() {
+            *pixel = scene.trace(&camera.ray(pan, column, row, width, height));
+        }
+    }
 }
 
 #[cfg(test)]
