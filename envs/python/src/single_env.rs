@@ -111,7 +111,9 @@ impl NativeEnv {
         for (term, value) in components {
             terms.set_item(term, f64::from(value))?;
         }
-        Ok((obs, f64::from(outcome.reward), outcome.terminated, outcome.truncated, blew_up, terms))
+        // A blow-up is no terminal state of the task: the episode is cut (truncated), as the
+        // actors treat it, so that a learner does not take the state before it to be worth 0.
+        Ok((obs, f64::from(outcome.reward), outcome.terminated && !blew_up, outcome.truncated || blew_up, blew_up, terms))
     }
 
     /// The scene now as a (height, width, 3) uint8 RGB image; the window holds every frame

@@ -120,10 +120,12 @@ impl NativeVectorEnv {
                 let outcome = env.step(action, obs).map_err(|error| env_error(error, context()))?;
                 episode_steps[index] += 1;
                 out.rewards[index] = f64::from(outcome.reward);
-                out.terminated[index] = outcome.terminated;
+                let blew_up = env.blew_up();
+                // A blow-up is cut (truncated), never terminal, as in the single env.
+                out.terminated[index] = outcome.terminated && !blew_up;
                 // As Gymnasium's TimeLimit: the limit truncates even a step that also terminated.
-                out.truncated[index] = outcome.truncated || episode_steps[index] >= self.max_episode_steps;
-                out.blew_up[index] = env.blew_up();
+                out.truncated[index] = outcome.truncated || blew_up || episode_steps[index] >= self.max_episode_steps;
+                out.blew_up[index] = blew_up;
                 for (slot, &(_, value)) in components.iter_mut().zip(env.reward_components()) {
                     *slot = f64::from(value);
                 }

@@ -61,8 +61,11 @@ class SameEpisodesAsRust(unittest.TestCase):
                 with self.subTest(env=env_id, seed=seed, policy=policy):
                     self.assertEqual(rust["seed"], seed)
                     ours = python_episode(env_id, seed, policy)
-                    for field in ["return", "length", "terminated", "truncated", "blew_up", "reward_components"]:
+                    for field in ["return", "length", "blew_up", "reward_components"]:
                         self.assertEqual(ours[field], rust[field], field)
+                    # A blow-up the Rust env reports as terminated ends a Gymnasium episode as truncated.
+                    self.assertEqual(ours["terminated"], rust["terminated"] and not rust["blew_up"])
+                    self.assertEqual(ours["truncated"], rust["truncated"] or rust["blew_up"])
                     for field in ["obs_min", "obs_max"]:
                         np.testing.assert_array_equal(ours[field], np.array(rust[field], dtype=np.float32), field)
 

@@ -1,8 +1,9 @@
 """``CocritEnv``: one cocrit environment as a ``gymnasium.Env``, the Rust env stepped through
 ``cocrit_envs._native.Env``. Observations are float32 Boxes, actions Box [-1, 1] (components
 beyond it are clipped by the physics, and cost the walkers more, as in PyBullet), rewards,
-terminated and truncated are the Rust env's. A physics blow-up ends the episode as terminated,
-as the Rust env reports it, with ``info["blew_up"]`` True.
+terminated and truncated are the Rust env's, but for a physics blow-up: the Rust env reports it as
+terminated, here it ends the episode as truncated (no terminal state of the task, as the actors
+treat it) with ``info["blew_up"]`` True.
 
 ``info`` after a step: ``reward_components``, the reward's named terms (they sum to it), and
 ``blew_up``. ``render_mode="rgb_array"`` makes ``render()`` return a (height, width, 3) uint8 frame.
