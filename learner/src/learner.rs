@@ -16,8 +16,9 @@ use crate::networks::CriticNet;
 use crate::overestimation::{Overestimation, Probe};
 use crate::q_max::QMax;
 use crate::replay::{Batch, ReplayBuffer};
+use crate::schedule::Schedule;
 use anyhow::{Context, Result};
-use cocrit_protocol::messages::{EvalRequestHeader, EvalResultHeader, TransitionHeader, TransitionRow, WeightsHeader};
+use cocrit_protocol::messages::{EpisodeSummary, EvalRequestHeader, EvalResultHeader, TransitionHeader, TransitionRow, WeightsHeader};
 use cocrit_protocol::services::{self, RunServices, SlicePublisher};
 use iceoryx2::port::update_connections::UpdateConnections;
 use cocrit_protocol::{ActorLayout, EnvShape, RunConfig, RunNamespace};
@@ -113,272 +114,454 @@ impl EvalBook {
 /// `resume`, it continues from the run's newest valid checkpoint (or starts afresh if there
 /// is none).
 pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Result<Summary> {
-    let mut started = Instant::now();
-    let spec = config.env_shape(|name| cocrit_envs::spec(name).map(|s| EnvShape { name: s.name.into(), obs_dim: s.obs_dim, act_dim: s.act_dim, max_episode_steps: s.max_episode_steps }))?;
-    let (obs_dim, act_dim) = (spec.obs_dim, spec.act_dim);
-    let lc = &config.learner;
-    let layout = ActorLayout { obs_dim, hidden: lc.hidden, act_dim };
-    let param_count = layout.param_count();
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let actors = config.run.actors.resolve(cores);
+    let mut learner = Learner::start(run_dir, config, epoch, resume)?;
+    let interrupted = learner.train()?;
+    learner.finish(interrupted)
+}
 
-    if lc.threads > 1 && lc.threads + actors > cores {
-        // libtorch's OpenMP threads wait for each other at every operation: on cores the actors
-        // need, a second thread made updates 14-18x slower here (2 cores, one actor).
-        tracing::warn!(threads = lc.threads, actors, cores, "learner.threads + actors exceed the cores: expect far slower updates; 1 thread is the measured best here");
+/// The learner's ports on the run's services (the node last, so that it outlives them).
+struct Ports {
+    transitions: services::SliceSubscriber<TransitionHeader>,
+    episodes: iceoryx2::port::subscriber::Subscriber<services::Ipc, EpisodeSummary, ()>,
+    weights: SlicePublisher<WeightsHeader>,
+    eval_requests: SlicePublisher<EvalRequestHeader>,
+    eval_results: services::SliceSubscriber<EvalResultHeader>,
+    wakeup: iceoryx2::port::listener::Listener<services::Ipc>,
+    services: RunServices,
+}
+
+impl Ports {
+    fn open(run_dir: &Path, param_count: usize) -> Result<Self> {
+        let services = RunServices::new(RunNamespace::for_run_dir(run_dir)?, "learner")?;
+        let episodes = services.episodes()?;
+        let wakeup = services.learner_wakeup()?;
+        Ok(Self {
+            transitions: services::slice_subscriber(&services.transitions()?)?,
+            episodes: episodes.subscriber_builder().create().map_err(|e| anyhow::anyhow!("episode subscriber: {e:?}"))?,
+            weights: services::latest_slice_publisher(&services.weights()?, param_count)?,
+            eval_requests: services::latest_slice_publisher(&services.eval_requests()?, param_count)?,
+            eval_results: services::slice_subscriber(&services.eval_results()?)?,
+            wakeup: wakeup.listener_builder().create().map_err(|e| anyhow::anyhow!("wake-up listener: {e:?}"))?,
+            services,
+        })
     }
-    // Before the first tensor operation and libtorch's thread pool: see `denormals`.
-    crate::denormals::flush_to_zero();
-    tch::set_num_threads(lc.threads as i32);
-    tch::manual_seed(config.run.seed as i64);
-    let mut rng = ChaCha8Rng::seed_from_u64(config.run.seed ^ 0x006c_6561_726e_6572);
-    let device = crate::device::resolve(lc.device)?;
-    let mut ddpg = Ddpg::new(device, layout, lc, config.run.algo)?;
-    let mut q_max = QMax::default();
-    let mut replay = ReplayBuffer::new(lc.replay_capacity, obs_dim, act_dim);
+}
 
-    let namespace = RunNamespace::for_run_dir(run_dir)?;
-    let services = RunServices::new(namespace, "learner")?;
-    let transitions = services.transitions()?;
-    let transitions_rx = services::slice_subscriber(&transitions)?;
-    let episodes = services.episodes()?;
-    let episodes_rx = episodes.subscriber_builder().create().map_err(|e| anyhow::anyhow!("episode subscriber: {e:?}"))?;
-    let weights = services.weights()?;
-    let weights_tx = services::latest_slice_publisher(&weights, param_count)?;
-    let requests = services.eval_requests()?;
-    let requests_tx = services::latest_slice_publisher(&requests, param_count)?;
-    let results = services.eval_results()?;
-    let results_rx = services::slice_subscriber(&results)?;
-    let wakeup = services.learner_wakeup()?;
-    let listener = wakeup.listener_builder().create().map_err(|e| anyhow::anyhow!("wake-up listener: {e:?}"))?;
+/// The periodic jobs of the loop.
+struct Schedules {
+    log: Schedule,
+    baseline: Schedule,
+    checkpoint: Schedule,
+}
 
-    let mut last_compat: Option<compat::Scores> = None;
-    let mut book = EvalBook { evals: Evaluations::new(config.run.eval_every), critics: BTreeMap::new(), overestimation: Overestimation::default(), obs_dim, act_dim };
-    let mut totals = Totals::default();
-    let mut next_log_at = lc.log_every;
-    let mut next_baseline_at = 0u64;
-    let mut next_checkpoint_at = lc.checkpoint_every;
-    let restored = if resume { checkpoint::newest_valid(run_dir)? } else { None };
-    let mut log = match restored {
-        Some((dir, state)) => {
-            checkpoint::restore_networks(&dir, &mut ddpg, &state)?;
-            state.replay.validate(lc.replay_capacity, obs_dim, act_dim)?;
-            let log = RunLog::resume(run_dir, config.run.steps, lc.compat_scores, state.counters.env_steps, &state.evaluations.rows)?;
-            record_resume(run_dir, epoch, &dir, &state)?;
-            tracing::info!(checkpoint = %dir.display(), env_steps = state.counters.env_steps, replay = state.replay.len(), "resumed");
-            started = Instant::now().checked_sub(Duration::from_secs_f64(state.wall_s)).unwrap_or(started);
-            totals.counters = state.counters;
-            q_max = state.q_max;
-            rng = state.rng;
-            replay = state.replay;
-            book.evals = state.evaluations;
-            book.overestimation = state.overestimation;
-            last_compat = state.last_compat;
-            next_log_at = state.next_log_at;
-            next_baseline_at = state.next_baseline_at;
-            next_checkpoint_at = state.next_checkpoint_at;
-            log
-        }
-        None => {
-            if resume {
-                tracing::warn!("no valid checkpoint to resume from: starting the run afresh");
-            }
-            RunLog::create(run_dir, config.run.steps, lc.compat_scores)?
-        }
-    };
-    let mut period = Period::start(FigureLog::new(device));
-    let mut batches: Vec<Batch> = (0..lc.critic_steps_per_update).map(|_| Batch::new(lc.batch_size, obs_dim, act_dim, device)).collect();
-    let weights_header = |version: u64| WeightsHeader {
-        version,
-        layout_hash: layout.layout_hash(),
-        learner_epoch: epoch,
-        param_count: param_count as u32,
-        acked_sequence: 0,
-        _reserved: 0,
-    };
-    let lockstep = config.run.lockstep;
-    // Lockstep: the batch whose updates are being done, acknowledged once they are.
-    let mut ack_due: Option<u32> = None;
-    if lockstep || totals.counters.updates > 0 {
-        // A resumed learner serves its restored weights at once; in lockstep its first
-        // acknowledgement covers every batch sent before it (a waiting actor goes on).
-        let acked_sequence = if lockstep && resume { u32::MAX } else { 0 };
-        broadcast_weights(&weights_tx, &mut ddpg, WeightsHeader { acked_sequence, ..weights_header(totals.counters.updates) }, &mut totals)?;
-    }
-    let updates_due = |env_steps: u64, stored: usize| -> u64 {
-        if stored < lc.batch_size { 0 } else { (env_steps.saturating_sub(config.run.warmup) as f64 * lc.updates_per_step).floor() as u64 }
-    };
-    let mut interrupted = false;
-    tracing::info!(env = %spec.name, algo = %config.run.algo, actors, steps = config.run.steps, "learner started");
+/// One learner process: its algorithm, replay buffer, counters, schedules and ports, and the
+/// loop's steps as methods (ingest, update when owed, evaluate, log and checkpoint when due,
+/// finish).
+struct Learner<'a> {
+    run_dir: &'a Path,
+    config: &'a RunConfig,
+    epoch: u32,
+    started: Instant,
+    env: EnvShape,
+    layout: ActorLayout,
+    actors: usize,
+    ddpg: Ddpg,
+    q_max: QMax,
+    replay: ReplayBuffer,
+    rng: ChaCha8Rng,
+    batches: Vec<Batch>,
+    book: EvalBook,
+    totals: Totals,
+    period: Period,
+    schedules: Schedules,
+    last_compat: Option<compat::Scores>,
+    log: RunLog,
+    /// Lockstep: the batch whose updates are being done, acknowledged once they are.
+    ack_due: Option<u32>,
+    ports: Ports,
+}
 
-    loop {
-        if services.termination_requested() {
-            interrupted = true;
-            break;
-        }
-        while let Some(summary) = episodes_rx.receive().context("receiving episode summaries")? {
-            totals.counters.episodes += 1;
-            period.episodes += 1;
-            period.episode_return_sum += summary.payload().episode_return;
-            q_max.observe(summary.payload());
-            if summary.payload().blew_up != 0 {
-                totals.blown_up_episodes += 1;
-                tracing::warn!(actor = summary.payload().actor_id, "an episode ended in a physics blow-up");
-            }
-        }
-        book.collect(&results_rx, &mut log)?;
+impl<'a> Learner<'a> {
+    /// Builds the networks and ports, restores the newest checkpoint when resuming, and serves
+    /// the first weights where they are owed.
+    fn start(run_dir: &'a Path, config: &'a RunConfig, epoch: u32, resume: bool) -> Result<Self> {
+        let mut started = Instant::now();
+        let env = config.env_shape(|name| cocrit_envs::spec(name).map(|s| EnvShape { name: s.name.into(), obs_dim: s.obs_dim, act_dim: s.act_dim, max_episode_steps: s.max_episode_steps }))?;
+        let (obs_dim, act_dim) = (env.obs_dim, env.act_dim);
+        let lc = &config.learner;
+        let layout = ActorLayout { obs_dim, hidden: lc.hidden, act_dim };
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let actors = config.run.actors.resolve(cores);
 
-        if totals.counters.updates < updates_due(totals.counters.env_steps, replay.len()) {
-            if totals.counters.env_steps >= next_baseline_at {
-                totals.baseline_time += ddpg.recompute_baseline(&replay);
-                totals.baselines += 1;
-                // Without a row to weigh (warm-up rows left out, no other rows yet) there is no
-                // baseline: look again once new rows are in rather than f steps later.
-                let wait = if ddpg.algo().compatible_critic() && ddpg.baseline.is_nan() { 1 } else { lc.baseline_every };
-                next_baseline_at = totals.counters.env_steps + wait;
+        if lc.threads > 1 && lc.threads + actors > cores {
+            // libtorch's OpenMP threads wait for each other at every operation: on cores the actors
+            // need, a second thread made updates 14-18x slower here (2 cores, one actor).
+            tracing::warn!(threads = lc.threads, actors, cores, "learner.threads + actors exceed the cores: expect far slower updates; 1 thread is the measured best here");
+        }
+        // Before the first tensor operation and libtorch's thread pool: see `denormals`.
+        crate::denormals::flush_to_zero();
+        tch::set_num_threads(lc.threads as i32);
+        tch::manual_seed(config.run.seed as i64);
+        let device = crate::device::resolve(lc.device)?;
+        let ports = Ports::open(run_dir, layout.param_count())?;
+        let mut ddpg = Ddpg::new(device, layout, lc, config.run.algo)?;
+        let mut learner_state = None;
+        let restored = if resume { checkpoint::newest_valid(run_dir)? } else { None };
+        let log = match restored {
+            Some((dir, state)) => {
+                checkpoint::restore_networks(&dir, &mut ddpg, &state)?;
+                state.replay.validate(lc.replay_capacity, obs_dim, act_dim)?;
+                let log = RunLog::resume(run_dir, config.run.steps, lc.compat_scores, state.counters.env_steps, &state.evaluations.rows)?;
+                record_resume(run_dir, epoch, &dir, &state)?;
+                tracing::info!(checkpoint = %dir.display(), env_steps = state.counters.env_steps, replay = state.replay.len(), "resumed");
+                started = Instant::now().checked_sub(Duration::from_secs_f64(state.wall_s)).unwrap_or(started);
+                learner_state = Some(state);
+                log
             }
-            let t0 = Instant::now();
-            for batch in &mut batches {
-                replay.sample_into(batch, &mut rng);
+            None => {
+                if resume {
+                    tracing::warn!("no valid checkpoint to resume from: starting the run afresh");
+                }
+                RunLog::create(run_dir, config.run.steps, lc.compat_scores)?
             }
-            let figures = ddpg.update(&batches, &q_max);
-            totals.update_time += t0.elapsed();
-            totals.counters.updates += 1;
-            totals.first_update.get_or_insert(t0);
-            totals.last_update = Some(Instant::now());
-            period.figures.record(&figures);
-            if !lockstep && totals.counters.updates % lc.broadcast_every == 0 {
-                broadcast_weights(&weights_tx, &mut ddpg, weights_header(totals.counters.updates), &mut totals)?;
-            }
-            continue;
+        };
+        let mut learner = Self {
+            run_dir,
+            config,
+            epoch,
+            started,
+            layout,
+            actors,
+            ddpg,
+            q_max: QMax::default(),
+            replay: ReplayBuffer::new(lc.replay_capacity, obs_dim, act_dim),
+            rng: ChaCha8Rng::seed_from_u64(config.run.seed ^ 0x006c_6561_726e_6572),
+            batches: (0..lc.critic_steps_per_update).map(|_| Batch::new(lc.batch_size, obs_dim, act_dim, device)).collect(),
+            book: EvalBook { evals: Evaluations::new(config.run.eval_every), critics: BTreeMap::new(), overestimation: Overestimation::default(), obs_dim, act_dim },
+            totals: Totals::default(),
+            period: Period::start(FigureLog::new(device)),
+            schedules: Schedules { log: Schedule::new(lc.log_every, lc.log_every), baseline: Schedule::new(lc.baseline_every, 0), checkpoint: Schedule::new(lc.checkpoint_every, lc.checkpoint_every) },
+            last_compat: None,
+            log,
+            ack_due: None,
+            ports,
+            env,
+        };
+        if let Some(state) = learner_state {
+            learner.totals.counters = state.counters;
+            learner.q_max = state.q_max;
+            learner.rng = state.rng;
+            learner.replay = state.replay;
+            learner.book.evals = state.evaluations;
+            learner.book.overestimation = state.overestimation;
+            learner.last_compat = state.last_compat;
+            learner.schedules.log.next_at = state.next_log_at;
+            learner.schedules.baseline.next_at = state.next_baseline_at;
+            learner.schedules.checkpoint.next_at = state.next_checkpoint_at;
         }
-        if let Some(sequence) = ack_due.take() {
-            broadcast_weights(&weights_tx, &mut ddpg, WeightsHeader { acked_sequence: sequence, ..weights_header(totals.counters.updates) }, &mut totals)?;
+        if config.run.lockstep || learner.totals.counters.updates > 0 {
+            // A resumed learner serves its restored weights at once; in lockstep its first
+            // acknowledgement covers every batch sent before it (a waiting actor goes on).
+            let acked_sequence = if config.run.lockstep && resume { u32::MAX } else { 0 };
+            learner.broadcast(acked_sequence)?;
         }
-        if totals.counters.env_steps >= config.run.steps {
-            break;
-        }
-
-        let max_batches = if lockstep { 1 } else { MAX_BATCHES_PER_INGEST };
-        let (rows, last_sequence) = ingest_available(&transitions_rx, &mut replay, &mut totals, &mut period, obs_dim, act_dim, epoch, max_batches)?;
-        if lockstep {
-            ack_due = last_sequence;
-        }
-        if rows == 0 {
-            listener.timed_wait(|_| {}, IDLE_WAIT).map_err(|e| anyhow::anyhow!("waiting for actors: {e:?}"))?;
-            continue;
-        }
-
-        if book.evals.due(totals.counters.env_steps) {
-            request_eval(&requests_tx, &mut book, &mut ddpg, weights_header(totals.counters.updates), &totals, config)?;
-            if lc.compat_scores {
-                last_compat = Some(score_compat(&ddpg, &replay, &mut totals, &mut log, config)?);
-            }
-        }
-        if totals.counters.env_steps >= next_log_at {
-            next_log_at = (totals.counters.env_steps / lc.log_every + 1) * lc.log_every;
-            let row = train_row(&mut period, &totals, replay.len(), started, ddpg.baseline, q_max.value());
-            log.train(&row, book.evals.last())?;
-            let _ = weights_tx.update_connections();
-            let _ = requests_tx.update_connections();
-        }
-        if totals.counters.env_steps >= next_checkpoint_at && book.evals.pending() == 0 {
-            next_checkpoint_at = (totals.counters.env_steps / lc.checkpoint_every + 1) * lc.checkpoint_every;
-            let state = learner_state(&totals, epoch, started, &q_max, &ddpg, next_baseline_at, next_log_at, next_checkpoint_at, &rng, &book, &last_compat, replay);
-            replay = write_checkpoint(run_dir, &ddpg, state, &mut totals)?;
-        }
+        tracing::info!(env = %learner.env.name, algo = %config.run.algo, actors, steps = config.run.steps, "learner started");
+        Ok(learner)
     }
 
-    if !interrupted {
-        if !book.evals.requested_at(totals.counters.env_steps) {
-            request_eval(&requests_tx, &mut book, &mut ddpg, weights_header(totals.counters.updates), &totals, config)?;
-            if lc.compat_scores {
-                last_compat = Some(score_compat(&ddpg, &replay, &mut totals, &mut log, config)?);
+    /// The loop: until the run's steps are in or a stop is requested (then returns true).
+    fn train(&mut self) -> Result<bool> {
+        loop {
+            if self.ports.services.termination_requested() {
+                return Ok(true);
             }
+            self.take_episodes()?;
+            self.book.collect(&self.ports.eval_results, &mut self.log)?;
+            if self.totals.counters.updates < self.updates_due() {
+                self.update()?;
+                continue;
+            }
+            if let Some(sequence) = self.ack_due.take() {
+                self.broadcast(sequence)?;
+            }
+            if self.totals.counters.env_steps >= self.config.run.steps {
+                return Ok(false);
+            }
+            if self.ingest()? == 0 {
+                self.ports.wakeup.timed_wait(|_| {}, IDLE_WAIT).map_err(|e| anyhow::anyhow!("waiting for actors: {e:?}"))?;
+                continue;
+            }
+            if self.book.evals.due(self.totals.counters.env_steps) {
+                self.evaluate()?;
+            }
+            self.log_if_due()?;
+            self.checkpoint_if_due()?;
         }
-        let deadline = Instant::now() + FINAL_EVAL_TIMEOUT;
-        while book.evals.pending() > 0 && Instant::now() < deadline && !services.termination_requested() {
-            book.collect(&results_rx, &mut log)?;
-            let _ = requests_tx.update_connections();
-            listener.timed_wait(|_| {}, Duration::from_millis(20)).map_err(|e| anyhow::anyhow!("waiting for the evaluator: {e:?}"))?;
-        }
-        if book.evals.pending() > 0 {
-            tracing::warn!(pending = book.evals.pending(), "evaluations left unanswered at the end of the run");
+    }
+
+    /// Updates owed by the steps so far: `updates_per_step` per env step after the warm-up,
+    /// none before a minibatch is stored.
+    fn updates_due(&self) -> u64 {
+        let lc = &self.config.learner;
+        if self.replay.len() < lc.batch_size {
+            0
         } else {
-            let state = learner_state(&totals, epoch, started, &q_max, &ddpg, next_baseline_at, next_log_at, next_checkpoint_at, &rng, &book, &last_compat, replay);
-            replay = write_checkpoint(run_dir, &ddpg, state, &mut totals)?;
+            (self.totals.counters.env_steps.saturating_sub(self.config.run.warmup) as f64 * lc.updates_per_step).floor() as u64
         }
-    } else {
-        // A graceful stop (SIGINT, SIGTERM) checkpoints where it stands, so that `--resume`
-        // continues from here; evaluations in flight are made good after the resume.
-        let cancelled = book.evals.cancel_pending();
-        book.critics.clear();
-        if cancelled > 0 {
-            tracing::info!(cancelled, "evaluations in flight at the stop will be made at the resume's first step");
-        }
-        let state = learner_state(&totals, epoch, started, &q_max, &ddpg, next_baseline_at, next_log_at, next_checkpoint_at, &rng, &book, &last_compat, replay);
-        replay = write_checkpoint(run_dir, &ddpg, state, &mut totals)?;
     }
-    log.finish();
-    save_networks(run_dir, &ddpg, &replay)?;
 
-    let wall_s = started.elapsed().as_secs_f64();
-    let counts = SupervisorCounts::read(run_dir);
-    let summary = Summary {
-        env: spec.name.clone(),
-        algo: config.run.algo.to_string(),
-        seed: config.run.seed,
-        obs_dim,
-        act_dim,
-        actors,
-        env_steps: totals.counters.env_steps,
-        updates: totals.counters.updates,
-        episodes: totals.counters.episodes,
-        wall_s,
-        best_mean_test_return: book.evals.best().unwrap_or(f64::NAN),
-        final_mean_test_return: book.evals.last().unwrap_or(f64::NAN),
-        evaluations: book.evals.rows.len(),
-        env_steps_per_s: totals.counters.env_steps as f64 / wall_s,
-        updates_per_s: totals.counters.updates as f64 / wall_s,
-        updates_per_update_s: totals.counters.updates as f64 / totals.update_time.as_secs_f64().max(1e-9),
-        training_updates_per_s: match (totals.first_update, totals.last_update) {
-            (Some(first), Some(last)) if last > first => totals.counters.updates as f64 / (last - first).as_secs_f64(),
-            _ => 0.0,
-        },
-        mean_policy_lag: if totals.counters.lag_batches > 0 { totals.counters.lag_sum / totals.counters.lag_batches as f64 } else { 0.0 },
-        batches_from_learned_policy: totals.counters.lag_batches,
-        rejected_transitions: totals.counters.rejected_transitions,
-        actor_restarts: counts.actor_restarts,
-        evaluator_restarts: counts.evaluator_restarts,
-        learner_restarts: counts.learner_restarts,
-        dead_nodes_cleaned: counts.dead_nodes_cleaned,
-        blown_up_episodes: totals.blown_up_episodes,
-        learner_epoch: epoch,
-        checkpoints_written: totals.checkpoints,
-        mean_checkpoint_s: if totals.checkpoints > 0 { totals.checkpoint_time.as_secs_f64() / totals.checkpoints as f64 } else { 0.0 },
-        mean_broadcast_us: if totals.broadcasts > 0 { totals.broadcast_time.as_secs_f64() * 1e6 / totals.broadcasts as f64 } else { 0.0 },
-        broadcasts: totals.broadcasts,
-        completed: !interrupted,
-        q_max: q_max.value(),
-        overestimation_share_above_max: book.overestimation.share_above_max(),
-        overestimation_peak_excess_pct: book.overestimation.peak_excess_pct(),
-        baseline_recomputations: totals.baselines,
-        baseline_share_of_time: totals.baseline_time.as_secs_f64() / wall_s,
-        mean_baseline_ms: if totals.baselines > 0 { totals.baseline_time.as_secs_f64() * 1e3 / totals.baselines as f64 } else { 0.0 },
-        cka: last_compat.as_ref().map_or(f64::NAN, |s| s.cka),
-        nbs: last_compat.as_ref().map_or(f64::NAN, |s| s.nbs),
-        compat_share_of_time: totals.compat_time.as_secs_f64() / wall_s,
-        mean_compat_s: if totals.compat_scores > 0 { totals.compat_time.as_secs_f64() / totals.compat_scores as f64 } else { 0.0 },
-    };
-    metrics::write_summary(run_dir, &summary)?;
-    tracing::info!(
-        env_steps = summary.env_steps,
-        updates = summary.updates,
-        best = summary.best_mean_test_return,
-        wall_s = format!("{wall_s:.1}"),
-        "learner finished"
-    );
-    Ok(summary)
+    /// Takes every episode summary that has arrived (Q_max, returns, blow-ups).
+    fn take_episodes(&mut self) -> Result<()> {
+        while let Some(summary) = self.ports.episodes.receive().context("receiving episode summaries")? {
+            let episode = summary.payload();
+            self.totals.counters.episodes += 1;
+            self.period.episodes += 1;
+            self.period.episode_return_sum += episode.episode_return;
+            self.q_max.observe(episode);
+            if episode.blew_up != 0 {
+                self.totals.blown_up_episodes += 1;
+                tracing::warn!(actor = episode.actor_id, "an episode ended in a physics blow-up");
+            }
+        }
+        Ok(())
+    }
+
+    /// One update, the compatible critic's baseline recomputed first when due.
+    fn update(&mut self) -> Result<()> {
+        let env_steps = self.totals.counters.env_steps;
+        if self.schedules.baseline.due(env_steps) {
+            self.totals.baseline_time += self.ddpg.recompute_baseline(&self.replay);
+            self.totals.baselines += 1;
+            // Without a row to weigh (warm-up rows left out, no other rows yet) there is no
+            // baseline: look again once new rows are in rather than f steps later.
+            let wait = if self.ddpg.algo().compatible_critic() && self.ddpg.baseline.is_nan() { 1 } else { self.schedules.baseline.every };
+            self.schedules.baseline.advance_by(env_steps, wait);
+        }
+        let t0 = Instant::now();
+        for batch in &mut self.batches {
+            self.replay.sample_into(batch, &mut self.rng);
+        }
+        let figures = self.ddpg.update(&self.batches, &self.q_max);
+        self.totals.update_time += t0.elapsed();
+        self.totals.counters.updates += 1;
+        self.totals.first_update.get_or_insert(t0);
+        self.totals.last_update = Some(Instant::now());
+        self.period.figures.record(&figures);
+        if !self.config.run.lockstep && self.totals.counters.updates % self.config.learner.broadcast_every == 0 {
+            self.broadcast(0)?;
+        }
+        Ok(())
+    }
+
+    /// Takes queued batches into the replay buffer; returns the rows stored.
+    fn ingest(&mut self) -> Result<u64> {
+        let lockstep = self.config.run.lockstep;
+        let max_batches = if lockstep { 1 } else { MAX_BATCHES_PER_INGEST };
+        let (rows, last_sequence) = ingest_available(&self.ports.transitions, &mut self.replay, &mut self.totals, &mut self.period, self.env.obs_dim, self.env.act_dim, self.epoch, max_batches)?;
+        if lockstep {
+            self.ack_due = last_sequence;
+        }
+        Ok(rows)
+    }
+
+    /// The header of the weights after the updates so far.
+    fn weights_header(&self, acked_sequence: u32) -> WeightsHeader {
+        WeightsHeader {
+            version: self.totals.counters.updates,
+            layout_hash: self.layout.layout_hash(),
+            learner_epoch: self.epoch,
+            param_count: self.layout.param_count() as u32,
+            acked_sequence,
+            _reserved: 0,
+        }
+    }
+
+    /// Sends the current actor's weights to the actors, timed and counted.
+    fn broadcast(&mut self, acked_sequence: u32) -> Result<()> {
+        let t0 = Instant::now();
+        let header = self.weights_header(acked_sequence);
+        publish(&self.ports.weights, header, self.ddpg.actor.broadcast_values())?;
+        self.totals.broadcast_time += t0.elapsed();
+        self.totals.broadcasts += 1;
+        Ok(())
+    }
+
+    /// Sends a snapshot of the current actor to the evaluator, keeping a snapshot of the critic
+    /// to compare with the returns the test episodes will see; and scores the compatibility.
+    fn evaluate(&mut self) -> Result<()> {
+        let (env_steps, updates) = (self.totals.counters.env_steps, self.totals.counters.updates);
+        let request_id = self.book.evals.request(env_steps, updates);
+        self.book.critics.insert(request_id, self.ddpg.critic.duplicate_on(Device::Cpu));
+        let header = EvalRequestHeader { request_id, env_steps, updates, weights: self.weights_header(0), episodes: self.config.run.eval_episodes, _reserved: 0 };
+        publish(&self.ports.eval_requests, header, self.ddpg.actor.broadcast_values())?;
+        if self.config.learner.compat_scores {
+            self.last_compat = Some(self.score_compat()?);
+        }
+        Ok(())
+    }
+
+    /// The actor-critic compatibility scores on the replay buffer, written to compat.csv.
+    fn score_compat(&mut self) -> Result<compat::Scores> {
+        let t0 = Instant::now();
+        let lc = &self.config.learner;
+        let seed = self.config.run.seed ^ self.totals.counters.env_steps;
+        let rows = compat::sample_rows(&self.replay, lc.compat_samples, seed);
+        // The scores run on the CPU (their count sketch lives there): snapshots of networks elsewhere.
+        let ddpg = &self.ddpg;
+        let snapshot = (ddpg.device() != Device::Cpu).then(|| (ddpg.actor.duplicate_on(Device::Cpu), ddpg.critic.duplicate_on(Device::Cpu)));
+        let (actor, critic) = snapshot.as_ref().map_or((&ddpg.actor, &ddpg.critic), |(a, c)| (a, c));
+        let scores = compat::actor_critic_scores(actor, critic, &self.replay, &rows, lc.compat_buckets, seed);
+        let seconds = t0.elapsed().as_secs_f64();
+        self.totals.compat_time += t0.elapsed();
+        self.totals.compat_scores += 1;
+        self.log.compat(&CompatRow { env_steps: self.totals.counters.env_steps, updates: self.totals.counters.updates, samples: rows.len(), seconds, scores: scores.clone() })?;
+        Ok(scores)
+    }
+
+    /// A train.csv row once a logging period is over.
+    fn log_if_due(&mut self) -> Result<()> {
+        let env_steps = self.totals.counters.env_steps;
+        if !self.schedules.log.due(env_steps) {
+            return Ok(());
+        }
+        self.schedules.log.advance_aligned(env_steps);
+        let row = train_row(&mut self.period, &self.totals, self.replay.len(), self.started, self.ddpg.baseline, self.q_max.value());
+        self.log.train(&row, self.book.evals.last())?;
+        let _ = self.ports.weights.update_connections();
+        let _ = self.ports.eval_requests.update_connections();
+        Ok(())
+    }
+
+    /// A checkpoint once one is due and no evaluation is in flight.
+    fn checkpoint_if_due(&mut self) -> Result<()> {
+        let env_steps = self.totals.counters.env_steps;
+        if self.schedules.checkpoint.due(env_steps) && self.book.evals.pending() == 0 {
+            self.schedules.checkpoint.advance_aligned(env_steps);
+            self.write_checkpoint()?;
+        }
+        Ok(())
+    }
+
+    /// Writes a checkpoint of everything the run needs to go on.
+    fn write_checkpoint(&mut self) -> Result<()> {
+        let t0 = Instant::now();
+        let empty = checkpoint::OptimizerState { step: 0, exp_avg: Vec::new(), exp_avg_sq: Vec::new() };
+        let replay = std::mem::replace(&mut self.replay, ReplayBuffer::new(0, 0, 0));
+        let mut state = LearnerState {
+            counters: self.totals.counters.clone(),
+            epoch: self.epoch,
+            wall_s: self.started.elapsed().as_secs_f64(),
+            q_max: self.q_max,
+            baseline: self.ddpg.baseline,
+            next_baseline_at: self.schedules.baseline.next_at,
+            next_log_at: self.schedules.log.next_at,
+            next_checkpoint_at: self.schedules.checkpoint.next_at,
+            rng: self.rng.clone(),
+            evaluations: self.book.evals.clone(),
+            overestimation: self.book.overestimation.clone(),
+            last_compat: self.last_compat.clone(),
+            actor_opt: empty.clone(),
+            critic_opt: empty,
+            replay,
+            network_crcs: Vec::new(),
+        };
+        let written = checkpoint::write(self.run_dir, &self.ddpg, &mut state);
+        // The buffer comes back whether or not the write succeeded.
+        self.replay = state.replay;
+        let dir = written?;
+        self.totals.checkpoint_time += t0.elapsed();
+        self.totals.checkpoints += 1;
+        tracing::info!(env_steps = state.counters.env_steps, checkpoint = %dir.display(), seconds = format!("{:.2}", t0.elapsed().as_secs_f64()), "checkpoint written");
+        Ok(())
+    }
+
+    /// The end of the run: the final evaluation and checkpoint (or, after a stop request, a
+    /// checkpoint where it stands), the final networks and the summary.
+    fn finish(mut self, interrupted: bool) -> Result<Summary> {
+        if !interrupted {
+            if !self.book.evals.requested_at(self.totals.counters.env_steps) {
+                self.evaluate()?;
+            }
+            let deadline = Instant::now() + FINAL_EVAL_TIMEOUT;
+            while self.book.evals.pending() > 0 && Instant::now() < deadline && !self.ports.services.termination_requested() {
+                self.book.collect(&self.ports.eval_results, &mut self.log)?;
+                let _ = self.ports.eval_requests.update_connections();
+                self.ports.wakeup.timed_wait(|_| {}, Duration::from_millis(20)).map_err(|e| anyhow::anyhow!("waiting for the evaluator: {e:?}"))?;
+            }
+            if self.book.evals.pending() > 0 {
+                tracing::warn!(pending = self.book.evals.pending(), "evaluations left unanswered at the end of the run");
+            } else {
+                self.write_checkpoint()?;
+            }
+        } else {
+            // A graceful stop (SIGINT, SIGTERM) checkpoints where it stands, so that `--resume`
+            // continues from here; evaluations in flight are made good after the resume.
+            let cancelled = self.book.evals.cancel_pending();
+            self.book.critics.clear();
+            if cancelled > 0 {
+                tracing::info!(cancelled, "evaluations in flight at the stop will be made at the resume's first step");
+            }
+            self.write_checkpoint()?;
+        }
+        self.log.finish();
+        save_networks(self.run_dir, &self.ddpg, &self.replay)?;
+        let summary = self.summary(interrupted);
+        metrics::write_summary(self.run_dir, &summary)?;
+        tracing::info!(env_steps = summary.env_steps, updates = summary.updates, best = summary.best_mean_test_return, wall_s = format!("{:.1}", summary.wall_s), "learner finished");
+        Ok(summary)
+    }
+
+    fn summary(&self, interrupted: bool) -> Summary {
+        let (totals, book, last_compat) = (&self.totals, &self.book, &self.last_compat);
+        let wall_s = self.started.elapsed().as_secs_f64();
+        let counts = SupervisorCounts::read(self.run_dir);
+        Summary {
+            env: self.env.name.clone(),
+            algo: self.config.run.algo.to_string(),
+            seed: self.config.run.seed,
+            obs_dim: self.env.obs_dim,
+            act_dim: self.env.act_dim,
+            actors: self.actors,
+            env_steps: totals.counters.env_steps,
+            updates: totals.counters.updates,
+            episodes: totals.counters.episodes,
+            wall_s,
+            best_mean_test_return: book.evals.best().unwrap_or(f64::NAN),
+            final_mean_test_return: book.evals.last().unwrap_or(f64::NAN),
+            evaluations: book.evals.rows.len(),
+            env_steps_per_s: totals.counters.env_steps as f64 / wall_s,
+            updates_per_s: totals.counters.updates as f64 / wall_s,
+            updates_per_update_s: totals.counters.updates as f64 / totals.update_time.as_secs_f64().max(1e-9),
+            training_updates_per_s: match (totals.first_update, totals.last_update) {
+                (Some(first), Some(last)) if last > first => totals.counters.updates as f64 / (last - first).as_secs_f64(),
+                _ => 0.0,
+            },
+            mean_policy_lag: if totals.counters.lag_batches > 0 { totals.counters.lag_sum / totals.counters.lag_batches as f64 } else { 0.0 },
+            batches_from_learned_policy: totals.counters.lag_batches,
+            rejected_transitions: totals.counters.rejected_transitions,
+            actor_restarts: counts.actor_restarts,
+            evaluator_restarts: counts.evaluator_restarts,
+            learner_restarts: counts.learner_restarts,
+            dead_nodes_cleaned: counts.dead_nodes_cleaned,
+            blown_up_episodes: totals.blown_up_episodes,
+            learner_epoch: self.epoch,
+            checkpoints_written: totals.checkpoints,
+            mean_checkpoint_s: if totals.checkpoints > 0 { totals.checkpoint_time.as_secs_f64() / totals.checkpoints as f64 } else { 0.0 },
+            mean_broadcast_us: if totals.broadcasts > 0 { totals.broadcast_time.as_secs_f64() * 1e6 / totals.broadcasts as f64 } else { 0.0 },
+            broadcasts: totals.broadcasts,
+            completed: !interrupted,
+            q_max: self.q_max.value(),
+            overestimation_share_above_max: book.overestimation.share_above_max(),
+            overestimation_peak_excess_pct: book.overestimation.peak_excess_pct(),
+            baseline_recomputations: totals.baselines,
+            baseline_share_of_time: totals.baseline_time.as_secs_f64() / wall_s,
+            mean_baseline_ms: if totals.baselines > 0 { totals.baseline_time.as_secs_f64() * 1e3 / totals.baselines as f64 } else { 0.0 },
+            cka: last_compat.as_ref().map_or(f64::NAN, |s| s.cka),
+            nbs: last_compat.as_ref().map_or(f64::NAN, |s| s.nbs),
+            compat_share_of_time: totals.compat_time.as_secs_f64() / wall_s,
+            mean_compat_s: if totals.compat_scores > 0 { totals.compat_time.as_secs_f64() / totals.compat_scores as f64 } else { 0.0 },
+        }
+    }
 }
 
 /// Most transition batches taken off the queue in one go (every actor's full queue, with room
@@ -437,56 +620,6 @@ fn ingest_available(
     Ok((stored, last_sequence))
 }
 
-/// The checkpointable state of the learner (the replay buffer moves in and comes back out of
-/// [`write_checkpoint`], so it is not copied).
-#[allow(clippy::too_many_arguments)]
-fn learner_state(
-    totals: &Totals,
-    epoch: u32,
-    started: Instant,
-    q_max: &QMax,
-    ddpg: &Ddpg,
-    next_baseline_at: u64,
-    next_log_at: u64,
-    next_checkpoint_at: u64,
-    rng: &ChaCha8Rng,
-    book: &EvalBook,
-    last_compat: &Option<compat::Scores>,
-    replay: ReplayBuffer,
-) -> LearnerState {
-    let empty = checkpoint::OptimizerState { step: 0, exp_avg: Vec::new(), exp_avg_sq: Vec::new() };
-    LearnerState {
-        counters: totals.counters.clone(),
-        epoch,
-        wall_s: started.elapsed().as_secs_f64(),
-        q_max: *q_max,
-        baseline: ddpg.baseline,
-        next_baseline_at,
-        next_log_at,
-        next_checkpoint_at,
-        rng: rng.clone(),
-        evaluations: book.evals.clone(),
-        overestimation: book.overestimation.clone(),
-        last_compat: last_compat.clone(),
-        actor_opt: empty.clone(),
-        critic_opt: empty,
-        replay,
-        network_crcs: Vec::new(),
-    }
-}
-
-/// Writes a checkpoint; hands the replay buffer back.
-fn write_checkpoint(run_dir: &Path, ddpg: &Ddpg, state: LearnerState, totals: &mut Totals) -> Result<ReplayBuffer> {
-    let t0 = Instant::now();
-    let env_steps = state.counters.env_steps;
-    let mut state = state;
-    let dir = checkpoint::write(run_dir, ddpg, &mut state)?;
-    totals.checkpoint_time += t0.elapsed();
-    totals.checkpoints += 1;
-    tracing::info!(env_steps, checkpoint = %dir.display(), seconds = format!("{:.2}", t0.elapsed().as_secs_f64()), "checkpoint written");
-    Ok(state.replay)
-}
-
 /// Appends a line to `resumes.jsonl`: which checkpoint a learner epoch resumed from.
 fn record_resume(run_dir: &Path, epoch: u32, dir: &Path, state: &LearnerState) -> Result<()> {
     use std::io::Write;
@@ -503,23 +636,6 @@ fn record_resume(run_dir: &Path, epoch: u32, dir: &Path, state: &LearnerState) -
     Ok(())
 }
 
-/// The actor-critic compatibility scores on the replay buffer, written to compat.csv.
-fn score_compat(ddpg: &Ddpg, replay: &ReplayBuffer, totals: &mut Totals, log: &mut RunLog, config: &RunConfig) -> Result<compat::Scores> {
-    let t0 = Instant::now();
-    let lc = &config.learner;
-    let seed = config.run.seed ^ totals.counters.env_steps;
-    let rows = compat::sample_rows(replay, lc.compat_samples, seed);
-    // The scores run on the CPU (their count sketch lives there): snapshots of networks elsewhere.
-    let snapshot = (ddpg.device() != Device::Cpu).then(|| (ddpg.actor.duplicate_on(Device::Cpu), ddpg.critic.duplicate_on(Device::Cpu)));
-    let (actor, critic) = snapshot.as_ref().map_or((&ddpg.actor, &ddpg.critic), |(a, c)| (a, c));
-    let scores = compat::actor_critic_scores(actor, critic, replay, &rows, lc.compat_buckets, seed);
-    let seconds = t0.elapsed().as_secs_f64();
-    totals.compat_time += t0.elapsed();
-    totals.compat_scores += 1;
-    log.compat(&CompatRow { env_steps: totals.counters.env_steps, updates: totals.counters.updates, samples: rows.len(), seconds, scores: scores.clone() })?;
-    Ok(scores)
-}
-
 /// Writes the final networks (safetensors) and the replay buffer's rows to `run_dir/networks`,
 /// for offline compatibility scores and for replaying the trained policy.
 fn save_networks(run_dir: &Path, ddpg: &Ddpg, replay: &ReplayBuffer) -> Result<()> {
@@ -534,44 +650,12 @@ fn save_networks(run_dir: &Path, ddpg: &Ddpg, replay: &ReplayBuffer) -> Result<(
     Ok(())
 }
 
-/// Sends the current actor's weights to the actors behind `header`, timed and counted.
-fn broadcast_weights(tx: &SlicePublisher<WeightsHeader>, ddpg: &mut Ddpg, header: WeightsHeader, totals: &mut Totals) -> Result<()> {
-    let t0 = Instant::now();
-    publish(tx, header, ddpg.actor.broadcast_values())?;
-    totals.broadcast_time += t0.elapsed();
-    totals.broadcasts += 1;
-    Ok(())
-}
-
 /// Publishes `params` behind `header` on a latest-value slice service.
 fn publish<H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Default>(tx: &SlicePublisher<H>, header: H, params: &[f32]) -> Result<()> {
     let mut sample = tx.loan_slice_uninit(params.len()).map_err(|e| anyhow::anyhow!("loaning a sample: {e:?}"))?;
     *sample.user_header_mut() = header;
     sample.write_from_slice(params).send().map_err(|e| anyhow::anyhow!("sending: {e:?}"))?;
     Ok(())
-}
-
-/// Sends a snapshot of the current actor to the evaluator, keeping a snapshot of the critic
-/// to compare with the returns the test episodes will see.
-fn request_eval(
-    tx: &SlicePublisher<EvalRequestHeader>,
-    book: &mut EvalBook,
-    ddpg: &mut Ddpg,
-    weights: WeightsHeader,
-    totals: &Totals,
-    config: &RunConfig,
-) -> Result<()> {
-    let request_id = book.evals.request(totals.counters.env_steps, totals.counters.updates);
-    book.critics.insert(request_id, ddpg.critic.duplicate_on(Device::Cpu));
-    let header = EvalRequestHeader {
-        request_id,
-        env_steps: totals.counters.env_steps,
-        updates: totals.counters.updates,
-        weights,
-        episodes: config.run.eval_episodes,
-        _reserved: 0,
-    };
-    publish(tx, header, ddpg.actor.broadcast_values())
 }
 
 /// Closes a logging period into a train.csv row (its figures read from the tensors here, once).

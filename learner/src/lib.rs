@@ -20,3 +20,4 @@ pub mod networks;
 pub mod overestimation;
 pub mod q_max;
 pub mod replay;
+pub mod schedule;
