@@ -347,7 +347,7 @@ impl<'a> Learner<'a> {
         self.totals.first_update.get_or_insert(t0);
         self.totals.last_update = Some(Instant::now());
         self.period.figures.record(&figures);
-        if !self.config.run.lockstep && self.totals.counters.updates % self.config.learner.broadcast_every == 0 {
+        if !self.config.run.lockstep && self.totals.counters.updates.is_multiple_of(self.config.learner.broadcast_every) {
             self.broadcast(0)?;
         }
         Ok(())

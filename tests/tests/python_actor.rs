@@ -140,7 +140,7 @@ fn a_gymnasium_env_trains_through_python_actors_that_survive_a_kill_and_malforme
     let actor = pids_matching(&["cocrit_pyactor", "--actor-id", run_dir.to_str().unwrap()]);
     assert_eq!(actor.len(), 1, "one Python actor runs: {actor:?}");
     let deadline = std::time::Instant::now() + LIMIT;
-    while !std::fs::read_to_string(run_dir.join("train.csv")).unwrap_or_default().lines().nth(2).is_some() {
+    while std::fs::read_to_string(run_dir.join("train.csv")).unwrap_or_default().lines().nth(2).is_none() {
         assert!(std::time::Instant::now() < deadline, "no training rows");
         std::thread::sleep(Duration::from_millis(200));
     }
