@@ -186,7 +186,7 @@ impl<'a> Learner<'a> {
     /// the first weights where they are owed.
     fn start(run_dir: &'a Path, config: &'a RunConfig, epoch: u32, resume: bool) -> Result<Self> {
         let mut started = Instant::now();
-        let env = config.env_shape(|name| cocrit_envs::spec(name).map(|s| EnvShape { name: s.name.into(), obs_dim: s.obs_dim, act_dim: s.act_dim, max_episode_steps: s.max_episode_steps }))?;
+        let env = crate::env_shape(config)?;
         let (obs_dim, act_dim) = (env.obs_dim, env.act_dim);
         let lc = &config.learner;
         let layout = ActorLayout { obs_dim, hidden: lc.hidden, act_dim };

@@ -21,3 +21,10 @@ pub mod overestimation;
 pub mod q_max;
 pub mod replay;
 pub mod schedule;
+
+/// The run's env: the `[gym]` section's for a Gymnasium run, else the registry's.
+pub fn env_shape(config: &cocrit_protocol::RunConfig) -> Result<cocrit_protocol::EnvShape, cocrit_protocol::ConfigError> {
+    config.env_shape(|name| {
+        cocrit_envs::spec(name).map(|s| cocrit_protocol::EnvShape { name: s.name.into(), obs_dim: s.obs_dim, act_dim: s.act_dim, max_episode_steps: s.max_episode_steps })
+    })
+}

@@ -54,7 +54,7 @@ impl Network {
         let dir = PathBuf::from(dir);
         let (run_dir, networks) = locate(&dir);
         let config = RunConfig::from_file(&run_dir.join("config.toml"))?;
-        let env = cocrit_envs::spec(&config.run.env)?;
+        let env = cocrit_learner::env_shape(&config)?;
         let layout = ActorLayout { obs_dim: env.obs_dim, hidden: config.learner.hidden, act_dim: env.act_dim };
         let path = networks.join(format!("{name}.safetensors"));
         let network = match name {
@@ -96,7 +96,7 @@ fn load_replay(dir: &Path) -> Result<ReplayBuffer> {
         return Ok(checkpoint::read(dir)?.replay);
     }
     let config = RunConfig::from_file(&dir.join("config.toml"))?;
-    let env = cocrit_envs::spec(&config.run.env)?;
+    let env = cocrit_learner::env_shape(&config)?;
     let path = dir.join("networks").join("replay.safetensors");
     let tensors = Tensor::read_safetensors(&path).map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;
     let rows = tensors.into_iter().find(|(n, _)| n == "rows").map(|(_, t)| t).with_context(|| format!("{} has no 'rows' tensor", path.display()))?;
