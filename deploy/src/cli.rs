@@ -145,7 +145,8 @@ impl Args {
 
         let run_dir = self.run_dir.clone().unwrap_or_else(|| {
             let stamp = chrono::Local::now().format("%Y%m%d-%H%M%S");
-            PathBuf::from("runs").join(format!("{}-{}-s{}-{stamp}", config.run.env, config.run.algo, config.run.seed))
+            // A Gymnasium id may hold a namespace (`cocrit/Hopper-v0`): one folder all the same.
+            PathBuf::from("runs").join(format!("{}-{}-s{}-{stamp}", config.run.env.replace('/', "_"), config.run.algo, config.run.seed))
         });
         if run_dir.exists() {
             if crate::ownership::is_held(&run_dir) {
