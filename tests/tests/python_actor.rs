@@ -1,5 +1,6 @@
 //! The Python actors (`actors/python/cocrit_pyactor`) against the Rust side: the protocol's
-//! bytes, hashes, names and policy forward compared value by value, and a Gymnasium env
+//! bytes, hashes, names and policy forward compared value by value (with the Python side's own
+//! tests of its env bridge, `actors/python/tests`), and a Gymnasium env
 //! (Pendulum-v1) trained through the launcher with a Python actor that is killed mid-run and a
 //! Python publisher of malformed batches.
 
@@ -108,14 +109,15 @@ fn the_python_actors_speak_the_rust_protocol_byte_for_byte() {
     let fixture = dir.join("conformance.json");
     std::fs::write(&fixture, conformance_fixture(&run_dir).to_string()).unwrap();
     let out = python()
-        .args(["-m", "unittest", "-v", "test_conformance"])
+        .args(["-m", "unittest", "discover", "-v", "-p", "test_*.py"])
         .current_dir(python_tests())
         .env("COCRIT_CONFORMANCE", &fixture)
         .env("COCRIT_TEST_NAMESPACE", format!("it-py-conformance-{}", std::process::id()))
         .output()
         .expect("starting python (deploy/setup.sh installs the Python actors' packages into .venv)");
     let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "the Python conformance tests failed:\n{text}");
+    assert!(out.status.success(), "the Python actors' tests failed:\n{text}");
+    assert!(text.contains("test_conformance") && text.contains("test_gym_env"), "both test files ran: {text}");
     assert!(text.contains("OK") && !text.contains("skipped"), "{text}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
