@@ -11,22 +11,10 @@ import time
 import numpy as np
 
 from . import gym_env, protocol, seeds
+from .returns import full_horizon, returns_to_go
 from .policy import Policy, WeightsRejected
 
 log = logging.getLogger("cocrit.evaluator")
-
-MISSING_TAIL_WEIGHT = 0.01
-
-
-def full_horizon(gamma):
-    """The fewest steps h with gamma^h < 1 %; None when no horizon up to 1e6 steps is."""
-    weight = 1.0
-    for h in range(1, 1_000_001):
-        weight *= gamma
-        if weight < MISSING_TAIL_WEIGHT:
-            return h
-    return None
-
 
 def test_episodes(env, policy, run_seed, episodes, gamma):
     """Returns ([(return, length)], probe rows as one float32 array)."""
@@ -46,11 +34,7 @@ def test_episodes(env, policy, run_seed, episodes, gamma):
             if terminated or truncated:
                 reached_terminal = terminated
                 break
-        returns = np.zeros(len(rewards))
-        acc = 0.0
-        for t in range(len(rewards) - 1, -1, -1):
-            acc = rewards[t] + gamma * acc
-            returns[t] = acc
+        returns = returns_to_go(rewards, gamma)
         kept = len(rewards) if reached_terminal else (0 if horizon is None else max(len(rewards) + 1 - horizon, 0))
         for t in range(kept):
             probe.append(np.append(visited[t], returns[t]).astype(np.float32))

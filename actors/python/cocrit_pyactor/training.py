@@ -17,6 +17,7 @@ import numpy as np
 from . import gym_env, protocol, seeds
 from .noise import Noise
 from .policy import Policy, WeightsRejected
+from .returns import returns_to_go
 
 log = logging.getLogger("cocrit.actor")
 
@@ -58,18 +59,6 @@ class WeightsInbox:
             sample.delete()
 
 
-class EpisodeRewards:
-    def __init__(self):
-        self.rewards = []
-
-    def max_return_to_go(self, gamma):
-        best, acc = float("-inf"), 0.0
-        for r in reversed(self.rewards):
-            acc = r + gamma * acc
-            best = max(best, acc)
-        return best
-
-
 def run(config, namespace, actor_id, incarnation):
     gym, actor_cfg = config["gym"], config["actor"]
     env = gym_env.make(gym["id"], gym.get("module"))
@@ -92,7 +81,7 @@ def run(config, namespace, actor_id, incarnation):
     inbox = WeightsInbox()
     batch = np.zeros((rows_per_batch, width), np.float32)
     filled, batch_version, batch_epoch = 0, None, 0
-    rewards, episode_from_warmup = EpisodeRewards(), False
+    rewards, episode_from_warmup = [], False
     episode, sequence, env_steps = 0, 0, 0
     obs = env.reset(seeds.training_episode_seed(run_seed, actor_id, incarnation, episode))
     log.info("python actor %d started on %s (obs %d, act %d, lockstep %s)", actor_id, gym["id"], obs_dim, act_dim, lockstep)
@@ -128,18 +117,18 @@ def run(config, namespace, actor_id, incarnation):
             row[-2] = float(terminated)
             row[-1] = float(from_warmup)
             filled += 1
-            rewards.rewards.append(reward)
+            rewards.append(reward)
             if batch_version is None or version < batch_version:
                 batch_version, batch_epoch = version, (policy.epoch if inbox.have_weights else 0)
         obs = next_obs
 
         if terminated or truncated or blew_up:
             summary = protocol.EpisodeSummary(
-                episode_return=float(np.sum(np.asarray(rewards.rewards, np.float64))),
-                max_discounted_return=rewards.max_return_to_go(gamma),
+                episode_return=float(np.sum(np.asarray(rewards, np.float64))),
+                max_discounted_return=float(returns_to_go(rewards, gamma).max()) if rewards else float("-inf"),
                 policy_version=version,
                 actor_id=actor_id,
-                length=len(rewards.rewards),
+                length=len(rewards),
                 terminated=int(terminated and not blew_up),
                 truncated=int(truncated or blew_up),
                 blew_up=int(blew_up),
@@ -147,7 +136,7 @@ def run(config, namespace, actor_id, incarnation):
             )
             if not deliver(lambda: episode_tx.send_copy(summary)):
                 break
-            rewards, episode_from_warmup = EpisodeRewards(), False
+            rewards, episode_from_warmup = [], False
             episode += 1
             obs = env.reset(seeds.training_episode_seed(run_seed, actor_id, incarnation, episode))
             noise.reset()
