@@ -18,7 +18,7 @@ use anyhow::{Context, Result};
 use cocrit_envs::Env;
 use cocrit_protocol::messages::{EvalRequestHeader, EvalResultHeader};
 use cocrit_protocol::services::{self, RunServices};
-use cocrit_protocol::{ActorLayout, RunConfig, RunNamespace};
+use cocrit_protocol::{RunConfig, RunNamespace};
 use std::time::Duration;
 
 /// Result of one test episode.
@@ -93,7 +93,7 @@ pub fn summarize(episodes: &[TestEpisode]) -> (f64, f64, f64) {
 /// Serves evaluation requests until SIGTERM/SIGINT.
 pub fn run(config: &RunConfig, namespace: RunNamespace) -> Result<()> {
     let spec = cocrit_envs::spec(&config.run.env)?;
-    let layout = ActorLayout { obs_dim: spec.obs_dim, hidden: config.learner.hidden, act_dim: spec.act_dim };
+    let layout = config.actor_layout(spec.obs_dim, spec.act_dim);
     let max_episodes = config.run.eval_episodes;
 
     let services = RunServices::new(namespace, "evaluator")?;
@@ -190,7 +190,7 @@ mod tests {
     /// The probe rows' (observation, R_t) of two test episodes.
     fn probe_of(goal: Option<usize>, gamma: f64) -> Vec<(f32, f32)> {
         let mut env = Corridor { steps: 0, goal };
-        let mut policy = Policy::new(ActorLayout { obs_dim: 1, hidden: 4, act_dim: 1 });
+        let mut policy = Policy::new(cocrit_protocol::ActorLayout::new(1, 4, 1));
         let (episodes, probe) = test_episodes(&mut env, &mut policy, 0, 2, gamma).unwrap();
         assert_eq!(episodes.len(), 2);
         probe.chunks_exact(3).map(|row| (row[0], row[2])).collect()

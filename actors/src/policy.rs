@@ -1,11 +1,15 @@
 //! The actor network's forward pass in plain Rust, from the flat weight vector the learner
-//! broadcasts (layout in `cocrit_protocol::layout`). A test in the learner pins it to the
+//! broadcasts (layout in `cocrit_protocol::layout`): the deterministic policy's action, or a
+//! squashed Gaussian's mean action and samples. Tests in the learner pin both heads to the
 //! tch forward pass.
 
-use cocrit_protocol::layout::{Activation, ActorLayout};
+use cocrit_protocol::layout::{Activation, ActorLayout, PolicyHead};
 use cocrit_protocol::messages::{MessageError, WeightsHeader};
+use rand::Rng;
+use rand_distr::{Distribution, StandardNormal};
 
-/// A deterministic policy mu(s) with its weights and the version they came with.
+/// A policy (deterministic mu(s), or a squashed Gaussian) with its weights and the version
+/// they came with.
 #[derive(Debug, Clone)]
 pub struct Policy {
     layout: ActorLayout,
@@ -16,6 +20,10 @@ pub struct Policy {
     pub epoch: u32,
     hidden_a: Vec<f32>,
     hidden_b: Vec<f32>,
+    /// The last layer's outputs (a squashed Gaussian's mean, then its log std).
+    head_out: Vec<f32>,
+    /// The clamp of a squashed Gaussian's log std (`[sac]`'s).
+    log_std_range: (f32, f32),
 }
 
 impl Policy {
@@ -28,7 +36,15 @@ impl Policy {
             epoch: 0,
             hidden_a: vec![0.0; layout.hidden],
             hidden_b: vec![0.0; layout.hidden],
+            head_out: vec![0.0; layout.outputs()],
+            log_std_range: (-20.0, 2.0),
         }
+    }
+
+    /// The clamp of a squashed Gaussian's log standard deviation (default [-20, 2]).
+    pub fn with_log_std_range(mut self, min: f64, max: f64) -> Self {
+        self.log_std_range = (min as f32, max as f32);
+        self
     }
 
     pub fn layout(&self) -> ActorLayout {
@@ -49,14 +65,41 @@ impl Policy {
         self.params.copy_from_slice(params);
     }
 
-    /// mu(obs), written into `action` (each component in [-1, 1] by the final tanh).
+    /// The policy's action without exploration, written into `action` (each component in
+    /// [-1, 1] by the final tanh): mu(obs), or a squashed Gaussian's tanh(mean).
     pub fn act(&mut self, obs: &[f32], action: &mut [f32]) {
+        self.forward(obs);
+        for (a, u) in action.iter_mut().zip(&self.head_out) {
+            *a = match self.layout.head {
+                PolicyHead::Deterministic => *u,
+                PolicyHead::SquashedGaussian => u.tanh(),
+            };
+        }
+    }
+
+    /// An exploring action: a squashed Gaussian's sample tanh(mean + std eps), eps ~ N(0, I),
+    /// with log std clamped; a deterministic policy's mu(obs) (its noise is added elsewhere).
+    pub fn sample<R: Rng>(&mut self, obs: &[f32], action: &mut [f32], rng: &mut R) {
+        if self.layout.head == PolicyHead::Deterministic {
+            return self.act(obs, action);
+        }
+        self.forward(obs);
+        let (mean, log_std) = self.head_out.split_at(self.layout.act_dim);
+        let (lo, hi) = self.log_std_range;
+        for ((a, u), s) in action.iter_mut().zip(mean).zip(log_std) {
+            let eps: f32 = StandardNormal.sample(rng);
+            *a = (u + s.clamp(lo, hi).exp() * eps).tanh();
+        }
+    }
+
+    /// The last layer's outputs on `obs`, into `head_out`.
+    fn forward(&mut self, obs: &[f32]) {
         let [l1, l2, l3] = self.layout.layers();
         let (p1, rest) = self.params.split_at(l1.0 * l1.1 + l1.1);
         let (p2, p3) = rest.split_at(l2.0 * l2.1 + l2.1);
         dense(p1, obs, &mut self.hidden_a, l1.2);
         dense(p2, &self.hidden_a, &mut self.hidden_b, l2.2);
-        dense(p3, &self.hidden_b, action, l3.2);
+        dense(p3, &self.hidden_b, &mut self.head_out, l3.2);
     }
 }
 
@@ -69,6 +112,7 @@ fn dense(params: &[f32], input: &[f32], out: &mut [f32], activation: Activation)
         *o = match activation {
             Activation::Relu => z.max(0.0),
             Activation::Tanh => z.tanh(),
+            Activation::Identity => z,
         };
     }
 }
@@ -90,11 +134,12 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::SeedableRng;
 
     #[test]
     fn closed_form_on_a_tiny_network() {
         // obs 2, hidden 2, act 1, hand-set weights.
-        let layout = ActorLayout { obs_dim: 2, hidden: 2, act_dim: 1 };
+        let layout = ActorLayout::new(2, 2, 1);
         let mut p = Policy::new(layout);
         #[rustfmt::skip]
         let params = [
@@ -113,8 +158,45 @@ mod tests {
     }
 
     #[test]
+    fn a_squashed_gaussian_acts_with_its_mean_and_samples_around_it() {
+        // obs 1, hidden 1, act 1: h1 = relu(x), h2 = tanh(h1), mean = 2 h2, log std = -1.
+        let layout = ActorLayout::new(1, 1, 1).with_head(PolicyHead::SquashedGaussian);
+        let mut p = Policy::new(layout);
+        p.load_params(&[1.0, 0.0, 1.0, 0.0, 2.0, 0.0, 0.0, -1.0]);
+        let mean = 2.0 * 0.5f32.tanh();
+        let mut out = [0.0];
+        p.act(&[0.5], &mut out);
+        assert!((out[0] - mean.tanh()).abs() < 1e-6, "evaluation takes tanh(mean): {}", out[0]);
+        // Samples: atanh of the action is N(mean, e^-1).
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let n = 20_000;
+        let pre: Vec<f64> = (0..n)
+            .map(|_| {
+                p.sample(&[0.5], &mut out, &mut rng);
+                assert!(out[0].abs() < 1.0);
+                f64::from(out[0]).atanh()
+            })
+            .collect();
+        let m = pre.iter().sum::<f64>() / n as f64;
+        let sd = (pre.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n as f64).sqrt();
+        let expected_sd = (-1.0f64).exp();
+        assert!((m - f64::from(mean)).abs() < 5.0 * expected_sd / (n as f64).sqrt(), "mean {m} vs {mean}");
+        assert!((sd - expected_sd).abs() < 0.01, "std {sd} vs {expected_sd}");
+        // The log std is clamped to the range: 5 acts as the upper bound -3, -30 as the lower -1.
+        let spread = |log_std: f32, range: (f64, f64), rng: &mut rand_chacha::ChaCha8Rng| {
+            let mut p = Policy::new(layout).with_log_std_range(range.0, range.1);
+            p.load_params(&[1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, log_std]);
+            let mut out = [0.0];
+            let mean_square = (0..4000).map(|_| { p.sample(&[0.5], &mut out, rng); f64::from(out[0]).atanh().powi(2) }).sum::<f64>() / 4000.0;
+            mean_square.sqrt()
+        };
+        let (upper, lower) = (spread(5.0, (-20.0, -3.0), &mut rng), spread(-30.0, (-1.0, 2.0), &mut rng));
+        assert!((upper / (-3f64).exp() - 1.0).abs() < 0.05 && (lower / (-1f64).exp() - 1.0).abs() < 0.05, "{upper} {lower}");
+    }
+
+    #[test]
     fn load_rejects_foreign_layouts() {
-        let layout = ActorLayout { obs_dim: 3, hidden: 4, act_dim: 2 };
+        let layout = ActorLayout::new(3, 4, 2);
         let mut p = Policy::new(layout);
         let params = vec![0.5; layout.param_count()];
         let good = WeightsHeader { version: 9, layout_hash: layout.layout_hash(), learner_epoch: 2, param_count: params.len() as u32, ..Default::default() };

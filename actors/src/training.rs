@@ -21,7 +21,7 @@ use anyhow::{Context, Result};
 use cocrit_envs::Env;
 use cocrit_protocol::messages::{EpisodeSummary, TransitionHeader, TransitionRow, WeightsHeader};
 use cocrit_protocol::services::{self, Ipc, RunServices, SlicePublisher, SliceSubscriber};
-use cocrit_protocol::{ActorLayout, RunConfig, RunNamespace};
+use cocrit_protocol::{PolicyHead, RunConfig, RunNamespace};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::SendError;
 use rand::{Rng, SeedableRng};
@@ -53,7 +53,7 @@ const NO_LEARNER_RETRY: Duration = Duration::from_millis(10);
 pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Result<ActorReport> {
     let spec = cocrit_envs::spec(&config.run.env)?;
     let (obs_dim, act_dim) = (spec.obs_dim, spec.act_dim);
-    let layout = ActorLayout { obs_dim, hidden: config.learner.hidden, act_dim };
+    let layout = config.actor_layout(obs_dim, act_dim);
     let rows_per_batch = config.actor.batch_rows;
     let width = TransitionRow::width(obs_dim, act_dim);
 
@@ -70,7 +70,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
     let mut env = cocrit_envs::make(&config.run.env)?;
     let mut rng = ChaCha8Rng::seed_from_u64(actor_rng_seed(config.run.seed, id.actor_id, id.incarnation));
     let mut noise = Noise::new(&config.actor, act_dim);
-    let mut policy = Policy::new(layout);
+    let mut policy = Policy::new(layout).with_log_std_range(config.sac.log_std_min, config.sac.log_std_max);
     let mut report = ActorReport::default();
 
     let mut obs = vec![0.0f32; obs_dim];
@@ -93,8 +93,14 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
         weights_in.receive(&weights_rx, &mut policy, &mut report)?;
         let acting = weights_in.have_weights && !config.actor.random_actions;
         if acting {
-            policy.act(&obs, &mut action);
-            noise.perturb(&mut action, &mut rng);
+            match layout.head {
+                PolicyHead::Deterministic => {
+                    policy.act(&obs, &mut action);
+                    noise.perturb(&mut action, &mut rng);
+                }
+                // SAC explores by its own distribution; `[actor]`'s noise does not apply.
+                PolicyHead::SquashedGaussian => policy.sample(&obs, &mut action, &mut rng),
+            }
         } else {
             action.iter_mut().for_each(|a| *a = rng.random_range(-1.0..=1.0));
         }

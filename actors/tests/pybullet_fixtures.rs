@@ -75,7 +75,7 @@ fn reference_actors_load_through_policy_exactly_as_their_files_hold_them() {
         let recorded = figures(&dir);
         let spec = cocrit_envs::spec(&recorded.env).expect("a registered env");
         let mut policy = load(&dir, &spec).expect("loads as a run dir");
-        let layout = ActorLayout { obs_dim: spec.obs_dim, hidden: 256, act_dim: spec.act_dim };
+        let layout = ActorLayout::new(spec.obs_dim, 256, spec.act_dim);
         let bytes = std::fs::read(dir.join(ACTOR_FILE)).expect("actor file");
         let params = flat_params(&bytes, layout).expect("paper's layout");
         // The paper's actor written out by hand from the file: ReLU, tanh, tanh.

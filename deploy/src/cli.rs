@@ -191,7 +191,7 @@ const MIB: f64 = (1u64 << 20) as f64;
 /// unknown: not checked), or its first samples would die of SIGBUS.
 pub fn check_shared_memory(config: &RunConfig, actors: usize, free: Option<u64>) -> Result<()> {
     let spec = env_spec(config)?;
-    let layout = cocrit_protocol::ActorLayout { obs_dim: spec.obs_dim, hidden: config.learner.hidden, act_dim: spec.act_dim };
+    let layout = config.actor_layout(spec.obs_dim, spec.act_dim);
     let sizes = RunSizes {
         actors,
         obs_dim: spec.obs_dim,

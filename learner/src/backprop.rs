@@ -138,7 +138,7 @@ mod tests {
     #[test]
     fn outputs_and_every_gradient_equal_autograds_for_the_actor_and_the_critic() {
         tch::manual_seed(21);
-        let layout = ActorLayout { obs_dim: 5, hidden: 24, act_dim: 3 };
+        let layout = ActorLayout::new(5, 24, 3);
         let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         let mut critic = CriticNet::new(Device::Cpu, 5, 3, 24, NetworkInit::Pytorch);
         let rows = 17;
@@ -182,7 +182,7 @@ mod tests {
     #[test]
     fn relu_units_that_are_off_pass_no_gradient() {
         // One unit per layer, ReLU everywhere, and a negative pre-activation in layer 1.
-        let layout = ActorLayout { obs_dim: 1, hidden: 1, act_dim: 1 };
+        let layout = ActorLayout::new(1, 1, 1);
         let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         tch::no_grad(|| {
             let _ = actor.mlp.flat.values().shallow_clone().copy_(&Tensor::from_slice(&[1.0f32, -1.0, 1.0, 0.0, 1.0, 0.0]));

@@ -1,15 +1,16 @@
 //! Checkpoints: everything the learner needs to continue a run as if nothing happened.
 //!
-//! A checkpoint is a folder `checkpoints/ckpt-<env steps>` holding the four networks as
-//! safetensors (readable by PyTorch users) and `state.bin`: counters, Q_max, the compatible
-//! critic's baseline, the RNG, the evaluation history, the optimizers' moments and the replay
-//! buffer, in a versioned binary format (magic, format version, length, bincode payload,
+//! A checkpoint is a folder `checkpoints/ckpt-<env steps>` holding the algorithm's networks as
+//! safetensors under their names (`actor`, `critic`, ...: readable by PyTorch users) and
+//! `state.bin`: the algorithm's name, counters, Q_max, the RNG, the evaluation history, the
+//! algorithm's named optimizers (moments) and scalars (the compatible critic's baseline, SAC's
+//! log alpha, ...) and the replay buffer, in a versioned binary format (magic, format version, length, bincode payload,
 //! CRC-32) that also records the CRC-32 of every network file. A checkpoint is written into
 //! a temporary folder, fsynced and renamed into place, so a crash mid-write leaves the
 //! previous one intact; the two newest are kept.
 
+use crate::algorithms::Algorithm;
 use crate::compat::Scores;
-use crate::ddpg::Ddpg;
 use crate::evaluation::Evaluations;
 use crate::overestimation::Overestimation;
 use crate::q_max::QMax;
@@ -23,9 +24,11 @@ use std::path::{Path, PathBuf};
 
 const MAGIC: &[u8; 8] = b"COCRITCK";
 /// Bumped whenever [`LearnerState`] changes shape (3: replay rows carry the warm-up flag;
-/// 4: the overestimation probe's figures instead of its history).
-pub const FORMAT_VERSION: u32 = 4;
-const NETWORKS: [&str; 4] = ["actor", "critic", "actor_target", "critic_target"];
+/// 4: the overestimation probe's figures instead of its history; 5: the algorithm's name, and
+/// its networks, optimizers and scalars by name).
+pub const FORMAT_VERSION: u32 = 5;
+/// Most networks, optimizers or scalars a state may list.
+const MAX_NAMED: usize = 16;
 /// Checkpoints kept in a run dir.
 const KEEP: usize = 2;
 
@@ -51,24 +54,29 @@ pub struct OptimizerState {
 /// Everything but the networks.
 #[derive(Debug, Serialize, Deserialize)]
 pub struct LearnerState {
+    /// The `run.algo` of the run that wrote it.
+    pub algo: String,
     pub counters: Counters,
     /// Learner epoch that wrote the checkpoint.
     pub epoch: u32,
     /// Training wall time up to the checkpoint.
     pub wall_s: f64,
     pub q_max: QMax,
-    pub baseline: f64,
-    pub next_baseline_at: u64,
+    /// The next env step at which the algorithm's refresh (the compatible critic's baseline) runs.
+    pub next_refresh_at: u64,
     pub next_log_at: u64,
     pub next_checkpoint_at: u64,
     pub rng: ChaCha8Rng,
     pub evaluations: Evaluations,
     pub overestimation: Overestimation,
     pub last_compat: Option<Scores>,
-    pub actor_opt: OptimizerState,
-    pub critic_opt: OptimizerState,
+    /// The algorithm's scalars by name (filled by [`write`]).
+    pub scalars: Vec<(String, f64)>,
+    /// The algorithm's optimizers by name (filled by [`write`]).
+    pub optimizers: Vec<(String, OptimizerState)>,
     pub replay: ReplayBuffer,
-    /// CRC-32 of each network file.
+    /// CRC-32 of each network file, by network name (filled by [`write`]; the last field, so
+    /// that the fuzz-found test below can forge its lengths).
     pub network_crcs: Vec<(String, u32)>,
 }
 
@@ -82,9 +90,9 @@ fn optimizer_state(opt: &crate::adam::Adam) -> OptimizerState {
     OptimizerState { step: opt.step, exp_avg, exp_avg_sq }
 }
 
-/// Writes a checkpoint of `ddpg` and `state` (its optimizer and CRC fields are filled here).
-/// Returns its folder.
-pub fn write(run_dir: &Path, ddpg: &Ddpg, state: &mut LearnerState) -> Result<PathBuf> {
+/// Writes a checkpoint of `algo` and `state` (its scalar, optimizer and CRC fields are filled
+/// here). Returns its folder.
+pub fn write(run_dir: &Path, algo: &dyn Algorithm, state: &mut LearnerState) -> Result<PathBuf> {
     let root = folder(run_dir);
     std::fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
     let name = format!("ckpt-{:012}", state.counters.env_steps);
@@ -93,17 +101,16 @@ pub fn write(run_dir: &Path, ddpg: &Ddpg, state: &mut LearnerState) -> Result<Pa
         std::fs::remove_dir_all(&tmp)?;
     }
     std::fs::create_dir_all(&tmp)?;
-    let nets = [&ddpg.actor.mlp, &ddpg.critic.mlp, &ddpg.actor_target.mlp, &ddpg.critic_target.mlp];
     state.network_crcs.clear();
-    for (net, file) in nets.into_iter().zip(NETWORKS) {
-        let path = tmp.join(format!("{file}.safetensors"));
+    for (name, net) in algo.networks() {
+        let path = tmp.join(format!("{name}.safetensors"));
         net.save(&path)?;
         let bytes = std::fs::read(&path)?;
-        state.network_crcs.push((file.to_string(), crc32fast::hash(&bytes)));
+        state.network_crcs.push((name.to_string(), crc32fast::hash(&bytes)));
         File::open(&path)?.sync_all()?;
     }
-    state.actor_opt = optimizer_state(&ddpg.actor_opt);
-    state.critic_opt = optimizer_state(&ddpg.critic_opt);
+    state.optimizers = algo.optimizers().into_iter().map(|(name, opt)| (name.to_string(), optimizer_state(opt))).collect();
+    state.scalars = algo.scalars().into_iter().map(|(name, value)| (name.to_string(), value)).collect();
     let mut file = File::create(tmp.join("state.bin"))?;
     file.write_all(&encode_state(state)?)?;
     file.sync_all()?;
@@ -187,12 +194,23 @@ pub fn decode_state(bytes: &[u8]) -> Result<LearnerState> {
     ensure!(len == payload.len() as u64, "truncated ({} bytes, header says {})", bytes.len(), len.saturating_add(HEADER as u64 + 4));
     ensure!(crc32fast::hash(payload) == u32::from_le_bytes(crc.try_into().expect("4 bytes")), "fails its checksum");
     let state = decode_payload(payload).context("decoding the learner state")?;
-    ensure!(state.network_crcs.len() == NETWORKS.len(), "lists {} networks", state.network_crcs.len());
-    // The names become file names in `read`: only the four known ones, each once.
-    for name in NETWORKS {
-        ensure!(state.network_crcs.iter().filter(|(n, _)| n == name).count() == 1, "does not list network {name} exactly once");
-    }
+    // The network names become file names in `read`: plain names, each once.
+    check_names("networks", state.network_crcs.iter().map(|(n, _)| n.as_str()))?;
+    check_names("optimizers", state.optimizers.iter().map(|(n, _)| n.as_str()))?;
+    check_names("scalars", state.scalars.iter().map(|(n, _)| n.as_str()))?;
     Ok(state)
+}
+
+/// A state's list of names: 1 to 16 of them, each 1 to 32 of [a-z0-9_], none twice.
+fn check_names<'a>(what: &str, names: impl Iterator<Item = &'a str>) -> Result<()> {
+    let names: Vec<&str> = names.collect();
+    ensure!(!names.is_empty() && names.len() <= MAX_NAMED, "lists {} {what} (allowed: 1 to {MAX_NAMED})", names.len());
+    for (k, name) in names.iter().enumerate() {
+        let plain = (1..=32).contains(&name.len()) && name.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_');
+        ensure!(plain, "lists {what} name {name:?} (allowed: 1 to 32 of a-z, 0-9 and _)");
+        ensure!(!names[..k].contains(name), "lists {what} name {name} twice");
+    }
+    Ok(())
 }
 
 /// bincode with a byte limit, so that a forged length inside the payload (of a string, say)
@@ -233,25 +251,45 @@ pub fn newest_valid(run_dir: &Path) -> Result<Option<(PathBuf, LearnerState)>> {
     Ok(None)
 }
 
-/// Loads the checkpoint's networks and optimizer moments into `ddpg`.
-pub fn restore_networks(dir: &Path, ddpg: &mut Ddpg, state: &LearnerState) -> Result<()> {
-    let nets = [&mut ddpg.actor.mlp, &mut ddpg.critic.mlp, &mut ddpg.actor_target.mlp, &mut ddpg.critic_target.mlp];
-    for (net, file) in nets.into_iter().zip(NETWORKS) {
-        net.load(&dir.join(format!("{file}.safetensors")))?;
+/// Loads the checkpoint's networks, optimizer moments and scalars into `algo`, the algorithm
+/// `algo_name` names; refuses a checkpoint of another algorithm, or one whose names are not
+/// exactly the algorithm's.
+pub fn restore(dir: &Path, algo: &mut dyn Algorithm, algo_name: &str, state: &LearnerState) -> Result<()> {
+    ensure!(
+        state.algo == algo_name,
+        "{} was written by a run of algo {}, and this run's algo is {algo_name}: resume it with --algo {}, or start a new run",
+        dir.display(),
+        state.algo,
+        state.algo
+    );
+    let same = |what: &str, ours: Vec<&str>, theirs: Vec<&str>| {
+        let (mut a, mut b) = (ours.clone(), theirs.clone());
+        a.sort_unstable();
+        b.sort_unstable();
+        ensure!(a == b, "{} lists {what} {theirs:?}; {algo_name} has {ours:?}", dir.display());
+        Ok(())
+    };
+    same("networks", algo.networks().iter().map(|(n, _)| *n).collect(), state.network_crcs.iter().map(|(n, _)| n.as_str()).collect())?;
+    same("optimizers", algo.optimizers().iter().map(|(n, _)| *n).collect(), state.optimizers.iter().map(|(n, _)| n.as_str()).collect())?;
+    same("scalars", algo.scalars().iter().map(|(n, _)| *n).collect(), state.scalars.iter().map(|(n, _)| n.as_str()).collect())?;
+    for (name, net) in algo.networks_mut() {
+        net.load(&dir.join(format!("{name}.safetensors")))?;
     }
-    let (a, c) = (&state.actor_opt, &state.critic_opt);
-    ddpg.actor_opt.restore(a.step, &a.exp_avg, &a.exp_avg_sq).context("actor optimizer")?;
-    ddpg.critic_opt.restore(c.step, &c.exp_avg, &c.exp_avg_sq).context("critic optimizer")?;
-    ddpg.baseline = state.baseline;
+    for (name, opt) in algo.optimizers_mut() {
+        let s = &state.optimizers.iter().find(|(n, _)| n == name).expect("checked above").1;
+        opt.restore(s.step, &s.exp_avg, &s.exp_avg_sq).with_context(|| format!("{name} optimizer"))?;
+    }
+    for (name, value) in &state.scalars {
+        algo.set_scalar(name, *value)?;
+    }
     Ok(())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use cocrit_protocol::config::LearnerSection;
-    use cocrit_protocol::messages::TransitionRow;
-    use cocrit_protocol::{ActorLayout, Algo};
+    use crate::algorithms::{self, testing::random_buffer};
+    use cocrit_protocol::{Algo, RunConfig};
     use rand::SeedableRng;
     use tch::Device;
 
@@ -263,87 +301,119 @@ mod tests {
     }
 
     fn state(env_steps: u64, replay: ReplayBuffer) -> LearnerState {
-        let empty = OptimizerState { step: 0, exp_avg: Vec::new(), exp_avg_sq: Vec::new() };
         let mut q_max = QMax::default();
         q_max.observe(&cocrit_protocol::EpisodeSummary { max_discounted_return: 7.5, ..Default::default() });
         LearnerState {
+            algo: "ddpg-cos".into(),
             counters: Counters { env_steps, updates: env_steps / 2, episodes: 3, rejected_transitions: 1, lag_sum: 10.0, lag_batches: 2 },
             epoch: 1,
             wall_s: 12.5,
             q_max,
-            baseline: 2.25,
-            next_baseline_at: 3000,
+            next_refresh_at: 3000,
             next_log_at: 1000,
             next_checkpoint_at: 2000,
             rng: ChaCha8Rng::seed_from_u64(9),
             evaluations: Evaluations::new(1000),
             overestimation: Overestimation::default(),
             last_compat: None,
-            actor_opt: empty.clone(),
-            critic_opt: empty,
+            scalars: Vec::new(),
+            optimizers: Vec::new(),
             replay,
             network_crcs: Vec::new(),
         }
     }
 
-    fn setup() -> (Ddpg, ReplayBuffer) {
+    fn config(algo: Algo) -> RunConfig {
+        let mut c = RunConfig::default();
+        (c.run.algo, c.learner.hidden) = (algo, 8);
+        c
+    }
+
+    /// An algorithm after its refresh and two updates, and the buffer it trained on.
+    fn setup(algo: Algo) -> (Box<dyn Algorithm>, ReplayBuffer) {
         tch::manual_seed(0);
-        let layout = ActorLayout { obs_dim: 3, hidden: 8, act_dim: 1 };
-        let mut ddpg = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), Algo::DdpgCos).unwrap();
-        let mut replay = ReplayBuffer::new(64, 3, 1);
-        let mut row = Vec::new();
-        for k in 0..40 {
-            row.clear();
-            let x = k as f32 / 40.0;
-            TransitionRow { obs: &[x, 1.0, -x], action: &[x], reward: x, next_obs: &[x, 0.0, 0.0], terminated: false, from_warmup: k < 10 }.append_to(&mut row);
-            replay.push_row(&row);
+        let config = config(algo);
+        let mut learner = algorithms::build(Device::Cpu, config.actor_layout(3, 2), &config).unwrap();
+        let replay = random_buffer(40, 3, 2, 1);
+        learner.refresh(&replay);
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut batch = crate::replay::Batch::new(16, 3, 2, Device::Cpu);
+        for _ in 0..2 {
+            replay.sample_into(&mut batch, &mut rng);
+            learner.update(std::slice::from_ref(&batch), &QMax::default(), &mut rng);
         }
-        ddpg.recompute_baseline(&replay);
-        let mut batch = crate::replay::Batch::new(16, 3, 1, Device::Cpu);
-        replay.sample_into(&mut batch, &mut ChaCha8Rng::seed_from_u64(1));
-        ddpg.update(std::slice::from_ref(&batch), &QMax::default());
-        (ddpg, replay)
+        (learner, replay)
+    }
+
+    fn values(algo: &dyn Algorithm) -> Vec<(&'static str, Vec<f32>)> {
+        algo.networks().into_iter().map(|(n, net)| (n, Vec::<f32>::try_from(net.flat.values()).unwrap())).collect()
     }
 
     #[test]
-    fn a_checkpoint_restores_networks_optimizers_and_state() {
-        let dir = temp_run_dir("round-trip");
-        let (ddpg, replay) = setup();
-        let mut s = state(1000, replay);
-        let written = write(&dir, &ddpg, &mut s).unwrap();
-        let (found, back) = newest_valid(&dir).unwrap().expect("a valid checkpoint");
-        assert_eq!(found, written);
-        assert_eq!(back.counters, s.counters);
-        assert_eq!(back.q_max, s.q_max);
-        assert_eq!(back.baseline, 2.25);
-        assert_eq!(back.replay.len(), 40);
-        assert_eq!(back.replay.get(7), s.replay.get(7));
-        assert_eq!(back.rng, s.rng);
-        assert_eq!(back.actor_opt, s.actor_opt);
-        assert_eq!(back.actor_opt.step, 1);
+    fn every_algorithm_restores_its_networks_optimizers_and_scalars_and_goes_on_identically() {
+        for algo in [Algo::Ddpg, Algo::DdpgCos, Algo::Td3, Algo::Sac] {
+            let dir = temp_run_dir(&format!("round-trip-{algo}"));
+            let (mut trained, replay) = setup(algo);
+            let mut s = state(1000, replay);
+            s.algo = algo.name().into();
+            let written = write(&dir, trained.as_ref(), &mut s).unwrap();
+            let (found, back) = newest_valid(&dir).unwrap().expect("a valid checkpoint");
+            assert_eq!(found, written);
+            assert_eq!((&back.counters, &back.q_max, back.replay.len(), &back.rng), (&s.counters, &s.q_max, 40, &s.rng), "{algo}");
+            assert_eq!(back.replay.get(7), s.replay.get(7));
+            let names: Vec<&str> = back.network_crcs.iter().map(|(n, _)| n.as_str()).collect();
+            assert_eq!(names, trained.networks().iter().map(|(n, _)| *n).collect::<Vec<_>>(), "{algo}");
+            assert!(back.optimizers.iter().all(|(_, o)| o.step > 0), "{algo}: {:?}", back.optimizers.iter().map(|(n, o)| (n, o.step)).collect::<Vec<_>>());
 
-        tch::manual_seed(5);
-        let layout = ActorLayout { obs_dim: 3, hidden: 8, act_dim: 1 };
-        let mut fresh = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), Algo::DdpgCos).unwrap();
-        assert_ne!(fresh.actor.flatten(), ddpg.actor.flatten());
-        restore_networks(&found, &mut fresh, &back).unwrap();
-        assert_eq!(fresh.actor.flatten(), ddpg.actor.flatten());
-        assert_eq!(fresh.actor_target.flatten(), ddpg.actor_target.flatten());
-        assert_eq!(fresh.critic_opt.moments(), ddpg.critic_opt.moments());
-        assert_eq!(fresh.baseline, 2.25, "the baseline comes from the checkpoint");
+            tch::manual_seed(5);
+            let config = config(algo);
+            let mut fresh = algorithms::build(Device::Cpu, config.actor_layout(3, 2), &config).unwrap();
+            assert_ne!(values(fresh.as_ref()), values(trained.as_ref()));
+            restore(&found, fresh.as_mut(), algo.name(), &back).unwrap();
+            assert_eq!(values(fresh.as_ref()), values(trained.as_ref()), "{algo}");
+            let bits = |a: &dyn Algorithm| a.scalars().into_iter().map(|(n, v)| (n, v.to_bits())).collect::<Vec<_>>();
+            assert_eq!(bits(fresh.as_ref()), bits(trained.as_ref()), "{algo}: the scalars, bit for bit (a baseline may be NaN)");
+            for ((name, a), (_, b)) in fresh.optimizers().iter().zip(trained.optimizers()) {
+                assert_eq!((a.step, a.moments()), (b.step, b.moments()), "{algo} {name}");
+            }
+            // The same draws from here on give the same networks.
+            let batch = back.replay.gather(&(0..16).collect::<Vec<_>>(), Device::Cpu);
+            for learner in [&mut fresh, &mut trained] {
+                learner.update(std::slice::from_ref(&batch), &QMax::default(), &mut ChaCha8Rng::seed_from_u64(2));
+            }
+            assert_eq!(values(fresh.as_ref()), values(trained.as_ref()), "{algo}: after one more update");
+            std::fs::remove_dir_all(&dir).unwrap();
+        }
+    }
+
+    #[test]
+    fn a_checkpoint_of_another_algorithm_is_refused_with_both_named() {
+        let dir = temp_run_dir("other-algo");
+        let (td3, replay) = setup(Algo::Td3);
+        let mut s = state(1000, replay);
+        s.algo = "td3".into();
+        let written = write(&dir, td3.as_ref(), &mut s).unwrap();
+        let back = read(&written).unwrap();
+        let config = config(Algo::Sac);
+        let mut sac = algorithms::build(Device::Cpu, config.actor_layout(3, 2), &config).unwrap();
+        let e = restore(&written, sac.as_mut(), "sac", &back).unwrap_err().to_string();
+        assert!(e.contains("algo td3") && e.contains("this run's algo is sac") && e.contains("--algo td3"), "{e}");
+        // A state that claims the right algorithm but lists other networks is refused too.
+        let e = restore(&written, sac.as_mut(), "td3", &back).unwrap_err().to_string();
+        assert!(e.contains("lists networks") && e.contains("actor_target"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn damaged_checkpoints_are_detected_and_the_previous_one_is_used() {
         let dir = temp_run_dir("damaged");
-        let (ddpg, replay) = setup();
+        let (algo, replay) = setup(Algo::DdpgCos);
         let mut s = state(1000, replay);
-        let first = write(&dir, &ddpg, &mut s).unwrap();
+        let first = write(&dir, algo.as_ref(), &mut s).unwrap();
         s.counters.env_steps = 2000;
-        let second = write(&dir, &ddpg, &mut s).unwrap();
+        let second = write(&dir, algo.as_ref(), &mut s).unwrap();
         s.counters.env_steps = 3000;
-        let third = write(&dir, &ddpg, &mut s).unwrap();
+        let third = write(&dir, algo.as_ref(), &mut s).unwrap();
         assert!(!first.exists(), "only the two newest are kept");
         assert_eq!(list(&dir).unwrap(), vec![third.clone(), second.clone()]);
 
@@ -384,22 +454,16 @@ mod tests {
     /// payload announces before reading it, so a forged length aborted the process.
     #[test]
     fn a_forged_string_length_in_the_payload_is_an_error_not_an_allocation() {
-        // A minimal state (counters 0, Q_max +inf at 28..30, next evaluation id 1 at 77, the
-        // overestimation figures at 81..99, replay width 2 at 108) whose network list (at 113)
-        // holds one name announcing 2^62 bytes (varint tag 253: a u64 follows).
-        #[rustfmt::skip]
-        let payload: [u8; 123] = [
-            0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 240, 127,
-            0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
-            0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
-            0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 2, 0, 0, 0, 0,
-            1, 253, 0, 0, 0, 0, 0, 0, 0, 64,
-        ];
-        let mut no_networks = payload[..113].to_vec();
-        no_networks.push(0);
-        let e = format!("{:#}", decode_state(&frame(&no_networks)).unwrap_err());
-        assert!(e.contains("lists 0 networks"), "the literal no longer fits LearnerState's layout, rebuild it: {e}");
-        let e = format!("{:#}", decode_state(&frame(&payload)).unwrap_err());
+        // The network list comes last: one entry named "x" ends the payload as [1, 1, b'x', 0]
+        // (count, name length, name, CRC). Its name length becomes 2^62 (varint tag 253: a u64
+        // follows) and nothing after it.
+        let mut s = state(10, ReplayBuffer::new(4, 3, 1));
+        s.network_crcs = vec![("x".into(), 0)];
+        let payload = encode_payload(&s).unwrap();
+        assert_eq!(&payload[payload.len() - 4..], &[1, 1, b'x', 0], "the network list is no longer last: rebuild the forgery");
+        let mut forged = payload[..payload.len() - 3].to_vec();
+        forged.extend([253, 0, 0, 0, 0, 0, 0, 0, 64]);
+        let e = format!("{:#}", decode_state(&frame(&forged)).unwrap_err());
         assert!(e.contains("a length inside the payload asks for more bytes"), "{e}");
     }
 
@@ -412,15 +476,23 @@ mod tests {
         assert_eq!(e, "truncated (24 bytes, header says 18446744073709551615)");
     }
 
-    /// The network names in state.bin become file names: a name outside the four known ones
-    /// (a path, say) is refused before any file is opened.
+    /// The network names in state.bin become file names: a name that is not plain (a path,
+    /// say), twice the same name, or no network at all is refused before any file is opened.
     #[test]
-    fn network_names_other_than_the_four_known_ones_are_refused() {
+    fn network_names_that_are_not_plain_and_once_each_are_refused() {
         let mut s = state(10, ReplayBuffer::new(4, 3, 1));
-        s.network_crcs = NETWORKS.iter().map(|n| (n.to_string(), 0)).collect();
+        s.scalars = vec![("baseline".into(), 1.0)];
+        s.optimizers = vec![("actor".into(), OptimizerState { step: 0, exp_avg: Vec::new(), exp_avg_sq: Vec::new() })];
+        s.network_crcs = ["actor", "critic"].iter().map(|n| (n.to_string(), 0)).collect();
         decode_state(&encode_state(&s).unwrap()).unwrap();
-        s.network_crcs[1].0 = "../../etc/passwd".into();
-        let e = decode_state(&encode_state(&s).unwrap()).unwrap_err().to_string();
-        assert!(e.contains("does not list network critic exactly once"), "{e}");
+        for (names, expected) in [
+            (vec!["actor", "../../etc/passwd"], "name \"../../etc/passwd\""),
+            (vec!["actor", "actor"], "name actor twice"),
+            (vec![], "lists 0 networks"),
+        ] {
+            s.network_crcs = names.iter().map(|n| (n.to_string(), 0)).collect();
+            let e = decode_state(&encode_state(&s).unwrap()).unwrap_err().to_string();
+            assert!(e.contains(expected), "{e}");
+        }
     }
 }

@@ -335,7 +335,7 @@ mod tests {
         // Exact: N x N kernels without a sketch (the identity "sketch" keeps every sample);
         // N = 1000 keeps the exact eigen decompositions quick.
         tch::manual_seed(6);
-        let layout = ActorLayout { obs_dim: 5, hidden: 64, act_dim: 1 };
+        let layout = ActorLayout::new(5, 64, 1);
         let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         let critic = CriticNet::new(Device::Cpu, 5, 1, 64, NetworkInit::Pytorch);
         let n = 1000;

@@ -254,7 +254,7 @@ mod tests {
     #[test]
     fn at_convergence_every_energy_is_two_and_every_rate_is_one() {
         tch::manual_seed(5);
-        let layout = ActorLayout { obs_dim: 4, hidden: 32, act_dim: 3 };
+        let layout = ActorLayout::new(4, 32, 3);
         let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         let target = actor.duplicate();
         let replay = buffer(&actor, 300, true, 7);
@@ -307,7 +307,7 @@ mod tests {
     #[test]
     fn baseline_equals_the_brute_force_mean_and_rates_stay_in_bounds_per_element() {
         tch::manual_seed(6);
-        let layout = ActorLayout { obs_dim: 3, hidden: 16, act_dim: 2 };
+        let layout = ActorLayout::new(3, 16, 2);
         let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         let target = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         // Random actions, a buffer larger than one chunk and not a multiple of it.
@@ -347,7 +347,7 @@ mod tests {
     #[test]
     fn warmup_rows_left_out_weigh_one_and_without_other_rows_there_is_no_baseline() {
         tch::manual_seed(7);
-        let layout = ActorLayout { obs_dim: 3, hidden: 16, act_dim: 2 };
+        let layout = ActorLayout::new(3, 16, 2);
         let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         let target = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         let replay = buffer(&actor, 600, false, 2);

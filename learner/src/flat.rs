@@ -100,12 +100,11 @@ impl FlatParameters {
         self.len() == 0
     }
 
-    /// Writes d loss / d parameters into the gradient buffer by autograd (the reference the
-    /// written-out passes are tested against). Only these parameters' gradients are computed
-    /// (autograd's `grad` over them, not `backward`): a loss that runs through another network
-    /// computes none of that network's parameter gradients and leaves its gradient fields
-    /// untouched.
-    #[cfg(test)]
+    /// Writes d loss / d parameters into the gradient buffer by autograd (TD3's and SAC's
+    /// updates, and the reference the written-out passes are tested against). Only these
+    /// parameters' gradients are computed (autograd's `grad` over them, not `backward`): a loss
+    /// that runs through another network computes none of that network's parameter gradients
+    /// and leaves its gradient fields untouched.
     pub fn compute_gradients(&mut self, loss: &Tensor) {
         let per_parameter = Tensor::run_backward(&[loss], &self.views, false, false);
         let flat: Vec<Tensor> = per_parameter.iter().map(|g| g.view([-1])).collect();

@@ -1,14 +1,14 @@
-//! The learner process's loop: ingest transition batches into the replay buffer, run DDPG
-//! updates at the configured replay ratio, broadcast the actor's weights, ask the evaluator
-//! for test episodes, and write the run's metrics.
+//! The learner process's loop: ingest transition batches into the replay buffer, run the
+//! algorithm's updates at the configured replay ratio, broadcast the actor's weights, ask the
+//! evaluator for test episodes, and write the run's metrics.
 //!
 //! The replay ratio is enforced by backpressure: the learner takes a batch off the transition
 //! queue only when it has done the updates the steps so far are owed. While it is busy the
 //! queue fills and the actors wait in `send`, so no data is dropped.
 
+use crate::algorithms::{self, Algorithm};
 use crate::checkpoint::{self, Counters, LearnerState};
 use crate::compat;
-use crate::ddpg::Ddpg;
 use crate::evaluation::Evaluations;
 use crate::figures::FigureLog;
 use crate::metrics::{self, CompatRow, RunLog, Summary, SupervisorCounts, TrainRow};
@@ -65,8 +65,9 @@ struct Totals {
     update_time: Duration,
     broadcast_time: Duration,
     broadcasts: u64,
-    baseline_time: Duration,
-    baselines: u64,
+    /// The algorithm's refreshes (the compatible critic's baseline).
+    refresh_time: Duration,
+    refreshes: u64,
     compat_time: Duration,
     compat_scores: u64,
     checkpoint_time: Duration,
@@ -150,7 +151,8 @@ impl Ports {
 /// The periodic jobs of the loop.
 struct Schedules {
     log: Schedule,
-    baseline: Schedule,
+    /// The algorithm's work over the whole buffer (`learner.baseline_every`).
+    refresh: Schedule,
     checkpoint: Schedule,
 }
 
@@ -165,7 +167,7 @@ struct Learner<'a> {
     env: EnvShape,
     layout: ActorLayout,
     actors: usize,
-    ddpg: Ddpg,
+    algo: Box<dyn Algorithm>,
     q_max: QMax,
     replay: ReplayBuffer,
     rng: ChaCha8Rng,
@@ -189,7 +191,7 @@ impl<'a> Learner<'a> {
         let env = crate::env_shape(config)?;
         let (obs_dim, act_dim) = (env.obs_dim, env.act_dim);
         let lc = &config.learner;
-        let layout = ActorLayout { obs_dim, hidden: lc.hidden, act_dim };
+        let layout = config.actor_layout(obs_dim, act_dim);
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let actors = config.run.actors.resolve(cores);
 
@@ -204,12 +206,12 @@ impl<'a> Learner<'a> {
         tch::manual_seed(config.run.seed as i64);
         let device = crate::device::resolve(lc.device)?;
         let ports = Ports::open(run_dir, layout.param_count())?;
-        let mut ddpg = Ddpg::new(device, layout, lc, config.run.algo)?;
+        let mut algo = algorithms::build(device, layout, config)?;
         let mut learner_state = None;
         let restored = if resume { checkpoint::newest_valid(run_dir)? } else { None };
         let log = match restored {
             Some((dir, state)) => {
-                checkpoint::restore_networks(&dir, &mut ddpg, &state)?;
+                checkpoint::restore(&dir, algo.as_mut(), config.run.algo.name(), &state)?;
                 state.replay.validate(lc.replay_capacity, obs_dim, act_dim)?;
                 let log = RunLog::resume(run_dir, config.run.steps, lc.compat_scores, state.counters.env_steps, &state.evaluations.rows)?;
                 record_resume(run_dir, epoch, &dir, &state)?;
@@ -232,7 +234,7 @@ impl<'a> Learner<'a> {
             started,
             layout,
             actors,
-            ddpg,
+            algo,
             q_max: QMax::default(),
             replay: ReplayBuffer::new(lc.replay_capacity, obs_dim, act_dim),
             rng: ChaCha8Rng::seed_from_u64(config.run.seed ^ 0x006c_6561_726e_6572),
@@ -240,7 +242,7 @@ impl<'a> Learner<'a> {
             book: EvalBook { evals: Evaluations::new(config.run.eval_every), critics: BTreeMap::new(), overestimation: Overestimation::default(), obs_dim, act_dim },
             totals: Totals::default(),
             period: Period::start(FigureLog::new(device)),
-            schedules: Schedules { log: Schedule::new(lc.log_every, lc.log_every), baseline: Schedule::new(lc.baseline_every, 0), checkpoint: Schedule::new(lc.checkpoint_every, lc.checkpoint_every) },
+            schedules: Schedules { log: Schedule::new(lc.log_every, lc.log_every), refresh: Schedule::new(lc.baseline_every, 0), checkpoint: Schedule::new(lc.checkpoint_every, lc.checkpoint_every) },
             last_compat: None,
             log,
             ack_due: None,
@@ -256,7 +258,7 @@ impl<'a> Learner<'a> {
             learner.book.overestimation = state.overestimation;
             learner.last_compat = state.last_compat;
             learner.schedules.log.next_at = state.next_log_at;
-            learner.schedules.baseline.next_at = state.next_baseline_at;
+            learner.schedules.refresh.next_at = state.next_refresh_at;
             learner.schedules.checkpoint.next_at = state.next_checkpoint_at;
         }
         if config.run.lockstep || learner.totals.counters.updates > 0 {
@@ -326,22 +328,24 @@ impl<'a> Learner<'a> {
         Ok(())
     }
 
-    /// One update, the compatible critic's baseline recomputed first when due.
+    /// One update, the algorithm's refresh (the compatible critic's baseline) first when due.
     fn update(&mut self) -> Result<()> {
         let env_steps = self.totals.counters.env_steps;
-        if self.schedules.baseline.due(env_steps) {
-            self.totals.baseline_time += self.ddpg.recompute_baseline(&self.replay);
-            self.totals.baselines += 1;
-            // Without a row to weigh (warm-up rows left out, no other rows yet) there is no
-            // baseline: look again once new rows are in rather than f steps later.
-            let wait = if self.ddpg.algo().compatible_critic() && self.ddpg.baseline.is_nan() { 1 } else { self.schedules.baseline.every };
-            self.schedules.baseline.advance_by(env_steps, wait);
+        if self.schedules.refresh.due(env_steps) {
+            let t0 = Instant::now();
+            let retry_soon = self.algo.refresh(&self.replay);
+            if retry_soon.is_some() {
+                self.totals.refresh_time += t0.elapsed();
+                self.totals.refreshes += 1;
+            }
+            let wait = if retry_soon == Some(true) { 1 } else { self.schedules.refresh.every };
+            self.schedules.refresh.advance_by(env_steps, wait);
         }
         let t0 = Instant::now();
         for batch in &mut self.batches {
             self.replay.sample_into(batch, &mut self.rng);
         }
-        let figures = self.ddpg.update(&self.batches, &self.q_max);
+        let figures = self.algo.update(&self.batches, &self.q_max, &mut self.rng);
         self.totals.update_time += t0.elapsed();
         self.totals.counters.updates += 1;
         self.totals.first_update.get_or_insert(t0);
@@ -380,7 +384,7 @@ impl<'a> Learner<'a> {
     fn broadcast(&mut self, acked_sequence: u32) -> Result<()> {
         let t0 = Instant::now();
         let header = self.weights_header(acked_sequence);
-        publish(&self.ports.weights, header, self.ddpg.actor.broadcast_values())?;
+        publish(&self.ports.weights, header, self.algo.policy_mut().broadcast_values())?;
         self.totals.broadcast_time += t0.elapsed();
         self.totals.broadcasts += 1;
         Ok(())
@@ -391,9 +395,9 @@ impl<'a> Learner<'a> {
     fn evaluate(&mut self) -> Result<()> {
         let (env_steps, updates) = (self.totals.counters.env_steps, self.totals.counters.updates);
         let request_id = self.book.evals.request(env_steps, updates);
-        self.book.critics.insert(request_id, self.ddpg.critic.duplicate_on(Device::Cpu));
+        self.book.critics.insert(request_id, self.algo.critic().duplicate_on(Device::Cpu));
         let header = EvalRequestHeader { request_id, env_steps, updates, weights: self.weights_header(0), episodes: self.config.run.eval_episodes, _reserved: 0 };
-        publish(&self.ports.eval_requests, header, self.ddpg.actor.broadcast_values())?;
+        publish(&self.ports.eval_requests, header, self.algo.policy_mut().broadcast_values())?;
         if self.config.learner.compat_scores {
             self.last_compat = Some(self.score_compat()?);
         }
@@ -407,9 +411,9 @@ impl<'a> Learner<'a> {
         let seed = self.config.run.seed ^ self.totals.counters.env_steps;
         let rows = compat::sample_rows(&self.replay, lc.compat_samples, seed);
         // The scores run on the CPU (their count sketch lives there): snapshots of networks elsewhere.
-        let ddpg = &self.ddpg;
-        let snapshot = (ddpg.device() != Device::Cpu).then(|| (ddpg.actor.duplicate_on(Device::Cpu), ddpg.critic.duplicate_on(Device::Cpu)));
-        let (actor, critic) = snapshot.as_ref().map_or((&ddpg.actor, &ddpg.critic), |(a, c)| (a, c));
+        let algo = &self.algo;
+        let snapshot = (algo.device() != Device::Cpu).then(|| (algo.policy().duplicate_on(Device::Cpu), algo.critic().duplicate_on(Device::Cpu)));
+        let (actor, critic) = snapshot.as_ref().map_or((algo.policy(), algo.critic()), |(a, c)| (a, c));
         let scores = compat::actor_critic_scores(actor, critic, &self.replay, &rows, lc.compat_buckets, seed);
         let seconds = t0.elapsed().as_secs_f64();
         self.totals.compat_time += t0.elapsed();
@@ -425,7 +429,8 @@ impl<'a> Learner<'a> {
             return Ok(());
         }
         self.schedules.log.advance_aligned(env_steps);
-        let row = train_row(&mut self.period, &self.totals, self.replay.len(), self.started, self.ddpg.baseline, self.q_max.value());
+        let algorithm_figures = AlgorithmFigures { baseline: self.algo.scalar("baseline").unwrap_or(f64::NAN), alpha: self.algo.scalar("log_alpha").map_or(f64::NAN, f64::exp) };
+        let row = train_row(&mut self.period, &self.totals, self.replay.len(), self.started, algorithm_figures, self.q_max.value());
         self.log.train(&row, self.book.evals.last())?;
         let _ = self.ports.weights.update_connections();
         let _ = self.ports.eval_requests.update_connections();
@@ -445,27 +450,26 @@ impl<'a> Learner<'a> {
     /// Writes a checkpoint of everything the run needs to go on.
     fn write_checkpoint(&mut self) -> Result<()> {
         let t0 = Instant::now();
-        let empty = checkpoint::OptimizerState { step: 0, exp_avg: Vec::new(), exp_avg_sq: Vec::new() };
         let replay = std::mem::replace(&mut self.replay, ReplayBuffer::new(0, 0, 0));
         let mut state = LearnerState {
+            algo: self.config.run.algo.name().into(),
             counters: self.totals.counters.clone(),
             epoch: self.epoch,
             wall_s: self.started.elapsed().as_secs_f64(),
             q_max: self.q_max,
-            baseline: self.ddpg.baseline,
-            next_baseline_at: self.schedules.baseline.next_at,
+            next_refresh_at: self.schedules.refresh.next_at,
             next_log_at: self.schedules.log.next_at,
             next_checkpoint_at: self.schedules.checkpoint.next_at,
             rng: self.rng.clone(),
             evaluations: self.book.evals.clone(),
             overestimation: self.book.overestimation.clone(),
             last_compat: self.last_compat.clone(),
-            actor_opt: empty.clone(),
-            critic_opt: empty,
+            scalars: Vec::new(),
+            optimizers: Vec::new(),
             replay,
             network_crcs: Vec::new(),
         };
-        let written = checkpoint::write(self.run_dir, &self.ddpg, &mut state);
+        let written = checkpoint::write(self.run_dir, self.algo.as_ref(), &mut state);
         // The buffer comes back whether or not the write succeeded.
         self.replay = state.replay;
         let dir = written?;
@@ -504,7 +508,7 @@ impl<'a> Learner<'a> {
             self.write_checkpoint()?;
         }
         self.log.finish();
-        save_networks(self.run_dir, &self.ddpg, &self.replay)?;
+        save_networks(self.run_dir, self.algo.as_ref(), &self.replay)?;
         let summary = self.summary(interrupted);
         metrics::write_summary(self.run_dir, &summary)?;
         tracing::info!(env_steps = summary.env_steps, updates = summary.updates, best = summary.best_mean_test_return, wall_s = format!("{:.1}", summary.wall_s), "learner finished");
@@ -553,9 +557,9 @@ impl<'a> Learner<'a> {
             q_max: self.q_max.value(),
             overestimation_share_above_max: book.overestimation.share_above_max(),
             overestimation_peak_excess_pct: book.overestimation.peak_excess_pct(),
-            baseline_recomputations: totals.baselines,
-            baseline_share_of_time: totals.baseline_time.as_secs_f64() / wall_s,
-            mean_baseline_ms: if totals.baselines > 0 { totals.baseline_time.as_secs_f64() * 1e3 / totals.baselines as f64 } else { 0.0 },
+            baseline_recomputations: totals.refreshes,
+            baseline_share_of_time: totals.refresh_time.as_secs_f64() / wall_s,
+            mean_baseline_ms: if totals.refreshes > 0 { totals.refresh_time.as_secs_f64() * 1e3 / totals.refreshes as f64 } else { 0.0 },
             cka: last_compat.as_ref().map_or(f64::NAN, |s| s.cka),
             nbs: last_compat.as_ref().map_or(f64::NAN, |s| s.nbs),
             compat_share_of_time: totals.compat_time.as_secs_f64() / wall_s,
@@ -636,15 +640,15 @@ fn record_resume(run_dir: &Path, epoch: u32, dir: &Path, state: &LearnerState) -
     Ok(())
 }
 
-/// Writes the final networks (safetensors) and the replay buffer's rows to `run_dir/networks`,
-/// for offline compatibility scores and for replaying the trained policy.
-fn save_networks(run_dir: &Path, ddpg: &Ddpg, replay: &ReplayBuffer) -> Result<()> {
+/// Writes the final networks (safetensors, by the algorithm's names: `actor`, `critic`, ...) and
+/// the replay buffer's rows to `run_dir/networks`, for offline compatibility scores and for
+/// replaying the trained policy.
+fn save_networks(run_dir: &Path, algo: &dyn Algorithm, replay: &ReplayBuffer) -> Result<()> {
     let dir = run_dir.join("networks");
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    ddpg.actor.mlp.save(&dir.join("actor.safetensors"))?;
-    ddpg.critic.mlp.save(&dir.join("critic.safetensors"))?;
-    ddpg.actor_target.mlp.save(&dir.join("actor_target.safetensors"))?;
-    ddpg.critic_target.mlp.save(&dir.join("critic_target.safetensors"))?;
+    for (name, net) in algo.networks() {
+        net.save(&dir.join(format!("{name}.safetensors")))?;
+    }
     let path = dir.join("replay.safetensors");
     tch::Tensor::write_safetensors(&[("rows", replay.rows_tensor())], &path).map_err(|e| anyhow::anyhow!("saving {}: {e}", path.display()))?;
     Ok(())
@@ -658,8 +662,16 @@ fn publish<H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Default>(tx: &
     Ok(())
 }
 
+/// The algorithm's own figures in train.csv: NaN where the algorithm has no such thing.
+struct AlgorithmFigures {
+    /// The compatible critic's baseline.
+    baseline: f64,
+    /// SAC's entropy temperature.
+    alpha: f64,
+}
+
 /// Closes a logging period into a train.csv row (its figures read from the tensors here, once).
-fn train_row(period: &mut Period, totals: &Totals, replay_size: usize, started: Instant, baseline: f64, q_max: f64) -> TrainRow {
+fn train_row(period: &mut Period, totals: &Totals, replay_size: usize, started: Instant, algorithm: AlgorithmFigures, q_max: f64) -> TrainRow {
     let dt = period.start.elapsed().as_secs_f64().max(1e-9);
     let figures = period.figures.read();
     let rates = figures.rates;
@@ -677,7 +689,7 @@ fn train_row(period: &mut Period, totals: &Totals, replay_size: usize, started: 
         episodes: totals.counters.episodes,
         train_return: if period.episodes > 0 { period.episode_return_sum / period.episodes as f64 } else { f64::NAN },
         rejected_transitions: totals.counters.rejected_transitions,
-        baseline,
+        baseline: algorithm.baseline,
         rate_mean: rates.map_or(f64::NAN, |r| r.mean),
         rate_min: rates.map_or(f64::NAN, |r| r.min),
         rate_max: rates.map_or(f64::NAN, |r| r.max),
@@ -686,6 +698,7 @@ fn train_row(period: &mut Period, totals: &Totals, replay_size: usize, started: 
         warmup_share: figures.warmup_share,
         q_max,
         target_clipped_share: figures.target_clipped_share,
+        alpha: algorithm.alpha,
     };
     period.restart();
     row

@@ -1,13 +1,14 @@
-//! The learner side of cocrit: replay buffer, tch networks, DDPG and the paper's variants
-//! (compatible critic, Q_max clipping), the overestimation probe, evaluation bookkeeping,
+//! The learner side of cocrit: replay buffer, tch networks, the training algorithms (DDPG and
+//! the paper's variants with the compatible critic and Q_max clipping, TD3, SAC) behind one
+//! interface, the overestimation probe, evaluation bookkeeping,
 //! metrics and the learner loop that ties them to the actors.
 
 pub mod adam;
+pub mod algorithms;
 pub mod backprop;
 pub mod checkpoint;
 pub mod compat;
 pub mod compatible;
-pub mod ddpg;
 pub mod denormals;
 pub mod device;
 pub mod evaluation;

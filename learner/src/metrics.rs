@@ -69,6 +69,8 @@ pub struct TrainRow {
     pub q_max: f64,
     /// Mean share of a batch's TD targets clipped to Q_max.
     pub target_clipped_share: f64,
+    /// SAC's entropy temperature at the end of the period; NaN for the other algorithms.
+    pub alpha: f64,
 }
 
 /// One row of compat.csv: the actor-critic compatibility scores at an evaluation.

@@ -1,7 +1,8 @@
 //! The paper's networks in tch (Section V): the actor mu(s) and the critic Q(s, a), each with
 //! its own VarStore so that optimizers, target copies and soft updates address one network.
 //!
-//! Actor: Linear(obs, h) ReLU, Linear(h, h) Tanh, Linear(h, act) Tanh.
+//! Actor: Linear(obs, h) ReLU, Linear(h, h) Tanh, Linear(h, act) Tanh; SAC's squashed
+//! Gaussian actor ends in Linear(h, 2 act) (mean and log std, see `cocrit_protocol::layout`).
 //! Critic: Linear(obs + act, h) ReLU, Linear(h, h) Tanh, Linear(h, 1).
 //!
 //! Each network's parameters live in one flat buffer (`flat`): the layers' named variables
@@ -13,7 +14,7 @@
 //! the ReLU gain, U(+-sqrt(6/fan_in)); biases as PyTorch's).
 
 use crate::flat::FlatParameters;
-use cocrit_protocol::{ActorLayout, NetworkInit};
+use cocrit_protocol::{ActorLayout, NetworkInit, PolicyHead};
 use tch::nn::{self, Module};
 use tch::{Device, Tensor};
 
@@ -118,7 +119,7 @@ impl Mlp {
     }
 }
 
-/// The deterministic policy mu(s).
+/// The policy: deterministic mu(s), or a squashed Gaussian (the layout's head).
 #[derive(Debug)]
 pub struct ActorNet {
     pub mlp: Mlp,
@@ -131,19 +132,37 @@ impl ActorNet {
     }
 
     fn sizes(l: ActorLayout) -> [i64; 4] {
-        [l.obs_dim as i64, l.hidden as i64, l.hidden as i64, l.act_dim as i64]
+        [l.obs_dim as i64, l.hidden as i64, l.hidden as i64, l.outputs() as i64]
     }
 
+    /// The deterministic actor's activations.
     pub const ACTIVATIONS: [Activation; 3] = [Activation::Relu, Activation::Tanh, Activation::Tanh];
+    /// The squashed Gaussian's: its last layer is the Gaussian's parameters.
+    pub const GAUSSIAN_ACTIVATIONS: [Activation; 3] = [Activation::Relu, Activation::Tanh, Activation::Identity];
 
+    /// The action without exploration: mu(obs), or a squashed Gaussian's tanh(mean).
     pub fn forward(&self, obs: &Tensor) -> Tensor {
         let [_, _, out] = self.layer_outputs(obs);
         out
     }
 
-    /// Outputs of the three layers; the last is mu(obs).
+    /// Outputs of the two hidden layers and the action of [`Self::forward`].
     pub fn layer_outputs(&self, obs: &Tensor) -> [Tensor; 3] {
-        self.mlp.layer_outputs(obs, Self::ACTIVATIONS)
+        match self.layout.head {
+            PolicyHead::Deterministic => self.mlp.layer_outputs(obs, Self::ACTIVATIONS),
+            PolicyHead::SquashedGaussian => {
+                let [h1, h2, out] = self.mlp.layer_outputs(obs, Self::GAUSSIAN_ACTIVATIONS);
+                [h1, h2, out.narrow(1, 0, self.layout.act_dim as i64).tanh()]
+            }
+        }
+    }
+
+    /// A squashed Gaussian's mean and log standard deviation before any clamp ([rows, act] each).
+    pub fn gaussian(&self, obs: &Tensor) -> (Tensor, Tensor) {
+        assert_eq!(self.layout.head, PolicyHead::SquashedGaussian, "a deterministic actor has no Gaussian");
+        let [_, _, out] = self.mlp.layer_outputs(obs, Self::GAUSSIAN_ACTIVATIONS);
+        let act = self.layout.act_dim as i64;
+        (out.narrow(1, 0, act), out.narrow(1, act, act))
     }
 
     pub fn duplicate(&self) -> Self {
@@ -213,7 +232,7 @@ mod tests {
     #[test]
     fn rust_forward_equals_tch_forward_on_random_inputs() {
         tch::manual_seed(3);
-        for layout in [ActorLayout { obs_dim: 5, hidden: 256, act_dim: 1 }, ActorLayout { obs_dim: 28, hidden: 64, act_dim: 8 }] {
+        for layout in [ActorLayout::new(5, 256, 1), ActorLayout::new(28, 64, 8)] {
             let net = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
             let mut policy = Policy::new(layout);
             policy.load_params(&net.flatten());
@@ -226,6 +245,38 @@ mod tests {
                 for (k, (&a, &e)) in action.iter().zip(&expected[i * layout.act_dim..]).enumerate() {
                     assert!((a - e).abs() < 1e-5, "sample {i} dim {k}: rust {a} vs tch {e}");
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn the_squashed_gaussians_rust_forward_equals_tchs_mean_action_and_sample() {
+        use rand::SeedableRng;
+        use rand_distr::Distribution;
+        tch::manual_seed(5);
+        let layout = ActorLayout::new(7, 64, 3).with_head(PolicyHead::SquashedGaussian);
+        let net = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
+        let mut policy = Policy::new(layout).with_log_std_range(-20.0, 2.0);
+        policy.load_params(&net.flatten());
+        let obs = Tensor::randn([32, 7], (tch::Kind::Float, Device::Cpu)) * 2.0;
+        let inputs = Vec::<f32>::try_from(obs.flatten(0, -1)).unwrap();
+        let mean_action = Vec::<f32>::try_from(net.forward(&obs).flatten(0, -1)).unwrap();
+        let (mean, log_std) = net.gaussian(&obs);
+        let (mean, std) = (Vec::<f32>::try_from(mean.flatten(0, -1)).unwrap(), Vec::<f32>::try_from(log_std.clamp(-20.0, 2.0).exp().flatten(0, -1)).unwrap());
+        let mut action = [0.0; 3];
+        for (i, x) in inputs.chunks_exact(7).enumerate() {
+            policy.act(x, &mut action);
+            for k in 0..3 {
+                assert!((action[k] - mean_action[3 * i + k]).abs() < 1e-5, "row {i} dim {k}: the mean action");
+            }
+            // The same normal draws by hand: tanh(mean + std eps).
+            let seed = 100 + i as u64;
+            policy.sample(x, &mut action, &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed));
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            for k in 0..3 {
+                let eps: f32 = rand_distr::StandardNormal.sample(&mut rng);
+                let expected = (mean[3 * i + k] + std[3 * i + k] * eps).tanh();
+                assert!((action[k] - expected).abs() < 1e-5, "row {i} dim {k}: a sample");
             }
         }
     }
@@ -249,7 +300,7 @@ mod tests {
     #[test]
     fn layers_start_as_pytorch_or_kaiming_says_with_their_bounds_and_variance() {
         tch::manual_seed(4);
-        let layout = ActorLayout { obs_dim: 26, hidden: 256, act_dim: 6 };
+        let layout = ActorLayout::new(26, 256, 6);
         for init in [NetworkInit::Pytorch, NetworkInit::Kaiming] {
             let actor = ActorNet::new(Device::Cpu, layout, init);
             let critic = CriticNet::new(Device::Cpu, 26, 6, 256, init);
@@ -282,7 +333,7 @@ mod tests {
     #[test]
     fn one_soft_update_equals_the_per_layer_formula() {
         tch::manual_seed(0);
-        let layout = ActorLayout { obs_dim: 3, hidden: 4, act_dim: 2 };
+        let layout = ActorLayout::new(3, 4, 2);
         let online = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         let mut target = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         let (a, b) = (per_layer_values(&online.mlp), per_layer_values(&target.mlp));
@@ -299,7 +350,7 @@ mod tests {
     #[test]
     fn the_broadcast_buffer_is_the_actors_parameters_in_the_layout_hashs_order() {
         tch::manual_seed(8);
-        let layout = ActorLayout { obs_dim: 5, hidden: 16, act_dim: 2 };
+        let layout = ActorLayout::new(5, 16, 2);
         let mut actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         // The layout hash names the order: per layer the row-major [out, in] weight, then the bias.
         let expected: Vec<f32> = per_layer_values(&actor.mlp).concat();

@@ -19,7 +19,8 @@ pub enum ConfigError {
     Unknown { field: &'static str, message: String },
 }
 
-/// The training algorithm: DDPG and the paper's three variants of it.
+/// The training algorithm: DDPG, the paper's three variants of it, and the off-policy
+/// baselines of Table I.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Algo {
@@ -31,11 +32,18 @@ pub enum Algo {
     DdpgOs,
     /// DDPG with both: the paper's DDPG-COS.
     DdpgCos,
+    /// Twin delayed DDPG (Fujimoto et al. 2018), settings in `[td3]`.
+    Td3,
+    /// Soft actor-critic with automatic entropy temperature (Haarnoja et al. 2018), settings
+    /// in `[sac]`.
+    Sac,
 }
 
 impl Algo {
-    pub const ALLOWED: &'static str = "ddpg, ddpg-c, ddpg-os, ddpg-cos";
-    pub const ALL: [Algo; 4] = [Algo::Ddpg, Algo::DdpgC, Algo::DdpgOs, Algo::DdpgCos];
+    pub const ALLOWED: &'static str = "ddpg, ddpg-c, ddpg-os, ddpg-cos, td3, sac";
+    pub const ALL: [Algo; 6] = [Algo::Ddpg, Algo::DdpgC, Algo::DdpgOs, Algo::DdpgCos, Algo::Td3, Algo::Sac];
+    /// DDPG and the paper's variants of it (one implementation in the learner).
+    pub const DDPG_FAMILY: [Algo; 4] = [Algo::Ddpg, Algo::DdpgC, Algo::DdpgOs, Algo::DdpgCos];
 
     pub fn parse(name: &str) -> Result<Self, ConfigError> {
         Self::ALL
@@ -50,6 +58,17 @@ impl Algo {
             Self::DdpgC => "ddpg-c",
             Self::DdpgOs => "ddpg-os",
             Self::DdpgCos => "ddpg-cos",
+            Self::Td3 => "td3",
+            Self::Sac => "sac",
+        }
+    }
+
+    /// What the actors' network outputs: SAC's actor is a squashed Gaussian that the actors
+    /// sample from; every other algorithm's is deterministic and explores by added noise.
+    pub fn policy_head(self) -> crate::layout::PolicyHead {
+        match self {
+            Self::Sac => crate::layout::PolicyHead::SquashedGaussian,
+            _ => crate::layout::PolicyHead::Deterministic,
         }
     }
 
@@ -335,6 +354,68 @@ impl Default for LearnerSection {
     }
 }
 
+/// TD3's own settings (Fujimoto et al. 2018, Section 5 and Appendix; the paper's Table I
+/// runs it with the shared settings of `[learner]`: network, batch, gamma, tau, learning rates).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Td3Section {
+    /// Standard deviation of the target policy smoothing noise, in action units. Default 0.2.
+    pub policy_noise: f64,
+    /// The smoothing noise is clipped to +-this. Default 0.5.
+    pub noise_clip: f64,
+    /// Critic updates per actor and target update. Default 2.
+    pub policy_delay: u64,
+}
+
+impl Default for Td3Section {
+    fn default() -> Self {
+        Self { policy_noise: 0.2, noise_clip: 0.5, policy_delay: 2 }
+    }
+}
+
+/// How SAC's entropy temperature alpha is set.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EntropyTarget {
+    /// -|A|, the action dimension (Haarnoja et al. 2018b; SB3's and CleanRL's default).
+    Auto,
+    /// A number of nats.
+    #[serde(untagged)]
+    Nats(f64),
+}
+
+/// SAC's own settings (Haarnoja et al. 2018b, "Soft Actor-Critic Algorithms and
+/// Applications": automatic temperature; the shared settings come from `[learner]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SacSection {
+    /// Target entropy of the temperature loss: `"auto"` (default, -|A|) or a number.
+    pub target_entropy: EntropyTarget,
+    /// The temperature alpha before the first update. Default 1.0 (SB3's).
+    pub initial_alpha: f64,
+    /// Adam learning rate of log alpha. Default 3e-4 (the actor's and critics' in the paper).
+    pub alpha_lr: f64,
+    /// Clamp of the policy's log standard deviation. Default [-20, 2].
+    pub log_std_min: f64,
+    pub log_std_max: f64,
+}
+
+impl Default for SacSection {
+    fn default() -> Self {
+        Self { target_entropy: EntropyTarget::Auto, initial_alpha: 1.0, alpha_lr: 3e-4, log_std_min: -20.0, log_std_max: 2.0 }
+    }
+}
+
+impl SacSection {
+    /// The target entropy for actions of `act_dim` dimensions.
+    pub fn target_entropy_for(&self, act_dim: usize) -> f64 {
+        match self.target_entropy {
+            EntropyTarget::Auto => -(act_dim as f64),
+            EntropyTarget::Nats(h) => h,
+        }
+    }
+}
+
 /// The actors: exploration and batching.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -395,6 +476,8 @@ pub struct RunConfig {
     pub run: RunSection,
     pub learner: LearnerSection,
     pub actor: ActorSection,
+    pub td3: Td3Section,
+    pub sac: SacSection,
     /// Present when the run's env is a Gymnasium env stepped by Python actors.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gym: Option<GymSection>,
@@ -425,6 +508,12 @@ impl RunConfig {
             Some(g) => Ok(EnvShape { name: g.id.clone(), obs_dim: g.obs_dim, act_dim: g.act_dim, max_episode_steps: g.max_episode_steps }),
             None => registered(&self.run.env).map_err(|e| ConfigError::Unknown { field: "run.env", message: e.to_string() }),
         }
+    }
+
+    /// The actors' network of this run on an env of `obs_dim` observations and `act_dim`
+    /// actions: the learner's hidden width and the algorithm's head.
+    pub fn actor_layout(&self, obs_dim: usize, act_dim: usize) -> crate::ActorLayout {
+        crate::ActorLayout::new(obs_dim, self.learner.hidden, act_dim).with_head(self.run.algo.policy_head())
     }
 
     /// Checks every value's range. Environment names are checked by whoever knows the
@@ -465,6 +554,18 @@ impl RunConfig {
         check("actor.ou_theta", a.ou_theta, a.ou_theta >= 0.0 && a.ou_theta <= 1.0, "a number in [0, 1]")?;
         check("actor.ou_sigma", a.ou_sigma, a.ou_sigma >= 0.0 && a.ou_sigma.is_finite(), "a finite number >= 0")?;
         check("actor.batch_rows", a.batch_rows as f64, (1..=4096).contains(&a.batch_rows), "an integer in 1..=4096")?;
+        let t = &self.td3;
+        check("td3.policy_noise", t.policy_noise, t.policy_noise >= 0.0 && t.policy_noise.is_finite(), "a finite number >= 0")?;
+        check("td3.noise_clip", t.noise_clip, t.noise_clip >= 0.0 && t.noise_clip.is_finite(), "a finite number >= 0")?;
+        check("td3.policy_delay", t.policy_delay as f64, (1..=1000).contains(&t.policy_delay), "an integer in 1..=1000")?;
+        let s = &self.sac;
+        if let EntropyTarget::Nats(h) = s.target_entropy {
+            check("sac.target_entropy", h, h.is_finite(), "\"auto\" or a finite number")?;
+        }
+        check("sac.initial_alpha", s.initial_alpha, s.initial_alpha > 0.0 && s.initial_alpha.is_finite(), "a finite number > 0")?;
+        check("sac.alpha_lr", s.alpha_lr, s.alpha_lr >= 0.0 && s.alpha_lr.is_finite(), "a finite number >= 0 (0 keeps alpha fixed)")?;
+        check("sac.log_std_min", s.log_std_min, s.log_std_min.is_finite() && s.log_std_min < s.log_std_max, "a finite number below sac.log_std_max")?;
+        check("sac.log_std_max", s.log_std_max, s.log_std_max.is_finite() && s.log_std_max <= 10.0, "a finite number <= 10")?;
         if let Some(g) = &self.gym {
             if g.id != r.env {
                 return Err(ConfigError::Invalid { field: "gym.id", value: format!("'{}' with run.env = '{}'", g.id, r.env), allowed: "the same id as run.env" });
@@ -510,7 +611,31 @@ mod tests {
         assert!(!Algo::DdpgOs.compatible_critic() && Algo::DdpgOs.clips_to_q_max());
         assert!(Algo::DdpgCos.compatible_critic() && Algo::DdpgCos.clips_to_q_max());
         assert_eq!(RunConfig::default().run.algo, Algo::DdpgCos);
-        assert!(Algo::parse("td4").unwrap_err().to_string().contains("ddpg, ddpg-c, ddpg-os, ddpg-cos"));
+        assert!(Algo::parse("td4").unwrap_err().to_string().contains("ddpg, ddpg-c, ddpg-os, ddpg-cos, td3, sac"));
+        assert_eq!(Algo::ALL.iter().filter(|a| a.policy_head() == crate::layout::PolicyHead::SquashedGaussian).collect::<Vec<_>>(), [&Algo::Sac]);
+    }
+
+    #[test]
+    fn the_algorithms_sections_parse_with_their_defaults_and_refuse_what_is_not_allowed() {
+        let c = RunConfig::default();
+        assert_eq!((c.td3.policy_noise, c.td3.noise_clip, c.td3.policy_delay), (0.2, 0.5, 2));
+        assert_eq!((c.sac.target_entropy, c.sac.initial_alpha, c.sac.log_std_min, c.sac.log_std_max), (EntropyTarget::Auto, 1.0, -20.0, 2.0));
+        assert_eq!(c.sac.target_entropy_for(6), -6.0);
+        let c = RunConfig::from_toml("[sac]\ntarget_entropy = -1.5\n[td3]\npolicy_delay = 3\n", "x").unwrap();
+        assert_eq!((c.sac.target_entropy_for(6), c.td3.policy_delay), (-1.5, 3));
+        assert_eq!(RunConfig::from_toml(&c.to_toml(), "x").unwrap(), c, "the sections survive config.toml");
+        assert_eq!(RunConfig::from_toml("[sac]\ntarget_entropy = \"auto\"\n", "x").unwrap().sac.target_entropy, EntropyTarget::Auto);
+        let e = RunConfig::from_toml("[td3]\ndelay = 2\n", "cfg.toml").unwrap_err().to_string();
+        assert!(e.contains("delay") && e.contains("policy_delay"), "{e}");
+        let e = RunConfig::from_toml("[sac]\ntarget_entropy = \"high\"\n", "cfg.toml").unwrap_err().to_string();
+        assert!(e.contains("target_entropy"), "{e}");
+        let mut c = RunConfig::default();
+        c.td3.policy_delay = 0;
+        assert!(c.validate().unwrap_err().to_string().contains("td3.policy_delay"));
+        let mut c = RunConfig::default();
+        c.sac.log_std_min = 3.0;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("sac.log_std_min") && e.contains("below sac.log_std_max"), "{e}");
     }
 
     #[test]

@@ -14,12 +14,12 @@ pub mod services;
 pub mod shm_budget;
 pub mod shm_fault;
 
-pub use config::{Algo, ConfigError, EnergyReduction, EnvShape, GymSection, LearnerDevice, NetworkInit, NoiseKind, RunConfig};
+pub use config::{Algo, ConfigError, EnergyReduction, EntropyTarget, EnvShape, GymSection, LearnerDevice, NetworkInit, NoiseKind, RunConfig};
 pub use messages::{
     EpisodeSummary, EvalRequestHeader, EvalResultHeader, TransitionHeader, TransitionRow,
     WeightsHeader,
 };
-pub use layout::ActorLayout;
+pub use layout::{ActorLayout, PolicyHead};
 pub use namespace::RunNamespace;
 
 /// Bumped whenever a message layout or a service setting changes. Every service carries it as

@@ -59,12 +59,12 @@ fn conformance_fixture(run_dir: &Path) -> Value {
     let layouts: Vec<Value> = [(5, 256, 1), (26, 256, 6), (3, 7, 2)]
         .into_iter()
         .map(|(obs_dim, hidden, act_dim)| {
-            let l = ActorLayout { obs_dim, hidden, act_dim };
+            let l = ActorLayout::new(obs_dim, hidden, act_dim);
             json!({"sizes": [obs_dim, hidden, act_dim], "hash": l.layout_hash().to_string(), "param_count": l.param_count()})
         })
         .collect();
     // A policy with random weights on random observations: the Rust forward's actions.
-    let layout = ActorLayout { obs_dim: 11, hidden: 64, act_dim: 3 };
+    let layout = ActorLayout::new(11, 64, 3);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
     let params: Vec<f32> = (0..layout.param_count()).map(|_| rng.random_range(-0.3..0.3)).collect();
     let mut policy = Policy::new(layout);

@@ -30,7 +30,7 @@ pub fn load(run_dir: &Path, env: &EnvSpec) -> anyhow::Result<Policy> {
             config.run.env
         );
     }
-    let layout = ActorLayout { obs_dim: env.obs_dim, hidden: config.learner.hidden, act_dim: env.act_dim };
+    let layout = config.actor_layout(env.obs_dim, env.act_dim);
     let actor_path = run_dir.join(ACTOR_FILE);
     let bytes = std::fs::read(&actor_path).with_context(|| format!("reading {}", actor_path.display()))?;
     let params = flat_params(&bytes, layout).with_context(|| format!("reading {}", actor_path.display()))?;
@@ -106,7 +106,7 @@ mod tests {
     #[test]
     fn a_run_dirs_actor_acts_as_its_flat_vector() {
         let spec = cocrit_envs::spec("hopper").expect("registered");
-        let layout = ActorLayout { obs_dim: spec.obs_dim, hidden: 8, act_dim: spec.act_dim };
+        let layout = ActorLayout::new(spec.obs_dim, 8, spec.act_dim);
         let params = known_params(layout);
         let dir = run_dir_with(spec.name, layout.hidden, &params, layout);
         let mut loaded = load(&dir, &spec).expect("loads");
@@ -124,7 +124,7 @@ mod tests {
     #[test]
     fn refuses_another_env_and_wrong_shapes() {
         let spec = cocrit_envs::spec("hopper").expect("registered");
-        let layout = ActorLayout { obs_dim: spec.obs_dim, hidden: 4, act_dim: spec.act_dim };
+        let layout = ActorLayout::new(spec.obs_dim, 4, spec.act_dim);
         let dir = run_dir_with("walker2d", layout.hidden, &known_params(layout), layout);
         let error = load(&dir, &spec).expect_err("other env").to_string();
         assert!(error.contains("trained on env 'walker2d'"), "{error}");

@@ -13,13 +13,12 @@ use anyhow::Result;
 use clap::Parser;
 use cocrit_learner::checkpoint;
 use cocrit_learner::compat;
-use cocrit_learner::ddpg::Ddpg;
+use cocrit_learner::algorithms::{self, Algorithm};
 use cocrit_learner::q_max::QMax;
 use cocrit_learner::replay::ReplayBuffer;
-use cocrit_protocol::config::LearnerSection;
 use cocrit_protocol::messages::TransitionRow;
 use cocrit_learner::replay::Batch;
-use cocrit_protocol::{ActorLayout, Algo, LearnerDevice};
+use cocrit_protocol::{Algo, LearnerDevice, RunConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::time::Instant;
@@ -55,22 +54,21 @@ struct Args {
 
 /// A learner state around `replay` as the learner would checkpoint it.
 fn checkpoint_state(replay: ReplayBuffer, rng: ChaCha8Rng) -> checkpoint::LearnerState {
-    let empty = checkpoint::OptimizerState { step: 0, exp_avg: Vec::new(), exp_avg_sq: Vec::new() };
     checkpoint::LearnerState {
+        algo: Algo::Ddpg.name().into(),
         counters: checkpoint::Counters { env_steps: replay.len() as u64, ..Default::default() },
         epoch: 1,
         wall_s: 0.0,
         q_max: QMax::default(),
-        baseline: f64::NAN,
-        next_baseline_at: 0,
+        next_refresh_at: 0,
         next_log_at: 0,
         next_checkpoint_at: 0,
         rng,
         evaluations: cocrit_learner::evaluation::Evaluations::new(10_000),
         overestimation: Default::default(),
         last_compat: None,
-        actor_opt: empty.clone(),
-        critic_opt: empty,
+        scalars: Vec::new(),
+        optimizers: Vec::new(),
         replay,
         network_crcs: Vec::new(),
     }
@@ -79,7 +77,8 @@ fn checkpoint_state(replay: ReplayBuffer, rng: ChaCha8Rng) -> checkpoint::Learne
 fn main() -> Result<()> {
     let args = Args::parse();
     let spec = cocrit_envs::spec(&args.env)?;
-    let config = LearnerSection::default();
+    let mut run_config = RunConfig::default();
+    let config = run_config.learner.clone();
     let threads = args.threads.unwrap_or(config.threads);
     // As the learner does (see `denormals`); `COCRIT_BENCH_KEEP_DENORMALS=1` leaves them, to
     // measure what flushing them is worth.
@@ -88,7 +87,6 @@ fn main() -> Result<()> {
     }
     tch::set_num_threads(threads as i32);
     let device = cocrit_learner::device::resolve(args.device)?;
-    let layout = ActorLayout { obs_dim: spec.obs_dim, hidden: config.hidden, act_dim: spec.act_dim };
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mut replay = ReplayBuffer::new(config.replay_capacity, spec.obs_dim, spec.act_dim);
     let mut row = Vec::new();
@@ -112,24 +110,26 @@ fn main() -> Result<()> {
     let algos = if args.algos.is_empty() { Algo::ALL.to_vec() } else { args.algos.clone() };
     for algo in algos {
         tch::manual_seed(0);
-        let mut learner = Ddpg::new(device, layout, &config, algo)?;
-        let baseline_ms = learner.recompute_baseline(&replay).as_secs_f64() * 1e3;
+        run_config.run.algo = algo;
+        let mut learner = algorithms::build(device, run_config.actor_layout(spec.obs_dim, spec.act_dim), &run_config)?;
+        let t0 = Instant::now();
+        let baseline = learner.refresh(&replay).map(|_| format!("{:.1}", t0.elapsed().as_secs_f64() * 1e3));
         // Untimed, as PyTorch's benchmark does: the allocator's and caches' first updates.
-        let mut updates = |learner: &mut Ddpg, n: usize| {
+        let mut updates = |learner: &mut dyn Algorithm, n: usize| {
             for k in 0..n {
                 replay.sample_into(&mut batch[0], &mut rng);
-                figures.record(&learner.update(&batch, &q_max));
+                figures.record(&learner.update(&batch, &q_max, &mut rng));
                 // As in a run: the figures are read once per log period (1000 updates).
                 if k % 1000 == 999 || k + 1 == n {
                     figures.read();
                 }
             }
         };
-        updates(&mut learner, WARMUP_UPDATES);
+        updates(learner.as_mut(), WARMUP_UPDATES);
         let mut rates = Vec::new();
         for _ in 0..args.rounds {
             let t0 = Instant::now();
-            updates(&mut learner, args.updates);
+            updates(learner.as_mut(), args.updates);
             rates.push(args.updates as f64 / t0.elapsed().as_secs_f64());
         }
         rates.sort_by(f64::total_cmp);
@@ -141,22 +141,22 @@ fn main() -> Result<()> {
         let base = *ddpg_rate.get_or_insert(median);
         let t0 = Instant::now();
         for _ in 0..100 {
-            std::hint::black_box(learner.actor.broadcast_values());
+            std::hint::black_box(learner.policy_mut().broadcast_values());
         }
         let to_host_us = t0.elapsed().as_secs_f64() * 1e6 / 100.0;
-        let baseline = if algo.compatible_critic() { format!("{baseline_ms:.1}") } else { "-".into() };
-        println!("| {algo} | {median:.0} | {:.3} | {baseline} | {to_host_us:.1} |", median / base);
+        println!("| {algo} | {median:.0} | {:.3} | {} | {to_host_us:.1} |", median / base, baseline.as_deref().unwrap_or("-"));
     }
     if args.json {
         return Ok(());
     }
     tch::manual_seed(0);
-    let learner = Ddpg::new(Device::Cpu, layout, &config, Algo::Ddpg)?;
+    run_config.run.algo = Algo::Ddpg;
+    let learner = algorithms::build(Device::Cpu, run_config.actor_layout(spec.obs_dim, spec.act_dim), &run_config)?;
     let rows: Vec<usize> = (0..replay.len()).collect();
     let mut seconds = Vec::new();
     for round in 0..3 {
         let t0 = Instant::now();
-        compat::actor_critic_scores(&learner.actor, &learner.critic, &replay, &rows, config.compat_buckets, round);
+        compat::actor_critic_scores(learner.policy(), learner.critic(), &replay, &rows, config.compat_buckets, round);
         seconds.push(t0.elapsed().as_secs_f64());
     }
     seconds.sort_by(f64::total_cmp);
@@ -166,7 +166,7 @@ fn main() -> Result<()> {
     std::fs::create_dir_all(&run_dir)?;
     let mut state = checkpoint_state(replay, rng);
     let t0 = Instant::now();
-    let dir = checkpoint::write(&run_dir, &learner, &mut state)?;
+    let dir = checkpoint::write(&run_dir, learner.as_ref(), &mut state)?;
     let write_s = t0.elapsed().as_secs_f64();
     let bytes: u64 = std::fs::read_dir(&dir)?.filter_map(|e| e.ok()?.metadata().ok()).map(|m| m.len()).sum();
     let t0 = Instant::now();

@@ -15,7 +15,7 @@ use cocrit_learner::checkpoint;
 use cocrit_learner::compat::{self, CountSketch};
 use cocrit_learner::networks::{ActorNet, CriticNet};
 use cocrit_learner::replay::ReplayBuffer;
-use cocrit_protocol::{ActorLayout, RunConfig};
+use cocrit_protocol::RunConfig;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use tch::{Device, Tensor};
@@ -23,7 +23,8 @@ use tch::{Device, Tensor};
 #[derive(Parser, Debug)]
 #[command(about = "Compatibility scores (CKA, NBS) between two saved networks")]
 struct Args {
-    /// First network: RUN_DIR:NET with NET one of actor, critic, actor_target, critic_target.
+    /// First network: RUN_DIR:NET with NET one of actor, critic, actor_target, critic_target,
+    /// critic2, critic2_target (those the run's algorithm has).
     #[arg(long)]
     first: String,
     /// Second network, same form.
@@ -42,6 +43,10 @@ struct Args {
     seed: u64,
 }
 
+/// The networks a run may save (DDPG's four; TD3 and SAC add the second critic, SAC has no
+/// actor target).
+const NETWORKS: &str = "actor, critic, actor_target, critic_target, critic2, critic2_target";
+
 /// A saved network of a run.
 enum Network {
     Actor(ActorNet),
@@ -50,12 +55,12 @@ enum Network {
 
 impl Network {
     fn load(spec: &str) -> Result<(Self, RunConfig, PathBuf)> {
-        let (dir, name) = spec.rsplit_once(':').with_context(|| format!("'{spec}' is not DIR:NET (DIR a run dir or a checkpoint; NET: actor, critic, actor_target, critic_target)"))?;
+        let (dir, name) = spec.rsplit_once(':').with_context(|| format!("'{spec}' is not DIR:NET (DIR a run dir or a checkpoint; NET: {NETWORKS})"))?;
         let dir = PathBuf::from(dir);
         let (run_dir, networks) = locate(&dir);
         let config = RunConfig::from_file(&run_dir.join("config.toml"))?;
         let env = cocrit_learner::env_shape(&config)?;
-        let layout = ActorLayout { obs_dim: env.obs_dim, hidden: config.learner.hidden, act_dim: env.act_dim };
+        let layout = config.actor_layout(env.obs_dim, env.act_dim);
         let path = networks.join(format!("{name}.safetensors"));
         let network = match name {
             "actor" | "actor_target" => {
@@ -63,13 +68,14 @@ impl Network {
                 a.mlp.load(&path)?;
                 Network::Actor(a)
             }
-            "critic" | "critic_target" => {
+            "critic" | "critic_target" | "critic2" | "critic2_target" => {
                 let mut c = CriticNet::new(Device::Cpu, env.obs_dim, env.act_dim, config.learner.hidden, config.learner.init);
                 c.mlp.load(&path)?;
                 Network::Critic(c)
             }
-            other => bail!("unknown network '{other}'; allowed: actor, critic, actor_target, critic_target"),
+            other => bail!("unknown network '{other}'; allowed: {NETWORKS}"),
         };
+        anyhow::ensure!(path.exists(), "{} has no network {name} (a {} run); the networks an algorithm saves: {NETWORKS}", networks.display(), config.run.algo);
         Ok((network, config, dir))
     }
 

@@ -13,11 +13,12 @@
 //! The gradients come from passes written out (`backprop`) into buffers made once, without
 //! autograd; a test pins a whole update to autograd's.
 
+use super::Algorithm;
 use crate::adam::Adam;
 use crate::backprop::{Pass, Wanted};
 use crate::compatible::{self, Weighting};
 use crate::figures::UpdateFigures;
-use crate::networks::{ActorNet, CriticNet};
+use crate::networks::{ActorNet, CriticNet, Mlp};
 use crate::q_max::QMax;
 use crate::replay::{Batch, ReplayBuffer};
 use anyhow::Result;
@@ -121,18 +122,12 @@ impl Ddpg {
         self.algo
     }
 
-    pub fn device(&self) -> Device {
-        self.actor.device()
-    }
-
     /// Recomputes the compatible critic's baseline over the whole buffer (no-op for the
-    /// variants without it). Returns the time it took.
-    pub fn recompute_baseline(&mut self, replay: &ReplayBuffer) -> std::time::Duration {
-        let t0 = std::time::Instant::now();
+    /// variants without it).
+    pub fn recompute_baseline(&mut self, replay: &ReplayBuffer) {
         if self.algo.compatible_critic() {
             self.baseline = compatible::baseline(replay, &self.actor, &self.actor_target, &self.weighting);
         }
-        t0.elapsed()
     }
 
     /// The passes' buffers for batches of `rows`.
@@ -250,11 +245,65 @@ impl Ddpg {
     }
 }
 
+impl Algorithm for Ddpg {
+    /// DDPG draws nothing at update time: its exploration is the actors'.
+    fn update(&mut self, critic_batches: &[Batch], q_max: &QMax, _rng: &mut dyn rand::RngCore) -> UpdateFigures {
+        Ddpg::update(self, critic_batches, q_max)
+    }
+
+    fn refresh(&mut self, replay: &ReplayBuffer) -> Option<bool> {
+        self.algo.compatible_critic().then(|| {
+            self.recompute_baseline(replay);
+            // Without a row to weigh (warm-up rows left out, no other rows yet) there is no
+            // baseline: look again once new rows are in rather than f steps later.
+            self.baseline.is_nan()
+        })
+    }
+
+    fn policy(&self) -> &ActorNet {
+        &self.actor
+    }
+
+    fn policy_mut(&mut self) -> &mut ActorNet {
+        &mut self.actor
+    }
+
+    fn critic(&self) -> &CriticNet {
+        &self.critic
+    }
+
+    fn networks(&self) -> Vec<(&'static str, &Mlp)> {
+        vec![("actor", &self.actor.mlp), ("critic", &self.critic.mlp), ("actor_target", &self.actor_target.mlp), ("critic_target", &self.critic_target.mlp)]
+    }
+
+    fn networks_mut(&mut self) -> Vec<(&'static str, &mut Mlp)> {
+        vec![("actor", &mut self.actor.mlp), ("critic", &mut self.critic.mlp), ("actor_target", &mut self.actor_target.mlp), ("critic_target", &mut self.critic_target.mlp)]
+    }
+
+    fn optimizers(&self) -> Vec<(&'static str, &Adam)> {
+        vec![("actor", &self.actor_opt), ("critic", &self.critic_opt)]
+    }
+
+    fn optimizers_mut(&mut self) -> Vec<(&'static str, &mut Adam)> {
+        vec![("actor", &mut self.actor_opt), ("critic", &mut self.critic_opt)]
+    }
+
+    fn scalars(&self) -> Vec<(&'static str, f64)> {
+        vec![("baseline", self.baseline)]
+    }
+
+    fn set_scalar(&mut self, name: &str, value: f64) -> Result<()> {
+        anyhow::ensure!(name == "baseline", "{} has no state named '{name}'; it has: baseline", self.algo);
+        self.baseline = value;
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::figures::{FigureLog, PeriodFigures};
-    use crate::networks::Mlp;
+    use crate::algorithms::testing::random_buffer;
     use cocrit_protocol::messages::TransitionRow;
 
     /// The figures of one update as a log period reads them.
@@ -264,26 +313,10 @@ mod tests {
         log.read()
     }
 
-    fn random_buffer(n: usize, obs_dim: usize, act_dim: usize, seed: i64) -> ReplayBuffer {
-        tch::manual_seed(seed);
-        let width = 2 * obs_dim + act_dim + 1;
-        let data = Vec::<f32>::try_from(Tensor::rand([n as i64, width as i64], (Kind::Float, Device::Cpu)).flatten(0, -1)).unwrap();
-        let mut buf = ReplayBuffer::new(n, obs_dim, act_dim);
-        let mut row = Vec::new();
-        for (i, x) in data.chunks_exact(width).enumerate() {
-            row.clear();
-            let action: Vec<f32> = x[obs_dim..obs_dim + act_dim].iter().map(|v| 2.0 * v - 1.0).collect();
-            TransitionRow { obs: &x[..obs_dim], action: &action, reward: 10.0 * x[obs_dim + act_dim], next_obs: &x[obs_dim + act_dim + 1..], terminated: i % 7 == 0, from_warmup: i % 3 == 0 }
-                .append_to(&mut row);
-            buf.push_row(&row);
-        }
-        buf
-    }
-
     #[test]
     fn with_lambda_zero_the_compatible_loss_is_ddpgs() {
         use cocrit_protocol::EnergyReduction;
-        let layout = ActorLayout { obs_dim: 4, hidden: 32, act_dim: 2 };
+        let layout = ActorLayout::new(4, 32, 2);
         let buf = random_buffer(500, 4, 2, 11);
         let batch = buf.gather(&(0..128).collect::<Vec<_>>(), Device::Cpu);
         let q_max = QMax::default();
@@ -311,13 +344,13 @@ mod tests {
 
     #[test]
     fn os_variants_clip_targets_to_q_max_and_plain_ones_do_not() {
-        let layout = ActorLayout { obs_dim: 4, hidden: 32, act_dim: 2 };
+        let layout = ActorLayout::new(4, 32, 2);
         let config = LearnerSection::default();
         let buf = random_buffer(256, 4, 2, 13);
         let batch = buf.gather(&(0..256).collect::<Vec<_>>(), Device::Cpu);
         let mut q_max = QMax::default();
         q_max.observe(&cocrit_protocol::EpisodeSummary { max_discounted_return: 3.0, ..Default::default() });
-        for algo in Algo::ALL {
+        for algo in Algo::DDPG_FAMILY {
             let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, algo).unwrap();
             ddpg.recompute_baseline(&buf);
             let targets = ddpg.targets_of(&batch, &q_max);
@@ -339,7 +372,7 @@ mod tests {
 
     #[test]
     fn more_critic_steps_per_update_move_the_critic_further() {
-        let layout = ActorLayout { obs_dim: 4, hidden: 32, act_dim: 2 };
+        let layout = ActorLayout::new(4, 32, 2);
         let config = LearnerSection::default();
         let buf = random_buffer(256, 4, 2, 14);
         let batches: Vec<Batch> = (0..5).map(|k| buf.gather(&(k * 50..k * 50 + 50).collect::<Vec<_>>(), Device::Cpu)).collect();
@@ -356,10 +389,10 @@ mod tests {
     #[test]
     fn the_actor_step_computes_no_critic_parameter_gradient_and_moves_only_the_actor() {
         tch::manual_seed(16);
-        let layout = ActorLayout { obs_dim: 4, hidden: 32, act_dim: 2 };
+        let layout = ActorLayout::new(4, 32, 2);
         let buf = random_buffer(128, 4, 2, 17);
         let batch = buf.gather(&(0..128).collect::<Vec<_>>(), Device::Cpu);
-        for algo in Algo::ALL {
+        for algo in Algo::DDPG_FAMILY {
             let mut ddpg = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), algo).unwrap();
             ddpg.recompute_baseline(&buf);
             ddpg.ensure_passes(128);
@@ -412,7 +445,7 @@ mod tests {
     #[test]
     fn the_written_out_gradients_equal_autograds_for_every_variant_and_energy() {
         use cocrit_protocol::EnergyReduction;
-        let layout = ActorLayout { obs_dim: 5, hidden: 32, act_dim: 3 };
+        let layout = ActorLayout::new(5, 32, 3);
         let buf = random_buffer(400, 5, 3, 18);
         let batch = buf.gather(&(100..228).collect::<Vec<_>>(), Device::Cpu);
         let mut q_max = QMax::default();
@@ -422,7 +455,7 @@ mod tests {
             let diff = (ours - theirs).abs().max().double_value(&[]);
             assert!(scale > 0.0 && diff <= 1e-5 * scale, "{what}: {diff} against a scale of {scale}");
         };
-        for algo in Algo::ALL {
+        for algo in Algo::DDPG_FAMILY {
             for energy_reduction in [EnergyReduction::Mean, EnergyReduction::Sum, EnergyReduction::Elementwise] {
                 let case = format!("{algo}, {energy_reduction:?}");
                 tch::manual_seed(19);
@@ -454,10 +487,10 @@ mod tests {
 
     #[test]
     fn updates_follow_the_autograd_update_closely_over_several_steps() {
-        let layout = ActorLayout { obs_dim: 4, hidden: 32, act_dim: 2 };
+        let layout = ActorLayout::new(4, 32, 2);
         let buf = random_buffer(512, 4, 2, 20);
         let batches: Vec<Batch> = (0..4).map(|k| buf.gather(&(k * 128..k * 128 + 128).collect::<Vec<_>>(), Device::Cpu)).collect();
-        for algo in Algo::ALL {
+        for algo in Algo::DDPG_FAMILY {
             tch::manual_seed(22);
             let mut ours = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), algo).unwrap();
             tch::manual_seed(22);
@@ -499,7 +532,7 @@ mod tests {
     #[test]
     fn targets_use_the_target_networks_and_updates_move_them_by_tau() {
         tch::manual_seed(1);
-        let layout = ActorLayout { obs_dim: 3, hidden: 16, act_dim: 2 };
+        let layout = ActorLayout::new(3, 16, 2);
         let config = LearnerSection::default();
         let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, Algo::Ddpg).unwrap();
         let mut buf = ReplayBuffer::new(64, 3, 2);
@@ -529,7 +562,7 @@ mod tests {
     fn critic_fits_a_constant_reward_bandit() {
         // Single-step episodes with r = 1: Q(s, a) must approach 1.
         tch::manual_seed(2);
-        let layout = ActorLayout { obs_dim: 2, hidden: 32, act_dim: 1 };
+        let layout = ActorLayout::new(2, 32, 1);
         let config = LearnerSection { critic_lr: 1e-3, ..Default::default() };
         let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, Algo::Ddpg).unwrap();
         let mut buf = ReplayBuffer::new(256, 2, 1);

@@ -1,0 +1,126 @@
+//! The training algorithms behind one interface: what the learner loop asks of an algorithm
+//! (an update from sampled batches, the policy the actors run, the critic the probe and the
+//! compatibility scores read, the named networks, optimizers and scalars a checkpoint keeps,
+//! and work over the whole replay buffer before updates), and the machinery they share.
+//!
+//! - `ddpg`: DDPG and the paper's variants (compatible critic, Q_max clipping), with passes
+//!   written out for speed;
+//! - `td3`: twin critics, target policy smoothing, delayed actor and target updates;
+//! - `sac`: squashed Gaussian actor, twin critics, automatic entropy temperature.
+
+pub mod ddpg;
+pub mod sac;
+pub mod td3;
+
+use crate::adam::Adam;
+use crate::figures::UpdateFigures;
+use crate::networks::{ActorNet, CriticNet, Mlp};
+use crate::q_max::QMax;
+use crate::replay::{Batch, ReplayBuffer};
+use anyhow::Result;
+use cocrit_protocol::{ActorLayout, Algo, RunConfig};
+use rand_distr::{Distribution, StandardNormal};
+use tch::{Device, Kind, Tensor};
+
+/// What the learner loop needs of a training algorithm.
+pub trait Algorithm {
+    /// One update: a critic step per batch of `critic_batches` (all of one size) and whatever
+    /// the algorithm does after them (actor step, temperature, target updates). Random draws
+    /// (TD3's smoothing noise, SAC's samples) come from `rng`, the learner's checkpointed
+    /// generator, so a resumed run draws what it would have drawn. The figures stay on tensors.
+    fn update(&mut self, critic_batches: &[Batch], q_max: &QMax, rng: &mut dyn rand::RngCore) -> UpdateFigures;
+
+    /// Work over the whole replay buffer, run before an update whenever the learner's refresh
+    /// schedule (`learner.baseline_every`) is due: the compatible critic's baseline. None where
+    /// the algorithm has none (the default); else whether to look again at the next update
+    /// (nothing could be computed yet) rather than a full interval later.
+    fn refresh(&mut self, _replay: &ReplayBuffer) -> Option<bool> {
+        None
+    }
+
+    /// The actor the actors run; its flat buffer is the weights broadcast.
+    fn policy(&self) -> &ActorNet;
+    fn policy_mut(&mut self) -> &mut ActorNet;
+
+    /// The critic that the overestimation probe and the compatibility scores read (of twin
+    /// critics, the first: TD3's and SAC's papers report Q1).
+    fn critic(&self) -> &CriticNet;
+
+    /// Every network by name (checkpoints, the run's final networks); names are file stems.
+    fn networks(&self) -> Vec<(&'static str, &Mlp)>;
+    fn networks_mut(&mut self) -> Vec<(&'static str, &mut Mlp)>;
+
+    /// Every optimizer by name (checkpoints).
+    fn optimizers(&self) -> Vec<(&'static str, &Adam)>;
+    fn optimizers_mut(&mut self) -> Vec<(&'static str, &mut Adam)>;
+
+    /// The rest of the algorithm's state by name (checkpoints, train.csv): the compatible
+    /// critic's baseline, SAC's log alpha, TD3's count of critic steps.
+    fn scalars(&self) -> Vec<(&'static str, f64)>;
+    /// Sets one of [`Self::scalars`] (restoring a checkpoint); an unknown name is an error.
+    fn set_scalar(&mut self, name: &str, value: f64) -> Result<()>;
+
+    /// One of [`Self::scalars`], None where the algorithm has no such thing.
+    fn scalar(&self, name: &str) -> Option<f64> {
+        self.scalars().into_iter().find(|(n, _)| *n == name).map(|(_, v)| v)
+    }
+
+    fn device(&self) -> Device {
+        self.policy().device()
+    }
+}
+
+/// The algorithm `config.run.algo` names, its networks freshly initialized (from tch's
+/// generator: seed it first) for the actor `layout`.
+pub fn build(device: Device, layout: ActorLayout, config: &RunConfig) -> Result<Box<dyn Algorithm>> {
+    let algo = config.run.algo;
+    anyhow::ensure!(layout.head == algo.policy_head(), "{algo} runs a {:?} policy, not {:?}", algo.policy_head(), layout.head);
+    Ok(match algo {
+        Algo::Ddpg | Algo::DdpgC | Algo::DdpgOs | Algo::DdpgCos => Box::new(ddpg::Ddpg::new(device, layout, &config.learner, algo)?),
+        Algo::Td3 => Box::new(td3::Td3::new(device, layout, &config.learner, &config.td3)),
+        Algo::Sac => Box::new(sac::Sac::new(device, layout, &config.learner, &config.sac)),
+    })
+}
+
+/// A [rows, cols] tensor of standard normal draws from `rng` (on the host, then to `device`).
+pub fn standard_normal(rng: &mut dyn rand::RngCore, rows: i64, cols: i64, device: Device) -> Tensor {
+    let draws: Vec<f32> = (0..rows * cols).map(|_| StandardNormal.sample(&mut *rng)).collect();
+    Tensor::from_slice(&draws).view([rows, cols]).to_device(device)
+}
+
+/// mean (prediction - target)^2.
+pub fn mse(prediction: &Tensor, target: &Tensor) -> Tensor {
+    (prediction - target).square().mean(Kind::Float)
+}
+
+/// One Adam step on `net` along the gradients of `loss` (autograd).
+pub fn descend(net: &mut Mlp, opt: &mut Adam, loss: &Tensor) {
+    net.flat.compute_gradients(loss);
+    opt.step(&mut net.flat);
+}
+
+#[cfg(test)]
+pub(crate) mod testing {
+    //! Hand-made replay buffers for the algorithms' tests.
+    use crate::replay::ReplayBuffer;
+    use cocrit_protocol::messages::TransitionRow;
+    use tch::{Device, Kind, Tensor};
+
+    /// `n` rows of uniform observations, actions in [-1, 1], rewards in [0, 10], every seventh
+    /// terminated, every third from the warm-up.
+    pub fn random_buffer(n: usize, obs_dim: usize, act_dim: usize, seed: i64) -> ReplayBuffer {
+        tch::manual_seed(seed);
+        let width = 2 * obs_dim + act_dim + 1;
+        let data = Vec::<f32>::try_from(Tensor::rand([n as i64, width as i64], (Kind::Float, Device::Cpu)).flatten(0, -1)).unwrap();
+        let mut buf = ReplayBuffer::new(n, obs_dim, act_dim);
+        let mut row = Vec::new();
+        for (i, x) in data.chunks_exact(width).enumerate() {
+            row.clear();
+            let action: Vec<f32> = x[obs_dim..obs_dim + act_dim].iter().map(|v| 2.0 * v - 1.0).collect();
+            TransitionRow { obs: &x[..obs_dim], action: &action, reward: 10.0 * x[obs_dim + act_dim], next_obs: &x[obs_dim + act_dim + 1..], terminated: i % 7 == 0, from_warmup: i % 3 == 0 }
+                .append_to(&mut row);
+            buf.push_row(&row);
+        }
+        buf
+    }
+}

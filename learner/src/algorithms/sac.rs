@@ -1,0 +1,311 @@
+//! SAC (Haarnoja et al. 2018, "Soft Actor-Critic Algorithms and Applications": twin
+//! critics, automatic temperature), one update per call, in Stable-Baselines3's order:
+//!
+//!   u ~ N(m(s), sigma(s)), a = tanh(u)          squashed Gaussian, log sigma clamped to [lo, hi]
+//!   log pi(a|s) = log N(u; m, sigma) - sum_j log(1 - tanh(u_j)^2)
+//!   L_alpha = -mean log alpha (log pi(a|s) + H_target)        H_target = -|A| by default
+//!   y       = r + gamma (1 - terminated) (min_i Qi'(s', a') - alpha log pi(a'|s')),  a' ~ pi(s')
+//!   L_Qi    = mean (y - Qi(s, a))^2
+//!   L_pi    = mean (alpha log pi(a|s) - min_i Qi(s, a)),  a ~ pi(s) reparameterized
+//!   theta_i' <- tau theta_i + (1 - tau) theta_i'
+//!
+//! alpha in the critic and actor losses is its value before this update's temperature step.
+//! The actors sample from the policy; evaluation takes tanh(m(s)). Gradients by autograd.
+
+use super::{Algorithm, descend, mse, standard_normal};
+use crate::adam::Adam;
+use crate::algorithms::ddpg::td_target;
+use crate::figures::UpdateFigures;
+use crate::flat::FlatParameters;
+use crate::networks::{ActorNet, CriticNet, Mlp};
+use crate::q_max::QMax;
+use crate::replay::Batch;
+use anyhow::Result;
+use cocrit_protocol::ActorLayout;
+use cocrit_protocol::config::{LearnerSection, SacSection};
+use tch::{Device, Kind, Tensor};
+
+/// log(2 pi) / 2.
+const HALF_LOG_TWO_PI: f64 = 0.918_938_533_204_672_8;
+
+/// A reparameterized sample of `actor`'s squashed Gaussian at `obs` with standard normal
+/// `eps` ([rows, act]): the action tanh(u) and log pi of it ([rows, 1], summed over action
+/// dimensions), u = m + exp(clamp(log sigma, lo, hi)) eps.
+pub fn sample_with_log_prob(actor: &ActorNet, obs: &Tensor, eps: &Tensor, log_std_range: (f64, f64)) -> (Tensor, Tensor) {
+    let (mean, log_std) = actor.gaussian(obs);
+    let log_std = log_std.clamp(log_std_range.0, log_std_range.1);
+    let u = &mean + log_std.exp() * eps;
+    // log N(u; m, sigma) per dimension: (u - m) / sigma is eps.
+    let gaussian = eps.square() * -0.5 - &log_std - HALF_LOG_TWO_PI;
+    // log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), without the rounding of 1 - tanh^2.
+    let log_det = (-&u * 2.0).softplus().neg() - &u + std::f64::consts::LN_2;
+    let log_prob = (gaussian - log_det * 2.0).sum_dim_intlist(1, true, Kind::Float);
+    (u.tanh(), log_prob)
+}
+
+/// The actor, twin critics with their targets, the temperature and the optimizers.
+pub struct Sac {
+    pub actor: ActorNet,
+    pub critics: [CriticNet; 2],
+    pub critic_targets: [CriticNet; 2],
+    /// log alpha, one value, in a buffer of its own for its optimizer.
+    log_alpha: FlatParameters,
+    actor_opt: Adam,
+    critic_opts: [Adam; 2],
+    alpha_opt: Adam,
+    gamma: f64,
+    tau: f64,
+    target_entropy: f64,
+    settings: SacSection,
+}
+
+impl Sac {
+    pub fn new(device: Device, layout: ActorLayout, config: &LearnerSection, settings: &SacSection) -> Self {
+        let actor = ActorNet::new(device, layout, config.init);
+        let critic = || CriticNet::new(device, layout.obs_dim, layout.act_dim, layout.hidden, config.init);
+        let critics = [critic(), critic()];
+        let log_alpha = FlatParameters::adopt(vec![Tensor::full([1], settings.initial_alpha.ln(), (Kind::Float, device)).set_requires_grad(true)]);
+        Self {
+            critic_targets: [critics[0].duplicate(), critics[1].duplicate()],
+            actor_opt: Adam::new(&actor.mlp.flat, config.actor_lr),
+            critic_opts: [Adam::new(&critics[0].mlp.flat, config.critic_lr), Adam::new(&critics[1].mlp.flat, config.critic_lr)],
+            // A rate of 0 keeps alpha fixed (no step is taken).
+            alpha_opt: Adam::new(&log_alpha, settings.alpha_lr.max(f64::MIN_POSITIVE)),
+            log_alpha,
+            actor,
+            critics,
+            gamma: config.gamma,
+            tau: config.tau,
+            target_entropy: settings.target_entropy_for(layout.act_dim),
+            settings: settings.clone(),
+        }
+    }
+
+    fn log_std_range(&self) -> (f64, f64) {
+        (self.settings.log_std_min, self.settings.log_std_max)
+    }
+
+    /// The temperature as it stands.
+    pub fn alpha(&self) -> f64 {
+        self.log_alpha.values().double_value(&[0]).exp()
+    }
+
+    /// L_alpha of a batch's log pi (no gradient flows into the actor).
+    pub fn temperature_loss(&self, log_prob: &Tensor) -> Tensor {
+        -(&self.log_alpha.views()[0] * (log_prob.detach() + self.target_entropy)).mean(Kind::Float)
+    }
+
+    /// The soft TD targets of a batch with the next actions' noise `eps` (no gradient).
+    pub fn targets(&self, batch: &Batch, eps: &Tensor, alpha: f64) -> Tensor {
+        tch::no_grad(|| {
+            let (next_action, next_log_prob) = sample_with_log_prob(&self.actor, &batch.next_obs, eps, self.log_std_range());
+            let [q1, q2] = &self.critic_targets;
+            let q_next = q1.forward(&batch.next_obs, &next_action).minimum(&q2.forward(&batch.next_obs, &next_action)) - next_log_prob * alpha;
+            td_target(&batch.reward, &batch.terminated, &q_next, self.gamma)
+        })
+    }
+
+    /// One step of both critics on `batch`; returns the first critic's loss and mean Q.
+    fn critic_step(&mut self, batch: &Batch, alpha: f64, rng: &mut dyn rand::RngCore) -> (Tensor, Tensor) {
+        let eps = standard_normal(rng, batch.size() as i64, batch.action.size()[1], batch.action.device());
+        let y = self.targets(batch, &eps, alpha);
+        let mut first = None;
+        for (critic, opt) in self.critics.iter_mut().zip(&mut self.critic_opts) {
+            let q = critic.forward(&batch.obs, &batch.action);
+            let loss = mse(&q, &y);
+            descend(&mut critic.mlp, opt, &loss);
+            first.get_or_insert((loss.detach(), q.detach().mean(Kind::Float)));
+        }
+        first.expect("two critics")
+    }
+}
+
+impl Algorithm for Sac {
+    /// Critic steps on the earlier batches; on the last: the temperature step, the critic step,
+    /// the actor step through the updated critics, then the soft updates of both targets.
+    fn update(&mut self, critic_batches: &[Batch], _q_max: &QMax, rng: &mut dyn rand::RngCore) -> UpdateFigures {
+        let (last, earlier) = critic_batches.split_last().expect("at least one batch per update");
+        for batch in earlier {
+            let _ = self.critic_step(batch, self.alpha(), rng);
+        }
+        let eps = standard_normal(rng, last.size() as i64, last.action.size()[1], last.action.device());
+        let (action, log_prob) = sample_with_log_prob(&self.actor, &last.obs, &eps, self.log_std_range());
+        let alpha = self.alpha();
+        if self.settings.alpha_lr > 0.0 {
+            let loss = self.temperature_loss(&log_prob);
+            self.log_alpha.compute_gradients(&loss);
+            self.alpha_opt.step(&mut self.log_alpha);
+        }
+        let (critic_loss, mean_q) = self.critic_step(last, alpha, rng);
+        let [q1, q2] = &self.critics;
+        let q = q1.forward(&last.obs, &action).minimum(&q2.forward(&last.obs, &action));
+        let actor_loss = (&log_prob * alpha - q).mean(Kind::Float);
+        descend(&mut self.actor.mlp, &mut self.actor_opt, &actor_loss);
+        tch::no_grad(|| {
+            for (target, critic) in self.critic_targets.iter_mut().zip(&self.critics) {
+                target.mlp.soft_update_from(&critic.mlp, self.tau);
+            }
+        });
+        UpdateFigures { critic_loss, actor_loss: actor_loss.detach(), mean_q, target_clipped_share: None, rates: None, warmup_share: last.warmup_share() }
+    }
+
+    fn policy(&self) -> &ActorNet {
+        &self.actor
+    }
+
+    fn policy_mut(&mut self) -> &mut ActorNet {
+        &mut self.actor
+    }
+
+    fn critic(&self) -> &CriticNet {
+        &self.critics[0]
+    }
+
+    fn networks(&self) -> Vec<(&'static str, &Mlp)> {
+        let ([c1, c2], [t1, t2]) = (&self.critics, &self.critic_targets);
+        vec![("actor", &self.actor.mlp), ("critic", &c1.mlp), ("critic_target", &t1.mlp), ("critic2", &c2.mlp), ("critic2_target", &t2.mlp)]
+    }
+
+    fn networks_mut(&mut self) -> Vec<(&'static str, &mut Mlp)> {
+        let ([c1, c2], [t1, t2]) = (&mut self.critics, &mut self.critic_targets);
+        vec![("actor", &mut self.actor.mlp), ("critic", &mut c1.mlp), ("critic_target", &mut t1.mlp), ("critic2", &mut c2.mlp), ("critic2_target", &mut t2.mlp)]
+    }
+
+    fn optimizers(&self) -> Vec<(&'static str, &Adam)> {
+        let [o1, o2] = &self.critic_opts;
+        vec![("actor", &self.actor_opt), ("critic", o1), ("critic2", o2), ("alpha", &self.alpha_opt)]
+    }
+
+    fn optimizers_mut(&mut self) -> Vec<(&'static str, &mut Adam)> {
+        let [o1, o2] = &mut self.critic_opts;
+        vec![("actor", &mut self.actor_opt), ("critic", o1), ("critic2", o2), ("alpha", &mut self.alpha_opt)]
+    }
+
+    fn scalars(&self) -> Vec<(&'static str, f64)> {
+        vec![("log_alpha", self.alpha().ln())]
+    }
+
+    fn set_scalar(&mut self, name: &str, value: f64) -> Result<()> {
+        anyhow::ensure!(name == "log_alpha", "sac has no state named '{name}'; it has: log_alpha");
+        anyhow::ensure!(value.is_finite(), "sac's log_alpha must be finite, not {value}");
+        let _ = tch::no_grad(|| self.log_alpha.values().shallow_clone().fill_(value));
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algorithms::testing::random_buffer;
+    use cocrit_protocol::PolicyHead;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn layout(obs_dim: usize, act_dim: usize) -> ActorLayout {
+        ActorLayout::new(obs_dim, 32, act_dim).with_head(PolicyHead::SquashedGaussian)
+    }
+
+    fn sac(seed: i64, obs_dim: usize, act_dim: usize) -> Sac {
+        tch::manual_seed(seed);
+        Sac::new(Device::Cpu, layout(obs_dim, act_dim), &LearnerSection::default(), &SacSection::default())
+    }
+
+    /// An actor of one action whose Gaussian is N(m, e^s) whatever the state: hidden weights
+    /// zero, the last layer's biases m and s.
+    fn constant_gaussian(m: f32, s: f32) -> ActorNet {
+        let actor = ActorNet::new(Device::Cpu, layout(1, 1), cocrit_protocol::NetworkInit::Pytorch);
+        let mut values = vec![0.0f32; actor.layout.param_count()];
+        let n = values.len();
+        values[n - 2..].copy_from_slice(&[m, s]);
+        tch::no_grad(|| actor.mlp.flat.values().shallow_clone().copy_(&Tensor::from_slice(&values)));
+        actor
+    }
+
+    #[test]
+    fn the_log_prob_of_the_squashed_gaussian_is_the_change_of_variables_density() {
+        let (m, s) = (0.3f64, -0.4f64);
+        let actor = constant_gaussian(m as f32, s as f32);
+        let obs = Tensor::zeros([201, 1], (Kind::Float, Device::Cpu));
+        let eps = Tensor::linspace(-4.0, 4.0, 201, (Kind::Float, Device::Cpu)).view([201, 1]);
+        let (action, log_prob) = sample_with_log_prob(&actor, &obs, &eps, (-20.0, 2.0));
+        let (a, lp) = (Vec::<f32>::try_from(action.flatten(0, -1)).unwrap(), Vec::<f32>::try_from(log_prob.flatten(0, -1)).unwrap());
+        let sigma = s.exp();
+        // p_a(a) = N(atanh a; m, sigma) / (1 - a^2).
+        let density = |a: f64| {
+            let u = a.atanh();
+            (-0.5 * ((u - m) / sigma).powi(2)).exp() / (sigma * (2.0 * std::f64::consts::PI).sqrt()) / (1.0 - a * a)
+        };
+        for (x, lp) in a.iter().zip(&lp) {
+            let expected = density(f64::from(*x)).ln();
+            assert!((f64::from(*lp) - expected).abs() < 2e-3 * expected.abs().max(1.0), "a = {x}: {lp} vs {expected}");
+        }
+        // The density integrates to 1 over (-1, 1) (midpoint rule).
+        let n = 200_000;
+        let integral: f64 = (0..n).map(|k| density(-1.0 + (k as f64 + 0.5) * 2.0 / n as f64) * 2.0 / n as f64).sum();
+        assert!((integral - 1.0).abs() < 1e-3, "{integral}");
+        // The log std is clamped: a log std of -0.4 with range [-20, -1] acts as e^-1.
+        let (clamped, _) = sample_with_log_prob(&actor, &obs.narrow(0, 0, 1), &Tensor::ones([1, 1], (Kind::Float, Device::Cpu)), (-20.0, -1.0));
+        assert!((clamped.double_value(&[0, 0]) - (m + (-1f64).exp()).tanh()).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_temperature_loss_and_its_first_step_follow_the_entropy_gap() {
+        let mut sac = sac(1, 3, 2);
+        assert_eq!(sac.target_entropy, -2.0, "-|A|");
+        assert!((sac.alpha() - 1.0).abs() < 1e-6, "initial alpha");
+        // Mean log pi 1 (entropy -1, above the target -2): the loss is -log alpha (1 - 2).
+        let log_prob = Tensor::from_slice(&[0.5f32, 1.5]).view([2, 1]);
+        sac.set_scalar("log_alpha", 0.25).unwrap();
+        let loss = sac.temperature_loss(&log_prob).double_value(&[]);
+        assert!((loss - (-0.25 * (1.0 - 2.0))).abs() < 1e-6, "{loss}");
+        // dL/dlog alpha = -(mean log pi + target) = 1 > 0: Adam's first step lowers log alpha by lr.
+        sac.log_alpha.compute_gradients(&sac.temperature_loss(&log_prob));
+        sac.alpha_opt.step(&mut sac.log_alpha);
+        assert!((sac.alpha().ln() - (0.25 - 3e-4)).abs() < 1e-6, "{}", sac.alpha().ln());
+        // An entropy below the target (log pi large) raises alpha instead.
+        let confident = Tensor::from_slice(&[5.0f32, 5.0]).view([2, 1]);
+        sac.log_alpha.compute_gradients(&sac.temperature_loss(&confident));
+        assert!(sac.log_alpha.gradients().double_value(&[0]) < 0.0);
+    }
+
+    #[test]
+    fn soft_targets_subtract_alpha_log_pi_at_the_sampled_next_action() {
+        let s = sac(2, 4, 2);
+        let buf = random_buffer(64, 4, 2, 3);
+        let batch = buf.gather(&(0..64).collect::<Vec<_>>(), Device::Cpu);
+        let eps = standard_normal(&mut ChaCha8Rng::seed_from_u64(4), 64, 2, Device::Cpu);
+        let y = s.targets(&batch, &eps, 0.3);
+        let (a, lp) = sample_with_log_prob(&s.actor, &batch.next_obs, &eps, (-20.0, 2.0));
+        let [q1, q2] = &s.critic_targets;
+        let soft = q1.forward(&batch.next_obs, &a).minimum(&q2.forward(&batch.next_obs, &a)) - lp * 0.3;
+        let expected = td_target(&batch.reward, &batch.terminated, &soft, 0.95);
+        assert!((y - expected).abs().max().double_value(&[]) < 1e-5);
+    }
+
+    #[test]
+    fn updates_move_every_network_but_the_targets_only_by_tau_and_alpha_towards_the_target_entropy() {
+        let mut s = sac(5, 4, 2);
+        let buf = random_buffer(256, 4, 2, 6);
+        let batch = buf.gather(&(0..128).collect::<Vec<_>>(), Device::Cpu);
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let before: Vec<Tensor> = s.networks().iter().map(|(_, n)| n.flat.values().copy()).collect();
+        let critic_before = s.critics[0].mlp.flat.values().copy();
+        let target_before = s.critic_targets[0].mlp.flat.values().copy();
+        let figures = s.update(std::slice::from_ref(&batch), &QMax::default(), &mut rng);
+        assert!(figures.critic_loss.double_value(&[]).is_finite() && figures.actor_loss.double_value(&[]).is_finite());
+        for ((name, net), b) in s.networks().iter().zip(&before) {
+            assert!(!net.flat.values().equal(b), "{name} did not move");
+        }
+        let expected = &target_before + (s.critics[0].mlp.flat.values() - &target_before) * 0.005;
+        assert!((s.critic_targets[0].mlp.flat.values() - expected).abs().max().double_value(&[]) < 1e-6);
+        assert!(!s.critics[0].mlp.flat.values().equal(&critic_before));
+        // A fresh policy's entropy is far above -|A|: alpha falls, step after step.
+        let mut alpha = s.alpha();
+        assert!(alpha < 1.0);
+        for _ in 0..20 {
+            s.update(std::slice::from_ref(&batch), &QMax::default(), &mut rng);
+            assert!(s.alpha() < alpha);
+            alpha = s.alpha();
+        }
+    }
+}
