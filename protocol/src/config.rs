@@ -225,7 +225,8 @@ impl<'de> Deserialize<'de> for ActorCount {
 pub struct RunSection {
     /// Environment name (see `deploy/env.sh list`). Default `inverted_pendulum_swingup`.
     pub env: String,
-    /// Algorithm: `ddpg`, `ddpg-c`, `ddpg-os` or `ddpg-cos`. Default `ddpg-cos`.
+    /// Algorithm: `ddpg`, `ddpg-c`, `ddpg-os`, `ddpg-cos` (the paper's), `td3` or `sac` (Table I's
+    /// off-policy baselines, settings in `[td3]` / `[sac]`). Default `ddpg-cos`.
     pub algo: Algo,
     /// Seed of the whole run; actor i uses a stream derived from it. Default 0.
     pub seed: u64,

@@ -8,7 +8,7 @@ use cocrit_actors::policy::Policy;
 use cocrit_actors::seeds;
 use cocrit_protocol::messages::{EpisodeSummary, EvalRequestHeader, EvalResultHeader, TransitionHeader, WeightsHeader};
 use cocrit_protocol::services::{self, PROTOCOL_VERSION_KEY, QueueShape};
-use cocrit_protocol::{ActorLayout, PROTOCOL_VERSION, RunNamespace};
+use cocrit_protocol::{ActorLayout, PROTOCOL_VERSION, PolicyHead, RunNamespace};
 use cocrit_tests::*;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
@@ -56,28 +56,37 @@ fn conformance_fixture(run_dir: &Path) -> Value {
         "EvalResultHeader": [hex_of(&EvalResultHeader { request_id: 5, env_steps: 20_000, updates: 10_000, mean_return: 1.5, std_return: 0.25, mean_length: 999.0, learner_epoch: 3, episodes: 10, probe_rows: 8000, _reserved: 0 }),
             {"request_id": 5, "env_steps": 20_000, "updates": 10_000, "mean_return": 1.5, "std_return": 0.25, "mean_length": 999.0, "learner_epoch": 3, "episodes": 10, "probe_rows": 8000}],
     });
+    let heads = [(PolicyHead::Deterministic, "deterministic"), (PolicyHead::SquashedGaussian, "squashed-gaussian")];
     let layouts: Vec<Value> = [(5, 256, 1), (26, 256, 6), (3, 7, 2)]
         .into_iter()
-        .map(|(obs_dim, hidden, act_dim)| {
-            let l = ActorLayout::new(obs_dim, hidden, act_dim);
-            json!({"sizes": [obs_dim, hidden, act_dim], "hash": l.layout_hash().to_string(), "param_count": l.param_count()})
+        .flat_map(|(obs_dim, hidden, act_dim)| {
+            heads.map(|(head, name)| {
+                let l = ActorLayout::new(obs_dim, hidden, act_dim).with_head(head);
+                json!({"sizes": [obs_dim, hidden, act_dim], "head": name, "hash": l.layout_hash().to_string(), "param_count": l.param_count()})
+            })
         })
         .collect();
-    // A policy with random weights on random observations: the Rust forward's actions.
-    let layout = ActorLayout::new(11, 64, 3);
+    // A policy of each head with random weights on random observations: the Rust forward's
+    // actions without exploration.
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
-    let params: Vec<f32> = (0..layout.param_count()).map(|_| rng.random_range(-0.3..0.3)).collect();
-    let mut policy = Policy::new(layout);
-    policy.load_params(&params);
-    let observations: Vec<Vec<f32>> = (0..8).map(|_| (0..layout.obs_dim).map(|_| rng.random_range(-3.0..3.0)).collect()).collect();
-    let actions: Vec<Vec<f32>> = observations
-        .iter()
-        .map(|o| {
-            let mut a = vec![0.0; layout.act_dim];
-            policy.act(o, &mut a);
-            a
+    let policies: Vec<Value> = heads
+        .map(|(head, name)| {
+            let layout = ActorLayout::new(11, 64, 3).with_head(head);
+            let params: Vec<f32> = (0..layout.param_count()).map(|_| rng.random_range(-0.3..0.3)).collect();
+            let mut policy = Policy::new(layout);
+            policy.load_params(&params);
+            let observations: Vec<Vec<f32>> = (0..8).map(|_| (0..layout.obs_dim).map(|_| rng.random_range(-3.0..3.0)).collect()).collect();
+            let actions: Vec<Vec<f32>> = observations
+                .iter()
+                .map(|o| {
+                    let mut a = vec![0.0; layout.act_dim];
+                    policy.act(o, &mut a);
+                    a
+                })
+                .collect();
+            json!({"sizes": [layout.obs_dim, layout.hidden, layout.act_dim], "head": name, "params": params, "observations": observations, "actions": actions})
         })
-        .collect();
+        .to_vec();
     let seeds: Vec<Value> = [(0u64, 0u32, 0u32, 0u64), (7, 3, 2, 123), (u64::MAX, 31, 9, 1 << 40)]
         .into_iter()
         .map(|(run, actor, inc, ep)| {
@@ -95,7 +104,7 @@ fn conformance_fixture(run_dir: &Path) -> Value {
             "eval_requests": shape(services::EVAL_REQUESTS), "eval_results": shape(services::EVAL_RESULTS)},
         "headers": headers,
         "layouts": layouts,
-        "policy": {"sizes": [layout.obs_dim, layout.hidden, layout.act_dim], "params": params, "observations": observations, "actions": actions},
+        "policies": policies,
         "seeds": seeds,
         "namespace": {"run_dir": run_dir, "name": RunNamespace::for_run_dir(run_dir).unwrap().as_str()},
     })

@@ -60,7 +60,7 @@ def run(config, namespace):
         .create()
     )
     notifier = services.learner_wakeup_notifier()
-    policy = Policy(obs_dim, config["learner"]["hidden"], act_dim)
+    policy = Policy.for_run(config, obs_dim, act_dim)
     last_request = None
     log.info("python evaluator started on %s", gym["id"])
 

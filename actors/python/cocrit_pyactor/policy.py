@@ -1,6 +1,8 @@
 """The actor network's forward pass in numpy from the flat weights the learner broadcasts:
-Linear(obs, h) ReLU, Linear(h, h) Tanh, Linear(h, act) Tanh, each layer's weight row-major
-`[out][in]` then its bias (`protocol/src/layout.rs`). A test pins it to the Rust forward."""
+Linear(obs, h) ReLU, Linear(h, h) Tanh, then the head: Linear(h, act) Tanh (deterministic), or
+Linear(h, 2 act) giving a squashed Gaussian's mean and log std (SAC); each layer's weight
+row-major `[out][in]` then its bias (`protocol/src/layout.rs`). A test pins both heads to the
+Rust forward."""
 
 import numpy as np
 
@@ -12,15 +14,25 @@ class WeightsRejected(ValueError):
 
 
 class Policy:
-    """A deterministic policy mu(s) with the version and learner epoch of its weights."""
+    """A policy (deterministic mu(s), or a squashed Gaussian) with the version and learner
+    epoch of its weights."""
 
-    def __init__(self, obs_dim, hidden, act_dim):
+    def __init__(self, obs_dim, hidden, act_dim, head=protocol.DETERMINISTIC, log_std_range=(-20.0, 2.0)):
         self.sizes = (obs_dim, hidden, act_dim)
-        self.layout_hash = protocol.actor_layout_hash(obs_dim, hidden, act_dim)
-        self.param_count = protocol.actor_param_count(obs_dim, hidden, act_dim)
+        self.head = head
+        self.log_std_range = log_std_range
+        self.layout_hash = protocol.actor_layout_hash(obs_dim, hidden, act_dim, head)
+        self.param_count = protocol.actor_param_count(obs_dim, hidden, act_dim, head)
         self.version = 0
         self.epoch = 0
         self.load_params(np.zeros(self.param_count, np.float32))
+
+    @classmethod
+    def for_run(cls, config, obs_dim, act_dim):
+        """The policy of a run's config (`config.toml` as a dict): its hidden width, its
+        algorithm's head and `[sac]`'s log std clamp."""
+        sac = config.get("sac", {})
+        return cls(obs_dim, config["learner"]["hidden"], act_dim, protocol.policy_head(config["run"]["algo"]), (sac.get("log_std_min", -20.0), sac.get("log_std_max", 2.0)))
 
     def load(self, header, params):
         """Loads weights after checking their header (a `WeightsHeader`) against the layout."""
@@ -41,7 +53,8 @@ class Policy:
         params = np.array(params, dtype=np.float32, copy=True)
         layers = []
         offset = 0
-        for n_in, n_out in ((obs_dim, hidden), (hidden, hidden), (hidden, act_dim)):
+        outputs = protocol.actor_outputs(act_dim, self.head)
+        for n_in, n_out in ((obs_dim, hidden), (hidden, hidden), (hidden, outputs)):
             weight = params[offset : offset + n_in * n_out].reshape(n_out, n_in)
             offset += n_in * n_out
             bias = params[offset : offset + n_out]
@@ -49,9 +62,24 @@ class Policy:
             layers.append((weight, bias))
         self.layers = layers
 
-    def act(self, obs):
-        """mu(obs) as float32, each component in [-1, 1]."""
+    def _head(self, obs):
         (w1, b1), (w2, b2), (w3, b3) = self.layers
         h = np.maximum(w1 @ obs + b1, 0.0)
         h = np.tanh(w2 @ h + b2)
-        return np.tanh(w3 @ h + b3).astype(np.float32, copy=False)
+        return w3 @ h + b3
+
+    def act(self, obs):
+        """The action without exploration as float32, each component in [-1, 1]: mu(obs), or
+        the squashed Gaussian's tanh(mean)."""
+        out = self._head(obs)
+        return np.tanh(out[: self.sizes[2]]).astype(np.float32, copy=False)
+
+    def sample(self, obs, rng):
+        """An exploring action of a squashed Gaussian: tanh(mean + exp(clamped log std) eps)."""
+        if self.head != protocol.SQUASHED_GAUSSIAN:
+            raise ValueError("a deterministic policy explores by added noise, not by sampling")
+        out = self._head(obs)
+        act_dim = self.sizes[2]
+        log_std = np.clip(out[act_dim:], *self.log_std_range)
+        eps = rng.standard_normal(act_dim).astype(np.float32)
+        return np.tanh(out[:act_dim] + np.exp(log_std) * eps).astype(np.float32, copy=False)

@@ -152,14 +152,32 @@ def namespace_for_run_dir(run_dir):
     return f"cocrit/{base}-{fnv1a64(os.fsencode(canonical)) & 0xFFFFFFFF:08x}"
 
 
-def actor_layout_hash(obs_dim, hidden, act_dim):
+DETERMINISTIC = "deterministic"
+SQUASHED_GAUSSIAN = "squashed-gaussian"
+
+
+def policy_head(algo):
+    """What the actor network of `run.algo` outputs: SAC's is a squashed Gaussian (mean, then
+    log std per action dimension); every other algorithm's the action through a tanh."""
+    return SQUASHED_GAUSSIAN if algo == "sac" else DETERMINISTIC
+
+
+def actor_outputs(act_dim, head=DETERMINISTIC):
+    return 2 * act_dim if head == SQUASHED_GAUSSIAN else act_dim
+
+
+def actor_layout_hash(obs_dim, hidden, act_dim, head=DETERMINISTIC):
     """The hash of the actor MLP's layout that every weights header carries."""
-    text = f"actor-mlp/v1/relu,tanh,tanh/{obs_dim}x{hidden}x{hidden}x{act_dim}/weight-row-major-out-in,bias"
+    if head == SQUASHED_GAUSSIAN:
+        text = f"actor-mlp/v1/relu,tanh,identity/{obs_dim}x{hidden}x{hidden}x{2 * act_dim}/squashed-gaussian-mean-then-log-std/weight-row-major-out-in,bias"
+    else:
+        text = f"actor-mlp/v1/relu,tanh,tanh/{obs_dim}x{hidden}x{hidden}x{act_dim}/weight-row-major-out-in,bias"
     return fnv1a64(text.encode())
 
 
-def actor_param_count(obs_dim, hidden, act_dim):
-    return obs_dim * hidden + hidden + hidden * hidden + hidden + hidden * act_dim + act_dim
+def actor_param_count(obs_dim, hidden, act_dim, head=DETERMINISTIC):
+    outputs = actor_outputs(act_dim, head)
+    return obs_dim * hidden + hidden + hidden * hidden + hidden + hidden * outputs + outputs
 
 
 def floats_of(sample):

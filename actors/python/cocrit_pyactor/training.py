@@ -77,7 +77,7 @@ def run(config, namespace, actor_id, incarnation):
 
     rng = np.random.default_rng(seeds.actor_rng_seed(run_seed, actor_id, incarnation))
     noise = Noise(actor_cfg, act_dim)
-    policy = Policy(obs_dim, config["learner"]["hidden"], act_dim)
+    policy = Policy.for_run(config, obs_dim, act_dim)
     inbox = WeightsInbox()
     batch = np.zeros((rows_per_batch, width), np.float32)
     filled, batch_version, batch_epoch = 0, None, 0
@@ -100,7 +100,8 @@ def run(config, namespace, actor_id, incarnation):
         inbox.receive(weights_rx, policy)
         acting = inbox.have_weights and not actor_cfg["random_actions"]
         if acting:
-            action = noise.perturb(policy.act(obs), rng)
+            # SAC explores by its own distribution; `[actor]`'s noise does not apply.
+            action = policy.sample(obs, rng) if policy.head == protocol.SQUASHED_GAUSSIAN else noise.perturb(policy.act(obs), rng)
         else:
             action = rng.uniform(-1.0, 1.0, act_dim).astype(np.float32)
         from_warmup = not inbox.have_weights

@@ -51,16 +51,28 @@ class Conformance(unittest.TestCase):
 
     def test_layout_hashes_and_parameter_counts(self):
         for layout in self.rust["layouts"]:
-            sizes = layout["sizes"]
-            self.assertEqual(str(protocol.actor_layout_hash(*sizes)), layout["hash"], sizes)
-            self.assertEqual(protocol.actor_param_count(*sizes), layout["param_count"], sizes)
+            sizes, head = layout["sizes"], layout["head"]
+            self.assertEqual(str(protocol.actor_layout_hash(*sizes, head)), layout["hash"], (sizes, head))
+            self.assertEqual(protocol.actor_param_count(*sizes, head), layout["param_count"], (sizes, head))
 
-    def test_the_policy_forward_matches_the_rust_forward(self):
-        p = self.rust["policy"]
-        policy = Policy(*p["sizes"])
-        policy.load_params(np.array(p["params"], np.float32))
-        for obs, expected in zip(p["observations"], p["actions"]):
-            np.testing.assert_allclose(policy.act(np.array(obs, np.float32)), np.array(expected, np.float32), atol=2e-6)
+    def test_the_policy_forward_matches_the_rust_forward_for_both_heads(self):
+        for p in self.rust["policies"]:
+            policy = Policy(*p["sizes"], p["head"])
+            policy.load_params(np.array(p["params"], np.float32))
+            for obs, expected in zip(p["observations"], p["actions"]):
+                np.testing.assert_allclose(policy.act(np.array(obs, np.float32)), np.array(expected, np.float32), atol=2e-6, err_msg=p["head"])
+
+    def test_a_squashed_gaussian_samples_around_its_mean_with_its_clamped_std(self):
+        # obs 1, hidden 1, act 1: mean 2 tanh(relu(x)), log std -1 (or 5, clamped to -3).
+        for log_std, log_std_range, expected_std in ((-1.0, (-20.0, 2.0), np.exp(-1.0)), (5.0, (-20.0, -3.0), np.exp(-3.0))):
+            policy = Policy(1, 1, 1, protocol.SQUASHED_GAUSSIAN, log_std_range)
+            policy.load_params(np.array([1.0, 0.0, 1.0, 0.0, 2.0, 0.0, 0.0, log_std], np.float32))
+            mean = 2.0 * np.tanh(0.5)
+            np.testing.assert_allclose(policy.act(np.array([0.5], np.float32)), [np.tanh(mean)], atol=1e-6)
+            rng = np.random.default_rng(3)
+            pre = np.arctanh(np.array([policy.sample(np.array([0.5], np.float32), rng)[0] for _ in range(4000)], np.float64))
+            self.assertLess(abs(pre.mean() - mean), 5 * expected_std / np.sqrt(4000))
+            self.assertLess(abs(pre.std() / expected_std - 1.0), 0.05)
 
     def test_seed_streams(self):
         for case in self.rust["seeds"]:
