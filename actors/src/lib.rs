@@ -9,6 +9,7 @@
 pub mod env_tools;
 pub mod evaluator;
 pub mod noise;
+pub mod nstep;
 pub mod policy;
 pub mod returns;
 pub mod seeds;

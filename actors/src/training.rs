@@ -14,6 +14,7 @@
 //! bootstraps as at a time limit; the summary still flags the blow-up.
 
 use crate::noise::Noise;
+use crate::nstep::NStepAdder;
 use crate::policy::Policy;
 use crate::returns::EpisodeRewards;
 use crate::seeds::{actor_rng_seed, training_episode_seed};
@@ -87,9 +88,10 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
     let mut weights_in = WeightsInbox::default();
     env.reset(training_episode_seed(config.run.seed, id.actor_id, id.incarnation, episode_index), &mut obs)?;
     noise.reset();
-    tracing::info!(env = spec.name, obs_dim, act_dim, lockstep = config.run.lockstep, "actor started");
+    let mut adder = NStepAdder::new(config.n_step(), config.learner.gamma);
+    tracing::info!(env = spec.name, obs_dim, act_dim, lockstep = config.run.lockstep, n_step = config.n_step(), "actor started");
 
-    loop {
+    'steps: loop {
         weights_in.receive(&weights_rx, &mut policy, &mut report)?;
         let acting = weights_in.have_weights && !config.actor.random_actions;
         if acting {
@@ -106,7 +108,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
         }
         let from_warmup = !weights_in.have_weights;
         episode_from_warmup |= from_warmup;
-        let recorded = record_step(env.as_mut(), &obs, &action, from_warmup, &mut next_obs, &mut rewards, &mut batch)?;
+        let recorded = record_step(env.as_mut(), &obs, &action, from_warmup, &mut next_obs, &mut rewards, &mut adder, &mut batch)?;
         report.env_steps += 1;
         let version = if acting { policy.version } else { 0 };
         if recorded.stored && version < batch_version {
@@ -142,7 +144,9 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
             noise.reset();
         }
 
-        if batch.len() == rows_per_batch * width {
+        // An episode's end may complete several N-step rows at once: as many batches as are full.
+        let batch_len = rows_per_batch * width;
+        while batch.len() >= batch_len {
             sequence += 1;
             let header = TransitionHeader {
                 policy_version: batch_version,
@@ -153,15 +157,15 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
                 act_dim: act_dim as u32,
                 sequence,
             };
-            if !send_batch(&tx, &header, &batch, &services)? {
-                break;
+            if !send_batch(&tx, &header, &batch[..batch_len], &services)? {
+                break 'steps;
             }
             let _ = notifier.notify();
             report.batches_sent += 1;
-            batch.clear();
+            batch.drain(..batch_len);
             batch_version = u64::MAX;
             if config.run.lockstep && !weights_in.wait_for_ack(sequence, &weights_rx, &mut policy, &mut report, &services)? {
-                break;
+                break 'steps;
             }
         }
 
@@ -193,19 +197,24 @@ pub struct RecordedStep {
     pub end: Option<EpisodeEnd>,
 }
 
-/// Steps `env` from `obs` with `action` into `next_obs`, and appends the transition (flagged
-/// `from_warmup` if the action was the warm-up's) to `batch` and its reward to `rewards`,
+/// Steps `env` from `obs` with `action` into `next_obs`, and hands the transition (flagged
+/// `from_warmup` if the action was the warm-up's) to `adder`, which appends the rows it
+/// completes to `batch` (1-step rows at once; N-step ones as they complete), and its reward to
+/// `rewards`,
 /// unless the physics blew up: the state such a step leads to is
 /// neither a terminal state of the task nor one to bootstrap from, so the step is dropped and
 /// the episode ends as truncated (the transition before it, already stored, bootstraps).
-pub fn record_step(env: &mut dyn Env, obs: &[f32], action: &[f32], from_warmup: bool, next_obs: &mut [f32], rewards: &mut EpisodeRewards, batch: &mut Vec<f32>) -> Result<RecordedStep> {
+#[allow(clippy::too_many_arguments)]
+pub fn record_step(env: &mut dyn Env, obs: &[f32], action: &[f32], from_warmup: bool, next_obs: &mut [f32], rewards: &mut EpisodeRewards, adder: &mut NStepAdder, batch: &mut Vec<f32>) -> Result<RecordedStep> {
     let step = env.step(action, next_obs)?;
     if env.blew_up() {
+        adder.end_truncated(batch);
         return Ok(RecordedStep { stored: false, end: Some(EpisodeEnd { terminated: false, truncated: true, blew_up: true }) });
     }
     rewards.push(step.reward);
-    TransitionRow { obs, action, reward: step.reward, next_obs, terminated: step.terminated, from_warmup }.append_to(batch);
-    let end = (step.terminated || step.truncated).then_some(EpisodeEnd { terminated: step.terminated, truncated: step.truncated, blew_up: false });
+    let ended = step.terminated || step.truncated;
+    adder.push(obs, action, step.reward, next_obs, from_warmup, ended, step.terminated, batch);
+    let end = ended.then_some(EpisodeEnd { terminated: step.terminated, truncated: step.truncated, blew_up: false });
     Ok(RecordedStep { stored: true, end })
 }
 
@@ -359,7 +368,7 @@ mod tests {
         env.reset(0, &mut obs).unwrap();
         loop {
             let from_warmup = env.steps < 2;
-            let recorded = record_step(env, &obs, &[0.5], from_warmup, &mut next, &mut rewards, &mut batch).unwrap();
+            let recorded = record_step(env, &obs, &[0.5], from_warmup, &mut next, &mut rewards, &mut NStepAdder::new(1, 0.9), &mut batch).unwrap();
             assert_eq!(recorded.stored, !env.blew_up());
             obs = next;
             if let Some(end) = recorded.end {

@@ -25,7 +25,7 @@ pub struct Args {
     /// which registers PyBullet's envs)
     #[arg(long, value_name = "MODULE", requires = "gym_env")]
     pub gym_module: Option<String>,
-    /// Algorithm: ddpg, ddpg-c, ddpg-os, ddpg-cos, td3 or sac [default: ddpg-cos]
+    /// Algorithm: ddpg, ddpg-c, ddpg-os, ddpg-cos, td3, sac or d4pg [default: ddpg-cos]
     #[arg(long)]
     pub algo: Option<String>,
     /// Actor processes: a number or `auto` (cores - 1, at least 1) [default: auto]

@@ -195,16 +195,16 @@ pub fn decode_state(bytes: &[u8]) -> Result<LearnerState> {
     ensure!(crc32fast::hash(payload) == u32::from_le_bytes(crc.try_into().expect("4 bytes")), "fails its checksum");
     let state = decode_payload(payload).context("decoding the learner state")?;
     // The network names become file names in `read`: plain names, each once.
-    check_names("networks", state.network_crcs.iter().map(|(n, _)| n.as_str()))?;
-    check_names("optimizers", state.optimizers.iter().map(|(n, _)| n.as_str()))?;
-    check_names("scalars", state.scalars.iter().map(|(n, _)| n.as_str()))?;
+    check_names("networks", 1, state.network_crcs.iter().map(|(n, _)| n.as_str()))?;
+    check_names("optimizers", 0, state.optimizers.iter().map(|(n, _)| n.as_str()))?;
+    check_names("scalars", 0, state.scalars.iter().map(|(n, _)| n.as_str()))?;
     Ok(state)
 }
 
-/// A state's list of names: 1 to 16 of them, each 1 to 32 of [a-z0-9_], none twice.
-fn check_names<'a>(what: &str, names: impl Iterator<Item = &'a str>) -> Result<()> {
+/// A state's list of names: `min` to 16 of them, each 1 to 32 of [a-z0-9_], none twice.
+fn check_names<'a>(what: &str, min: usize, names: impl Iterator<Item = &'a str>) -> Result<()> {
     let names: Vec<&str> = names.collect();
-    ensure!(!names.is_empty() && names.len() <= MAX_NAMED, "lists {} {what} (allowed: 1 to {MAX_NAMED})", names.len());
+    ensure!((min..=MAX_NAMED).contains(&names.len()), "lists {} {what} (allowed: {min} to {MAX_NAMED})", names.len());
     for (k, name) in names.iter().enumerate() {
         let plain = (1..=32).contains(&name.len()) && name.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_');
         ensure!(plain, "lists {what} name {name:?} (allowed: 1 to 32 of a-z, 0-9 and _)");
@@ -351,7 +351,7 @@ mod tests {
 
     #[test]
     fn every_algorithm_restores_its_networks_optimizers_and_scalars_and_goes_on_identically() {
-        for algo in [Algo::Ddpg, Algo::DdpgCos, Algo::Td3, Algo::Sac] {
+        for algo in [Algo::Ddpg, Algo::DdpgCos, Algo::Td3, Algo::Sac, Algo::D4pg] {
             let dir = temp_run_dir(&format!("round-trip-{algo}"));
             let (mut trained, replay) = setup(algo);
             let mut s = state(1000, replay);

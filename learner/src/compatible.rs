@@ -245,7 +245,7 @@ mod tests {
             row.clear();
             let o = &obs_v[i * layout.obs_dim..(i + 1) * layout.obs_dim];
             let a = &act_v[i * layout.act_dim..(i + 1) * layout.act_dim];
-            TransitionRow { obs: o, action: a, reward: 0.5, next_obs: o, terminated: false, from_warmup: i % warmup_every == 0 }.append_to(&mut row);
+            TransitionRow { obs: o, action: a, reward: 0.5, next_obs: o, terminated: false, from_warmup: i % warmup_every == 0, steps: 1 }.append_to(&mut row);
             replay.push_row(&row);
         }
         replay

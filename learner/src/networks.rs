@@ -3,7 +3,8 @@
 //!
 //! Actor: Linear(obs, h) ReLU, Linear(h, h) Tanh, Linear(h, act) Tanh; SAC's squashed
 //! Gaussian actor ends in Linear(h, 2 act) (mean and log std, see `cocrit_protocol::layout`).
-//! Critic: Linear(obs + act, h) ReLU, Linear(h, h) Tanh, Linear(h, 1).
+//! Critic: Linear(obs + act, h) ReLU, Linear(h, h) Tanh, Linear(h, 1); D4PG's categorical
+//! critic ends in Linear(h, atoms), the logits of a distribution of returns.
 //!
 //! Each network's parameters live in one flat buffer (`flat`): the layers' named variables
 //! are views of it, so optimizer steps, soft updates and the actor's broadcast run over one
@@ -190,29 +191,67 @@ impl ActorNet {
     }
 }
 
-/// The action-value function Q(s, a).
+/// What the critic's last layer gives.
+#[derive(Debug)]
+pub enum CriticHead {
+    /// Q(s, a) itself.
+    Scalar,
+    /// The logits of a categorical distribution of returns over the atoms `support` ([atoms]);
+    /// Q(s, a) is its mean (D4PG).
+    Categorical { support: Tensor },
+}
+
+/// The action-value function Q(s, a), or a distribution of returns whose mean it is.
 #[derive(Debug)]
 pub struct CriticNet {
     pub mlp: Mlp,
     sizes: [i64; 4],
+    head: CriticHead,
 }
 
 impl CriticNet {
     pub fn new(device: Device, obs_dim: usize, act_dim: usize, hidden: usize, init: NetworkInit) -> Self {
         let sizes = [(obs_dim + act_dim) as i64, hidden as i64, hidden as i64, 1];
-        Self { mlp: Mlp::new(device, sizes, init), sizes }
+        Self { mlp: Mlp::new(device, sizes, init), sizes, head: CriticHead::Scalar }
+    }
+
+    /// A categorical critic over `atoms` atoms evenly spaced on [v_min, v_max].
+    pub fn categorical(device: Device, obs_dim: usize, act_dim: usize, hidden: usize, init: NetworkInit, atoms: usize, (v_min, v_max): (f64, f64)) -> Self {
+        let sizes = [(obs_dim + act_dim) as i64, hidden as i64, hidden as i64, atoms as i64];
+        let support = Tensor::linspace(v_min, v_max, atoms as i64, (tch::Kind::Float, device));
+        Self { mlp: Mlp::new(device, sizes, init), sizes, head: CriticHead::Categorical { support } }
     }
 
     pub const ACTIVATIONS: [Activation; 3] = [Activation::Relu, Activation::Tanh, Activation::Identity];
 
+    /// Q(obs, action), [rows, 1]: the output, or the categorical distribution's mean.
     pub fn forward(&self, obs: &Tensor, action: &Tensor) -> Tensor {
         let [_, _, q] = self.layer_outputs(obs, action);
         q
     }
 
-    /// Outputs of the three layers; the last is Q(obs, action).
+    /// Outputs of the two hidden layers and Q(obs, action).
     pub fn layer_outputs(&self, obs: &Tensor, action: &Tensor) -> [Tensor; 3] {
-        self.mlp.layer_outputs(&Tensor::cat(&[obs, action], 1), Self::ACTIVATIONS)
+        let [h1, h2, out] = self.mlp.layer_outputs(&Tensor::cat(&[obs, action], 1), Self::ACTIVATIONS);
+        let q = match &self.head {
+            CriticHead::Scalar => out,
+            CriticHead::Categorical { support } => out.softmax(1, tch::Kind::Float).matmul(&support.unsqueeze(1)),
+        };
+        [h1, h2, q]
+    }
+
+    /// The last layer's outputs: Q for a scalar critic, the atoms' logits for a categorical one.
+    pub fn logits(&self, obs: &Tensor, action: &Tensor) -> Tensor {
+        let [_, _, out] = self.mlp.layer_outputs(&Tensor::cat(&[obs, action], 1), Self::ACTIVATIONS);
+        out
+    }
+
+    /// The atoms of a categorical critic.
+    pub fn support(&self) -> Option<&Tensor> {
+        match &self.head {
+            CriticHead::Scalar => None,
+            CriticHead::Categorical { support } => Some(support),
+        }
     }
 
     pub fn duplicate(&self) -> Self {
@@ -220,7 +259,11 @@ impl CriticNet {
     }
 
     pub fn duplicate_on(&self, device: Device) -> Self {
-        Self { mlp: self.mlp.duplicate_on(self.sizes, device), sizes: self.sizes }
+        let head = match &self.head {
+            CriticHead::Scalar => CriticHead::Scalar,
+            CriticHead::Categorical { support } => CriticHead::Categorical { support: support.to_device(device) },
+        };
+        Self { mlp: self.mlp.duplicate_on(self.sizes, device), sizes: self.sizes, head }
     }
 }
 

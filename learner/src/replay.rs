@@ -30,6 +30,9 @@ pub struct Batch {
     pub reward: Tensor,
     pub terminated: Tensor,
     pub from_warmup: Tensor,
+    /// Env steps each row spans (1; up to N for D4PG's N-step rows): its bootstrap is discounted
+    /// by gamma^steps.
+    pub steps: Tensor,
     /// Rows that came from the warm-up, counted on the host while gathering.
     pub warmup_rows: usize,
     size: usize,
@@ -44,7 +47,7 @@ impl Batch {
     /// A batch of `size` rows on `device` (its values are those of the first fill).
     pub fn new(size: usize, obs_dim: usize, act_dim: usize, device: Device) -> Self {
         let (b, o, a) = (size as i64, obs_dim as i64, act_dim as i64);
-        let storage = Tensor::zeros([b * (2 * o + a + 3)], (Kind::Float, device));
+        let storage = Tensor::zeros([b * (2 * o + a + 4)], (Kind::Float, device));
         let mut offset = 0;
         let mut field = |rows: i64, cols: i64| {
             let view = storage.narrow(0, offset, rows * cols).view([rows, cols]);
@@ -52,9 +55,9 @@ impl Batch {
             view
         };
         let states = field(2 * b, o);
-        let (action, reward, terminated, from_warmup) = (field(b, a), field(b, 1), field(b, 1), field(b, 1));
+        let (action, reward, terminated, from_warmup, steps) = (field(b, a), field(b, 1), field(b, 1), field(b, 1), field(b, 1));
         let host_staging = (device != Device::Cpu).then(|| storage.to_device(Device::Cpu).pin_memory(device));
-        Self { obs: states.narrow(0, 0, b), next_obs: states.narrow(0, b, b), states, action, reward, terminated, from_warmup, warmup_rows: 0, size, storage, host_staging }
+        Self { obs: states.narrow(0, 0, b), next_obs: states.narrow(0, b, b), states, action, reward, terminated, from_warmup, steps, warmup_rows: 0, size, storage, host_staging }
     }
 
     pub fn size(&self) -> usize {
@@ -162,7 +165,7 @@ impl ReplayBuffer {
     fn fill(&self, batch: &mut Batch, indices: impl Iterator<Item = usize>) {
         let (o, a, b) = (self.obs_dim, self.act_dim, batch.size);
         let (action_at, reward_at) = (2 * b * o, 2 * b * o + b * a);
-        let (terminated_at, warmup_at) = (reward_at + b, reward_at + 2 * b);
+        let (terminated_at, warmup_at, steps_at) = (reward_at + b, reward_at + 2 * b, reward_at + 3 * b);
         let flag = |f: bool| if f { 1.0f32 } else { 0.0 };
         let host = batch.host_staging.as_mut().unwrap_or(&mut batch.storage);
         // SAFETY: the batch's tensors are not used while its memory is refilled (`batch` is
@@ -177,6 +180,7 @@ impl ReplayBuffer {
             out[reward_at + k] = row.reward;
             out[terminated_at + k] = flag(row.terminated);
             out[warmup_at + k] = flag(row.from_warmup);
+            out[steps_at + k] = row.steps as f32;
             warmup_rows += usize::from(row.from_warmup);
         }
         batch.warmup_rows = warmup_rows;
@@ -194,7 +198,7 @@ mod tests {
 
     fn row(k: f32) -> Vec<f32> {
         let mut out = Vec::new();
-        TransitionRow { obs: &[k, k + 0.1], action: &[-k], reward: k * 10.0, next_obs: &[k + 1.0, k + 1.1], terminated: k as i32 % 3 == 0, from_warmup: k < 2.0 }
+        TransitionRow { obs: &[k, k + 0.1], action: &[-k], reward: k * 10.0, next_obs: &[k + 1.0, k + 1.1], terminated: k as i32 % 3 == 0, from_warmup: k < 2.0, steps: 1 + k as u32 }
             .append_to(&mut out);
         out
     }
@@ -228,6 +232,7 @@ mod tests {
         assert_eq!(Vec::<f32>::try_from(batch.terminated.flatten(0, -1)).unwrap(), vec![0.0, 1.0, 1.0]);
         assert_eq!(Vec::<f32>::try_from(batch.from_warmup.flatten(0, -1)).unwrap(), vec![0.0, 1.0, 0.0]);
         assert_eq!((batch.warmup_rows, batch.warmup_share()), (1, 1.0 / 3.0));
+        assert_eq!(Vec::<f32>::try_from(batch.steps.flatten(0, -1)).unwrap(), vec![5.0, 1.0, 4.0]);
         assert_eq!(Vec::<f32>::try_from(batch.states.flatten(0, -1)).unwrap(), vec![4.0, 4.1, 0.0, 0.1, 3.0, 3.1, 5.0, 5.1, 1.0, 1.1, 4.0, 4.1]);
     }
 

@@ -37,11 +37,14 @@ pub enum Algo {
     /// Soft actor-critic with automatic entropy temperature (Haarnoja et al. 2018), settings
     /// in `[sac]`.
     Sac,
+    /// Distributed distributional DDPG (Barth-Maron et al. 2018): a categorical critic and
+    /// N-step returns, settings in `[d4pg]`.
+    D4pg,
 }
 
 impl Algo {
-    pub const ALLOWED: &'static str = "ddpg, ddpg-c, ddpg-os, ddpg-cos, td3, sac";
-    pub const ALL: [Algo; 6] = [Algo::Ddpg, Algo::DdpgC, Algo::DdpgOs, Algo::DdpgCos, Algo::Td3, Algo::Sac];
+    pub const ALLOWED: &'static str = "ddpg, ddpg-c, ddpg-os, ddpg-cos, td3, sac, d4pg";
+    pub const ALL: [Algo; 7] = [Algo::Ddpg, Algo::DdpgC, Algo::DdpgOs, Algo::DdpgCos, Algo::Td3, Algo::Sac, Algo::D4pg];
     /// DDPG and the paper's variants of it (one implementation in the learner).
     pub const DDPG_FAMILY: [Algo; 4] = [Algo::Ddpg, Algo::DdpgC, Algo::DdpgOs, Algo::DdpgCos];
 
@@ -60,6 +63,7 @@ impl Algo {
             Self::DdpgCos => "ddpg-cos",
             Self::Td3 => "td3",
             Self::Sac => "sac",
+            Self::D4pg => "d4pg",
         }
     }
 
@@ -225,8 +229,9 @@ impl<'de> Deserialize<'de> for ActorCount {
 pub struct RunSection {
     /// Environment name (see `deploy/env.sh list`). Default `inverted_pendulum_swingup`.
     pub env: String,
-    /// Algorithm: `ddpg`, `ddpg-c`, `ddpg-os`, `ddpg-cos` (the paper's), `td3` or `sac` (Table I's
-    /// off-policy baselines, settings in `[td3]` / `[sac]`). Default `ddpg-cos`.
+    /// Algorithm: `ddpg`, `ddpg-c`, `ddpg-os`, `ddpg-cos` (the paper's), `td3`, `sac` or `d4pg`
+    /// (Table I's off-policy baselines, settings in `[td3]`, `[sac]`, `[d4pg]`). Default
+    /// `ddpg-cos`.
     pub algo: Algo,
     /// Seed of the whole run; actor i uses a stream derived from it. Default 0.
     pub seed: u64,
@@ -417,6 +422,29 @@ impl SacSection {
     }
 }
 
+/// D4PG's own settings (Barth-Maron et al. 2018: 51 atoms, N = 5; the exploration is
+/// `[actor]`'s Gaussian noise, the rest the shared `[learner]` settings).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct D4pgSection {
+    /// Env steps each transition row spans (the actors' N-step adder). Default 5.
+    pub n_step: u32,
+    /// Atoms of the categorical critic, evenly spaced on [v_min, v_max]. Default 51.
+    pub atoms: usize,
+    /// The support's bounds: returns beyond them count as at them. Set them per env to cover
+    /// its discounted returns (rewards / (1 - gamma) at most: 20 per unit of reward at gamma
+    /// 0.95). Default -100 and 100 (our envs' discounted returns at gamma 0.95 stay within
+    /// them; the paper's suite used -150 and 150).
+    pub v_min: f64,
+    pub v_max: f64,
+}
+
+impl Default for D4pgSection {
+    fn default() -> Self {
+        Self { n_step: 5, atoms: 51, v_min: -100.0, v_max: 100.0 }
+    }
+}
+
 /// The actors: exploration and batching.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -479,6 +507,7 @@ pub struct RunConfig {
     pub actor: ActorSection,
     pub td3: Td3Section,
     pub sac: SacSection,
+    pub d4pg: D4pgSection,
     /// Present when the run's env is a Gymnasium env stepped by Python actors.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gym: Option<GymSection>,
@@ -515,6 +544,11 @@ impl RunConfig {
     /// actions: the learner's hidden width and the algorithm's head.
     pub fn actor_layout(&self, obs_dim: usize, act_dim: usize) -> crate::ActorLayout {
         crate::ActorLayout::new(obs_dim, self.learner.hidden, act_dim).with_head(self.run.algo.policy_head())
+    }
+
+    /// Env steps each transition row spans: `[d4pg]`'s N for D4PG, else 1.
+    pub fn n_step(&self) -> usize {
+        if self.run.algo == Algo::D4pg { self.d4pg.n_step as usize } else { 1 }
     }
 
     /// Checks every value's range. Environment names are checked by whoever knows the
@@ -559,6 +593,11 @@ impl RunConfig {
         check("td3.policy_noise", t.policy_noise, t.policy_noise >= 0.0 && t.policy_noise.is_finite(), "a finite number >= 0")?;
         check("td3.noise_clip", t.noise_clip, t.noise_clip >= 0.0 && t.noise_clip.is_finite(), "a finite number >= 0")?;
         check("td3.policy_delay", t.policy_delay as f64, (1..=1000).contains(&t.policy_delay), "an integer in 1..=1000")?;
+        let d = &self.d4pg;
+        check("d4pg.n_step", d.n_step as f64, (1..=crate::messages::TransitionRow::MAX_STEPS).contains(&d.n_step), "an integer in 1..=100")?;
+        check("d4pg.atoms", d.atoms as f64, (2..=1001).contains(&d.atoms), "an integer in 2..=1001")?;
+        check("d4pg.v_min", d.v_min, d.v_min.is_finite() && d.v_min < d.v_max, "a finite number below d4pg.v_max")?;
+        check("d4pg.v_max", d.v_max, d.v_max.is_finite(), "a finite number")?;
         let s = &self.sac;
         if let EntropyTarget::Nats(h) = s.target_entropy {
             check("sac.target_entropy", h, h.is_finite(), "\"auto\" or a finite number")?;
@@ -612,7 +651,7 @@ mod tests {
         assert!(!Algo::DdpgOs.compatible_critic() && Algo::DdpgOs.clips_to_q_max());
         assert!(Algo::DdpgCos.compatible_critic() && Algo::DdpgCos.clips_to_q_max());
         assert_eq!(RunConfig::default().run.algo, Algo::DdpgCos);
-        assert!(Algo::parse("td4").unwrap_err().to_string().contains("ddpg, ddpg-c, ddpg-os, ddpg-cos, td3, sac"));
+        assert!(Algo::parse("td4").unwrap_err().to_string().contains("ddpg, ddpg-c, ddpg-os, ddpg-cos, td3, sac, d4pg"));
         assert_eq!(Algo::ALL.iter().filter(|a| a.policy_head() == crate::layout::PolicyHead::SquashedGaussian).collect::<Vec<_>>(), [&Algo::Sac]);
     }
 
@@ -630,6 +669,17 @@ mod tests {
         assert!(e.contains("delay") && e.contains("policy_delay"), "{e}");
         let e = RunConfig::from_toml("[sac]\ntarget_entropy = \"high\"\n", "cfg.toml").unwrap_err().to_string();
         assert!(e.contains("target_entropy"), "{e}");
+        assert_eq!((c.d4pg.n_step, c.d4pg.atoms, c.d4pg.v_min, c.d4pg.v_max), (5, 51, -100.0, 100.0));
+        let mut c = RunConfig::default();
+        assert_eq!(c.n_step(), 1, "only D4PG's rows span several steps");
+        c.run.algo = Algo::D4pg;
+        assert_eq!(c.n_step(), 5);
+        c.d4pg.v_min = 100.0;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("d4pg.v_min") && e.contains("below d4pg.v_max"), "{e}");
+        c.d4pg.v_min = -1.0;
+        c.d4pg.n_step = 0;
+        assert!(c.validate().unwrap_err().to_string().contains("d4pg.n_step"));
         let mut c = RunConfig::default();
         c.td3.policy_delay = 0;
         assert!(c.validate().unwrap_err().to_string().contains("td3.policy_delay"));

@@ -24,7 +24,7 @@ pub use namespace::RunNamespace;
 
 /// Bumped whenever a message layout or a service setting changes. Every service carries it as
 /// an attribute; a process built with another version cannot open the services of this one.
-pub const PROTOCOL_VERSION: u32 = 6;
+pub const PROTOCOL_VERSION: u32 = 7;
 
 /// Most actor processes one run may have (service capacities are sized for it).
 pub const MAX_ACTORS: usize = 32;

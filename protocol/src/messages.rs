@@ -20,6 +20,8 @@ pub enum MessageError {
     RowCount { actor_id: u32, rows: u32, width: usize, len: usize },
     #[error("transition row {row} from actor {actor_id} holds a non-finite value")]
     NonFinite { actor_id: u32, row: usize },
+    #[error("transition row {row} from actor {actor_id} spans {steps} env steps; allowed: a whole number in 1..={max}", max = TransitionRow::MAX_STEPS)]
+    Steps { actor_id: u32, row: usize, steps: f32 },
     #[error("weights with layout hash {got:#x} do not fit this policy (layout hash {expected:#x})")]
     Layout { got: u64, expected: u64 },
     #[error("weights announce {announced} parameters but carry {len}, expected {expected}")]
@@ -73,14 +75,21 @@ impl TransitionHeader {
         if let Some(i) = payload.iter().position(|v| !v.is_finite()) {
             return Err(MessageError::NonFinite { actor_id: self.actor_id, row: i / width });
         }
+        let whole_steps = |s: f32| s.fract() == 0.0 && (1.0..=TransitionRow::MAX_STEPS as f32).contains(&s);
+        if let Some((row, &steps)) = payload.chunks_exact(width).map(|r| &r[width - 1]).enumerate().find(|(_, s)| !whole_steps(**s)) {
+            return Err(MessageError::Steps { actor_id: self.actor_id, row, steps });
+        }
         Ok(rows)
     }
 }
 
 /// One transition (s, a, r, s', terminated) and where its action came from, as a view into a
 /// row of floats: `[obs (obs_dim), action (act_dim), reward, next_obs (obs_dim), terminated
-/// (0 or 1), from_warmup (0 or 1)]`. Truncation is not stored: a time-limit cut is
-/// bootstrapped like any other step.
+/// (0 or 1), from_warmup (0 or 1), steps]`. Truncation is not stored: a time-limit cut is
+/// bootstrapped like any other step. An N-step row (D4PG's, assembled by the actors' adder)
+/// spans `steps` env steps: its reward is the discounted sum sum_k gamma^k r_{t+k} over them and
+/// its next_obs the state after the last, to be bootstrapped with gamma^steps; every other row
+/// spans 1.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TransitionRow<'a> {
     pub obs: &'a [f32],
@@ -91,12 +100,17 @@ pub struct TransitionRow<'a> {
     /// The action was drawn uniformly at random before the actor had any learner weights
     /// (the warm-up), not chosen by a policy.
     pub from_warmup: bool,
+    /// Env steps the row spans: 1, or up to N for an N-step row.
+    pub steps: u32,
 }
 
 impl<'a> TransitionRow<'a> {
+    /// Most env steps a row may span.
+    pub const MAX_STEPS: u32 = 100;
+
     /// Floats per row.
     pub const fn width(obs_dim: usize, act_dim: usize) -> usize {
-        2 * obs_dim + act_dim + 3
+        2 * obs_dim + act_dim + 4
     }
 
     /// Reads a row of exactly [`Self::width`] floats.
@@ -106,7 +120,7 @@ impl<'a> TransitionRow<'a> {
         let (action, rest) = rest.split_at(act_dim);
         let (reward, rest) = rest.split_at(1);
         let (next_obs, flags) = rest.split_at(obs_dim);
-        Self { obs, action, reward: reward[0], next_obs, terminated: flags[0] != 0.0, from_warmup: flags[1] != 0.0 }
+        Self { obs, action, reward: reward[0], next_obs, terminated: flags[0] != 0.0, from_warmup: flags[1] != 0.0, steps: flags[2] as u32 }
     }
 
     /// Appends this transition's floats to `out`.
@@ -118,6 +132,7 @@ impl<'a> TransitionRow<'a> {
         out.extend_from_slice(self.next_obs);
         out.push(flag(self.terminated));
         out.push(flag(self.from_warmup));
+        out.push(self.steps as f32);
     }
 }
 
@@ -252,7 +267,7 @@ mod tests {
             let obs: Vec<f32> = (0..obs_dim).map(|i| (r * 10 + i) as f32).collect();
             let next: Vec<f32> = obs.iter().map(|v| v + 0.5).collect();
             let action: Vec<f32> = (0..act_dim).map(|i| -(i as f32) / 10.0).collect();
-            TransitionRow { obs: &obs, action: &action, reward: r as f32, next_obs: &next, terminated: r % 2 == 1, from_warmup: r == 0 }
+            TransitionRow { obs: &obs, action: &action, reward: r as f32, next_obs: &next, terminated: r % 2 == 1, from_warmup: r == 0, steps: 1 }
                 .append_to(&mut out);
         }
         out
@@ -263,7 +278,7 @@ mod tests {
         let (o, a) = (5, 2);
         let data = batch(o, a, 3);
         let width = TransitionRow::width(o, a);
-        assert_eq!(width, 15);
+        assert_eq!(width, 16);
         assert_eq!(data.len(), 3 * width);
         let row = TransitionRow::parse(&data[width..2 * width], o, a);
         assert_eq!(row.obs, &[10.0, 11.0, 12.0, 13.0, 14.0]);
@@ -292,6 +307,18 @@ mod tests {
         assert_eq!(header.validate(&data, o, a), Err(MessageError::NonFinite { actor_id: 3, row: 2 }));
         data[2 * TransitionRow::width(o, a) + 3] = f32::INFINITY;
         assert!(header.validate(&data, o, a).is_err());
+        // The steps column: a whole number in 1..=100.
+        let mut data = batch(o, a, 4);
+        let width = TransitionRow::width(o, a);
+        data[2 * width - 1] = 5.0;
+        assert_eq!(header.validate(&data, o, a), Ok(4), "an N-step row");
+        assert_eq!(TransitionRow::parse(&data[width..2 * width], o, a).steps, 5);
+        for bad in [0.0, 2.5, 101.0, -1.0] {
+            data[3 * width - 1] = bad;
+            let e = header.validate(&data, o, a).unwrap_err();
+            assert_eq!(e, MessageError::Steps { actor_id: 3, row: 2, steps: bad });
+            assert!(e.to_string().contains("a whole number in 1..=100"), "{e}");
+        }
     }
 
     #[test]

@@ -390,7 +390,8 @@ mod tests {
         // queue reads as "no receiver" and the send returns Ok(0) (the actor retries those too).
         assert!(rx.receive().unwrap().is_none());
         let header = |k: u64| TransitionHeader { policy_version: k, learner_epoch: 4, actor_id: 7, rows: 2, obs_dim: 3, act_dim: 1, sequence: 0 };
-        let rows = |k: u64| (0..2 * width).map(|i| (k * 100 + i as u64) as f32).collect::<Vec<f32>>();
+        // Distinct values everywhere but the steps column (1: 1-step rows).
+        let rows = |k: u64| (0..2 * width).map(|i| if i % width == width - 1 { 1.0 } else { (k * 100 + i as u64) as f32 }).collect::<Vec<f32>>();
         for k in 0..TRANSITION_QUEUE_DEPTH as u64 {
             assert_eq!(send_rows(&tx, header(k), &rows(k)).unwrap(), 1);
         }

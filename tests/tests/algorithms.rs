@@ -1,6 +1,7 @@
-//! The off-policy baselines on real processes: a short run of TD3 and of SAC side by side,
-//! each with its learner killed after its first checkpoint, restarted by the supervisor and
-//! resumed from the checkpoint (the algorithm's named networks, optimizers and scalars).
+//! The off-policy baselines on real processes: a short run of TD3, SAC and D4PG (N-step rows
+//! from the actors' adder) side by side, each with its learner killed after its first
+//! checkpoint, restarted by the supervisor and resumed from the checkpoint (the algorithm's
+//! named networks, optimizers and scalars).
 
 use cocrit_tests::{csv_rows, fresh_run_dir, launch, pids_matching, summary, wait_with_limit};
 use nix::sys::signal::{Signal, kill};
@@ -20,8 +21,12 @@ fn wait_for_checkpoint(run_dir: &Path) {
 }
 
 #[test]
-fn td3_and_sac_train_checkpoint_and_resume_after_their_learner_is_killed() {
-    let algos = [("td3", ["actor", "actor_target", "critic", "critic_target", "critic2", "critic2_target"].as_slice()), ("sac", ["actor", "critic", "critic_target", "critic2", "critic2_target"].as_slice())];
+fn td3_sac_and_d4pg_train_checkpoint_and_resume_after_their_learner_is_killed() {
+    let algos = [
+        ("td3", ["actor", "actor_target", "critic", "critic_target", "critic2", "critic2_target"].as_slice()),
+        ("sac", ["actor", "critic", "critic_target", "critic2", "critic2_target"].as_slice()),
+        ("d4pg", ["actor", "actor_target", "critic", "critic_target"].as_slice()),
+    ];
     let dirs: Vec<_> = algos.iter().map(|(algo, _)| fresh_run_dir(&format!("algo-{algo}"))).collect();
     let mut launchers: Vec<_> = algos
         .iter()
@@ -44,6 +49,7 @@ fn td3_and_sac_train_checkpoint_and_resume_after_their_learner_is_killed() {
         let env_steps = s["env_steps"].as_u64().unwrap();
         assert_eq!(s["updates"].as_u64().unwrap(), env_steps - 500, "{algo}: the updates go on from the checkpoint's count");
         assert_eq!(s["baseline_recomputations"], 0, "{algo} has no compatible critic");
+        assert_eq!(s["rejected_transitions"], 0, "{algo}: every row passed the learner's checks (D4PG's span 5 steps)");
         let resumes = std::fs::read_to_string(dir.join("resumes.jsonl")).unwrap();
         assert!(resumes.contains("ckpt-"), "{algo}: {resumes}");
         // Evaluations every 1000 steps and at the end, finite, with the critic's probe.

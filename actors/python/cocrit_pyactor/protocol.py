@@ -14,7 +14,7 @@ import numpy as np
 
 import iceoryx2 as iox2
 
-PROTOCOL_VERSION = 6
+PROTOCOL_VERSION = 7
 VERSION_KEY = "cocrit.protocol_version"
 MAX_ACTORS = 32
 MAX_PUBLISHERS = MAX_ACTORS + 2
@@ -119,8 +119,9 @@ class EvalResultHeader(ctypes.Structure):
 
 
 def transition_width(obs_dim, act_dim):
-    """Floats per transition row: obs, action, reward, next obs, terminated, from_warmup."""
-    return 2 * obs_dim + act_dim + 3
+    """Floats per transition row: obs, action, reward, next obs, terminated, from_warmup, and the
+    env steps the row spans (1; N for an N-step row)."""
+    return 2 * obs_dim + act_dim + 4
 
 
 def probe_width(obs_dim, act_dim):

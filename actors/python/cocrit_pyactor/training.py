@@ -1,7 +1,8 @@
 """The Python training actor: the loop of `actors/src/training.rs` around a Gymnasium env.
 
 Until the first weights arrive it acts uniformly at random (the warm-up); then mu(s) plus
-exploration noise. Transitions go to the learner in batches of `actor.batch_rows` rows, an
+exploration noise (SAC: a sample of its squashed Gaussian). Transitions (D4PG: N-step rows, by
+the adder of `nstep`) go to the learner in batches of `actor.batch_rows` rows, an
 episode's summary (with the maximum discounted return-to-go, for Q_max) before the batch
 holding its last step. A full learner queue makes a send reach nobody: the actor keeps the
 batch and retries, so nothing is dropped. In a lockstep run it waits after each batch for
@@ -16,6 +17,7 @@ import numpy as np
 
 from . import gym_env, protocol, seeds
 from .noise import Noise
+from .nstep import NStepAdder
 from .policy import Policy, WeightsRejected
 from .returns import returns_to_go
 
@@ -79,8 +81,10 @@ def run(config, namespace, actor_id, incarnation):
     noise = Noise(actor_cfg, act_dim)
     policy = Policy.for_run(config, obs_dim, act_dim)
     inbox = WeightsInbox()
-    batch = np.zeros((rows_per_batch, width), np.float32)
-    filled, batch_version, batch_epoch = 0, None, 0
+    # D4PG's rows span N steps (`[d4pg] n_step`); every other algorithm's one.
+    adder = NStepAdder(config.get("d4pg", {}).get("n_step", 5) if config["run"]["algo"] == "d4pg" else 1, gamma)
+    rows_out = []
+    batch_version, batch_epoch = None, 0
     rewards, episode_from_warmup = [], False
     episode, sequence, env_steps = 0, 0, 0
     obs = env.reset(seeds.training_episode_seed(run_seed, actor_id, incarnation, episode))
@@ -109,15 +113,10 @@ def run(config, namespace, actor_id, incarnation):
         next_obs, reward, terminated, truncated, blew_up = env.step(action)
         env_steps += 1
         version = policy.version if acting else 0
-        if not blew_up:
-            row = batch[filled]
-            row[:obs_dim] = obs
-            row[obs_dim : obs_dim + act_dim] = action
-            row[obs_dim + act_dim] = reward
-            row[obs_dim + act_dim + 1 : 2 * obs_dim + act_dim + 1] = next_obs
-            row[-2] = float(terminated)
-            row[-1] = float(from_warmup)
-            filled += 1
+        if blew_up:
+            rows_out.extend(adder.end_truncated())
+        else:
+            rows_out.extend(adder.push(obs, action, reward, next_obs, from_warmup, terminated or truncated, terminated))
             rewards.append(reward)
             if batch_version is None or version < batch_version:
                 batch_version, batch_epoch = version, (policy.epoch if inbox.have_weights else 0)
@@ -142,15 +141,17 @@ def run(config, namespace, actor_id, incarnation):
             obs = env.reset(seeds.training_episode_seed(run_seed, actor_id, incarnation, episode))
             noise.reset()
 
-        if filled == rows_per_batch:
+        # An episode's end may complete several N-step rows at once: as many batches as are full.
+        stopped = False
+        while len(rows_out) >= rows_per_batch and not stopped:
             sequence += 1
             header = dict(policy_version=batch_version, learner_epoch=batch_epoch, actor_id=actor_id, rows=rows_per_batch, obs_dim=obs_dim, act_dim=act_dim, sequence=sequence)
-            flat = batch.ravel()
-            if not deliver(lambda: protocol.send_floats(tx, header, flat)):
-                break
-            filled, batch_version = 0, None
-            if lockstep and not wait_for_ack(inbox, sequence, weights_rx, policy, services):
-                break
+            flat = np.concatenate(rows_out[:rows_per_batch])
+            del rows_out[:rows_per_batch]
+            batch_version = None
+            stopped = not deliver(lambda: protocol.send_floats(tx, header, flat)) or (lockstep and not wait_for_ack(inbox, sequence, weights_rx, policy, services))
+        if stopped:
+            break
 
         if env_steps % 64 == 0 and services.termination_requested():
             break

@@ -540,7 +540,7 @@ mod tests {
         for k in 0..64 {
             row.clear();
             let x = k as f32 / 64.0;
-            TransitionRow { obs: &[x, -x, 0.5], action: &[x, 0.1], reward: x, next_obs: &[x, x, 0.0], terminated: k % 5 == 0, from_warmup: false }.append_to(&mut row);
+            TransitionRow { obs: &[x, -x, 0.5], action: &[x, 0.1], reward: x, next_obs: &[x, x, 0.0], terminated: k % 5 == 0, from_warmup: false, steps: 1 }.append_to(&mut row);
             buf.push_row(&row);
         }
         let batch = buf.gather(&(0..64).collect::<Vec<_>>(), Device::Cpu);
@@ -570,7 +570,7 @@ mod tests {
         for k in 0..256 {
             row.clear();
             let x = (k as f32 / 128.0) - 1.0;
-            TransitionRow { obs: &[x, 1.0], action: &[-x], reward: 1.0, next_obs: &[0.0, 0.0], terminated: true, from_warmup: false }.append_to(&mut row);
+            TransitionRow { obs: &[x, 1.0], action: &[-x], reward: 1.0, next_obs: &[0.0, 0.0], terminated: true, from_warmup: false, steps: 1 }.append_to(&mut row);
             buf.push_row(&row);
         }
         let batch = buf.gather(&(0..256).collect::<Vec<_>>(), Device::Cpu);

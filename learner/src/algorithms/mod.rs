@@ -6,8 +6,10 @@
 //! - `ddpg`: DDPG and the paper's variants (compatible critic, Q_max clipping), with passes
 //!   written out for speed;
 //! - `td3`: twin critics, target policy smoothing, delayed actor and target updates;
-//! - `sac`: squashed Gaussian actor, twin critics, automatic entropy temperature.
+//! - `sac`: squashed Gaussian actor, twin critics, automatic entropy temperature;
+//! - `d4pg`: categorical critic, N-step returns (assembled by the actors).
 
+pub mod d4pg;
 pub mod ddpg;
 pub mod sac;
 pub mod td3;
@@ -79,6 +81,7 @@ pub fn build(device: Device, layout: ActorLayout, config: &RunConfig) -> Result<
         Algo::Ddpg | Algo::DdpgC | Algo::DdpgOs | Algo::DdpgCos => Box::new(ddpg::Ddpg::new(device, layout, &config.learner, algo)?),
         Algo::Td3 => Box::new(td3::Td3::new(device, layout, &config.learner, &config.td3)),
         Algo::Sac => Box::new(sac::Sac::new(device, layout, &config.learner, &config.sac)),
+        Algo::D4pg => Box::new(d4pg::D4pg::new(device, layout, &config.learner, &config.d4pg)),
     })
 }
 
@@ -117,7 +120,7 @@ pub(crate) mod testing {
         for (i, x) in data.chunks_exact(width).enumerate() {
             row.clear();
             let action: Vec<f32> = x[obs_dim..obs_dim + act_dim].iter().map(|v| 2.0 * v - 1.0).collect();
-            TransitionRow { obs: &x[..obs_dim], action: &action, reward: 10.0 * x[obs_dim + act_dim], next_obs: &x[obs_dim + act_dim + 1..], terminated: i % 7 == 0, from_warmup: i % 3 == 0 }
+            TransitionRow { obs: &x[..obs_dim], action: &action, reward: 10.0 * x[obs_dim + act_dim], next_obs: &x[obs_dim + act_dim + 1..], terminated: i % 7 == 0, from_warmup: i % 3 == 0, steps: 1 }
                 .append_to(&mut row);
             buf.push_row(&row);
         }

@@ -241,7 +241,7 @@ mod tests {
             row.clear();
             let (obs, action): ([f32; 4], [f32; 2]) = (std::array::from_fn(|_| rng.random_range(-1.0..1.0)), std::array::from_fn(|_| rng.random_range(-1.0..1.0)));
             let reward = 1.0 - (action[0] - 0.5).powi(2) - (action[1] - 0.5).powi(2);
-            cocrit_protocol::messages::TransitionRow { obs: &obs, action: &action, reward, next_obs: &obs, terminated: true, from_warmup: false }.append_to(&mut row);
+            cocrit_protocol::messages::TransitionRow { obs: &obs, action: &action, reward, next_obs: &obs, terminated: true, from_warmup: false, steps: 1 }.append_to(&mut row);
             buf.push_row(&row);
         }
         let mut batch = Batch::new(128, 4, 2, Device::Cpu);

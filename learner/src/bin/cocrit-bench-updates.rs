@@ -94,7 +94,7 @@ fn main() -> Result<()> {
         row.clear();
         let obs: Vec<f32> = (0..spec.obs_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
         let act: Vec<f32> = (0..spec.act_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
-        TransitionRow { obs: &obs, action: &act, reward: rng.random_range(-1.0..1.0), next_obs: &obs, terminated: false, from_warmup: false }.append_to(&mut row);
+        TransitionRow { obs: &obs, action: &act, reward: rng.random_range(-1.0..1.0), next_obs: &obs, terminated: false, from_warmup: false, steps: 1 }.append_to(&mut row);
         replay.push_row(&row);
     }
     let mut q_max = QMax::default();
