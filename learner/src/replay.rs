@@ -136,11 +136,16 @@ impl ReplayBuffer {
         Tensor::from_slice(&rows).view([self.len as i64, self.width as i64])
     }
 
-    /// A buffer holding the rows of a [len, width] tensor written by [`Self::rows_tensor`].
+    /// A buffer holding the rows of a [len, width] tensor written by [`Self::rows_tensor`]; rows
+    /// one float narrower (written before rows carried the steps they span) read as 1-step rows.
     pub fn from_rows_tensor(rows: &Tensor, obs_dim: usize, act_dim: usize) -> anyhow::Result<Self> {
         let width = TransitionRow::width(obs_dim, act_dim);
         let size = rows.size();
-        anyhow::ensure!(size.len() == 2 && size[1] as usize == width, "replay rows have shape {size:?}, expected [N, {width}]");
+        let rows = match size.as_slice() {
+            [_, w] if *w as usize == width => rows.shallow_clone(),
+            [n, w] if *w as usize == width - 1 => Tensor::cat(&[rows.to_kind(tch::Kind::Float), Tensor::ones([*n, 1], (tch::Kind::Float, rows.device()))], 1),
+            _ => anyhow::bail!("replay rows have shape {size:?}, expected [N, {width}] (or [N, {}] from before the steps column)", width - 1),
+        };
         let data = Vec::<f32>::try_from(rows.to_kind(tch::Kind::Float).flatten(0, -1))?;
         let mut buffer = Self::new((size[0] as usize).max(1), obs_dim, act_dim);
         buffer.push_rows(&data);
@@ -248,6 +253,12 @@ mod tests {
             assert_eq!(back.get(i), buf.get(i));
         }
         assert!(ReplayBuffer::from_rows_tensor(&buf.rows_tensor(), 3, 1).is_err());
+        // Rows of a run from before the steps column read as 1-step rows.
+        let narrow = buf.rows_tensor().narrow(1, 0, TransitionRow::width(2, 1) as i64 - 1);
+        let old = ReplayBuffer::from_rows_tensor(&narrow, 2, 1).unwrap();
+        for i in 0..3 {
+            assert_eq!(old.get(i), TransitionRow { steps: 1, ..buf.get(i) });
+        }
     }
 
     #[test]
