@@ -132,7 +132,7 @@ mod tests {
         // Steps 0, 1, 2 have their rows; 3 and 4 wait.
         assert_eq!(rows(&out), vec![(0.0, -0.0, 1.0 + 0.5 * 2.0 + 0.25 * 3.0, 3.0, false, 3), (1.0, -1.0, 2.0 + 1.5 + 1.0, 4.0, false, 3), (2.0, -2.0, 3.0 + 2.0 + 1.25, 5.0, false, 3)]);
         assert_eq!(adder.pending(), 2);
-        assert_eq!(TransitionRow::parse(&out[..TransitionRow::width(1, 1)], 1, 1).from_warmup, true, "the first step's flag");
+        assert!(TransitionRow::parse(&out[..TransitionRow::width(1, 1)], 1, 1).from_warmup, "the first step's flag");
     }
 
     #[test]

@@ -185,7 +185,7 @@ mod tests {
         let layout = ActorLayout::new(1, 1, 1);
         let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
         tch::no_grad(|| {
-            let _ = actor.mlp.flat.values().shallow_clone().copy_(&Tensor::from_slice(&[1.0f32, -1.0, 1.0, 0.0, 1.0, 0.0]));
+            actor.mlp.flat.values().shallow_clone().copy_(&Tensor::from_slice(&[1.0f32, -1.0, 1.0, 0.0, 1.0, 0.0]));
         });
         let pass = Pass::new(2, [1, 1, 1, 1], Device::Cpu);
         let relu = [Activation::Relu; 3];

@@ -119,7 +119,7 @@ mod tests {
             critic_loss: scalar(x),
             actor_loss: scalar(-x),
             mean_q: scalar(2.0 * x),
-            target_clipped_share: (k % 2 == 0).then(|| scalar(0.5)),
+            target_clipped_share: k.is_multiple_of(2).then(|| scalar(0.5)),
             rates: rates.then(|| RateFigures([scalar(1.0 + 0.01 * x), scalar(0.3 + 0.001 * x), scalar(1.7 - 0.001 * x), scalar(0.25), scalar(0.75)])),
             warmup_share: 0.25,
         }
