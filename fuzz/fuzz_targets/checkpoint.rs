@@ -27,14 +27,14 @@ enum Input<'a> {
 }
 
 /// A small state with something in every part: replay rows, optimizer moments, evaluations,
-/// probes, compatibility scores and the four network checksums.
+/// probes, compatibility scores, an algorithm's scalars and the four network checksums.
 fn valid_state() -> LearnerState {
     let mut replay = ReplayBuffer::new(4, 2, 1);
     let mut row = Vec::new();
     for k in 0..3 {
         row.clear();
         let x = k as f32 * 0.5;
-        TransitionRow { obs: &[x, -x], action: &[0.25], reward: x, next_obs: &[x, 1.0], terminated: k == 2, from_warmup: k == 0 }.append_to(&mut row);
+        TransitionRow { obs: &[x, -x], action: &[0.25], reward: x, next_obs: &[x, 1.0], terminated: k == 2, from_warmup: k == 0, steps: 1 }.append_to(&mut row);
         replay.push_row(&row);
     }
     let mut q_max = QMax::default();
@@ -54,20 +54,20 @@ fn valid_state() -> LearnerState {
     overestimation.record(Probe::new(1.0, 0.5), 50);
     let opt = OptimizerState { step: 3, exp_avg: vec![vec![0.1, 0.2], vec![]], exp_avg_sq: vec![vec![0.01, 0.04], vec![]] };
     LearnerState {
+        algo: "ddpg-cos".into(),
         counters: Counters { env_steps: 300, updates: 150, episodes: 2, rejected_transitions: 1, lag_sum: 4.0, lag_batches: 2 },
         epoch: 1,
         wall_s: 2.5,
         q_max,
-        baseline: 0.75,
-        next_baseline_at: 3000,
+        next_refresh_at: 3000,
         next_log_at: 1000,
         next_checkpoint_at: 1000,
         rng: ChaCha8Rng::seed_from_u64(7),
         evaluations,
         overestimation,
         last_compat: Some(Scores { cka: 1.0, nbs: 2.0, cka_pairs: [[0.5; 3]; 3], nbs_pairs: [[0.25; 3]; 3] }),
-        actor_opt: opt.clone(),
-        critic_opt: opt,
+        scalars: vec![("baseline".into(), 0.75)],
+        optimizers: vec![("actor".into(), opt.clone()), ("critic".into(), opt)],
         replay,
         network_crcs: ["actor", "critic", "actor_target", "critic_target"].iter().zip(1..).map(|(n, c)| (n.to_string(), c)).collect(),
     }
