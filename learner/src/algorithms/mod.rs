@@ -13,6 +13,7 @@ pub mod d4pg;
 pub mod ddpg;
 pub mod sac;
 pub mod td3;
+pub mod twin_critics;
 
 use crate::adam::Adam;
 use crate::figures::UpdateFigures;

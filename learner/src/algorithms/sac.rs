@@ -12,7 +12,8 @@
 //! alpha in the critic and actor losses is its value before this update's temperature step.
 //! The actors sample from the policy; evaluation takes tanh(m(s)). Gradients by autograd.
 
-use super::{Algorithm, descend, mse, standard_normal};
+use super::twin_critics::TwinCritics;
+use super::{Algorithm, descend, standard_normal};
 use crate::adam::Adam;
 use crate::algorithms::ddpg::td_target;
 use crate::figures::UpdateFigures;
@@ -43,15 +44,13 @@ pub fn sample_with_log_prob(actor: &ActorNet, obs: &Tensor, eps: &Tensor, log_st
     (u.tanh(), log_prob)
 }
 
-/// The actor, twin critics with their targets, the temperature and the optimizers.
+/// The actor, the twin critics, the temperature and the optimizers.
 pub struct Sac {
     pub actor: ActorNet,
-    pub critics: [CriticNet; 2],
-    pub critic_targets: [CriticNet; 2],
+    pub twins: TwinCritics,
     /// log alpha, one value, in a buffer of its own for its optimizer.
     log_alpha: FlatParameters,
     actor_opt: Adam,
-    critic_opts: [Adam; 2],
     alpha_opt: Adam,
     gamma: f64,
     tau: f64,
@@ -62,18 +61,14 @@ pub struct Sac {
 impl Sac {
     pub fn new(device: Device, layout: ActorLayout, config: &LearnerSection, settings: &SacSection) -> Self {
         let actor = ActorNet::new(device, layout, config.init);
-        let critic = || CriticNet::new(device, layout.obs_dim, layout.act_dim, layout.hidden, config.init);
-        let critics = [critic(), critic()];
         let log_alpha = FlatParameters::adopt(vec![Tensor::full([1], settings.initial_alpha.ln(), (Kind::Float, device)).set_requires_grad(true)]);
         Self {
-            critic_targets: [critics[0].duplicate(), critics[1].duplicate()],
             actor_opt: Adam::new(&actor.mlp.flat, config.actor_lr),
-            critic_opts: [Adam::new(&critics[0].mlp.flat, config.critic_lr), Adam::new(&critics[1].mlp.flat, config.critic_lr)],
+            twins: TwinCritics::new(device, layout, config),
             // A rate of 0 keeps alpha fixed (no step is taken).
             alpha_opt: Adam::new(&log_alpha, settings.alpha_lr.max(f64::MIN_POSITIVE)),
             log_alpha,
             actor,
-            critics,
             gamma: config.gamma,
             tau: config.tau,
             target_entropy: settings.target_entropy_for(layout.act_dim),
@@ -99,8 +94,7 @@ impl Sac {
     pub fn targets(&self, batch: &Batch, eps: &Tensor, alpha: f64) -> Tensor {
         tch::no_grad(|| {
             let (next_action, next_log_prob) = sample_with_log_prob(&self.actor, &batch.next_obs, eps, self.log_std_range());
-            let [q1, q2] = &self.critic_targets;
-            let q_next = q1.forward(&batch.next_obs, &next_action).minimum(&q2.forward(&batch.next_obs, &next_action)) - next_log_prob * alpha;
+            let q_next = self.twins.target_min(&batch.next_obs, &next_action) - next_log_prob * alpha;
             td_target(&batch.reward, &batch.terminated, &q_next, self.gamma)
         })
     }
@@ -109,14 +103,7 @@ impl Sac {
     fn critic_step(&mut self, batch: &Batch, alpha: f64, rng: &mut dyn rand::RngCore) -> (Tensor, Tensor) {
         let eps = standard_normal(rng, batch.size() as i64, batch.action.size()[1], batch.action.device());
         let y = self.targets(batch, &eps, alpha);
-        let mut first = None;
-        for (critic, opt) in self.critics.iter_mut().zip(&mut self.critic_opts) {
-            let q = critic.forward(&batch.obs, &batch.action);
-            let loss = mse(&q, &y);
-            descend(&mut critic.mlp, opt, &loss);
-            first.get_or_insert((loss.detach(), q.detach().mean(Kind::Float)));
-        }
-        first.expect("two critics")
+        self.twins.step(batch, &y)
     }
 }
 
@@ -137,15 +124,9 @@ impl Algorithm for Sac {
             self.alpha_opt.step(&mut self.log_alpha);
         }
         let (critic_loss, mean_q) = self.critic_step(last, alpha, rng);
-        let [q1, q2] = &self.critics;
-        let q = q1.forward(&last.obs, &action).minimum(&q2.forward(&last.obs, &action));
-        let actor_loss = (&log_prob * alpha - q).mean(Kind::Float);
+        let actor_loss = (&log_prob * alpha - self.twins.min(&last.obs, &action)).mean(Kind::Float);
         descend(&mut self.actor.mlp, &mut self.actor_opt, &actor_loss);
-        tch::no_grad(|| {
-            for (target, critic) in self.critic_targets.iter_mut().zip(&self.critics) {
-                target.mlp.soft_update_from(&critic.mlp, self.tau);
-            }
-        });
+        self.twins.soft_update(self.tau);
         UpdateFigures { critic_loss, actor_loss: actor_loss.detach(), mean_q, target_clipped_share: None, rates: None, warmup_share: last.warmup_share() }
     }
 
@@ -158,27 +139,23 @@ impl Algorithm for Sac {
     }
 
     fn critic(&self) -> &CriticNet {
-        &self.critics[0]
+        &self.twins.critics[0]
     }
 
     fn networks(&self) -> Vec<(&'static str, &Mlp)> {
-        let ([c1, c2], [t1, t2]) = (&self.critics, &self.critic_targets);
-        vec![("actor", &self.actor.mlp), ("critic", &c1.mlp), ("critic_target", &t1.mlp), ("critic2", &c2.mlp), ("critic2_target", &t2.mlp)]
+        [("actor", &self.actor.mlp)].into_iter().chain(self.twins.networks()).collect()
     }
 
     fn networks_mut(&mut self) -> Vec<(&'static str, &mut Mlp)> {
-        let ([c1, c2], [t1, t2]) = (&mut self.critics, &mut self.critic_targets);
-        vec![("actor", &mut self.actor.mlp), ("critic", &mut c1.mlp), ("critic_target", &mut t1.mlp), ("critic2", &mut c2.mlp), ("critic2_target", &mut t2.mlp)]
+        [("actor", &mut self.actor.mlp)].into_iter().chain(self.twins.networks_mut()).collect()
     }
 
     fn optimizers(&self) -> Vec<(&'static str, &Adam)> {
-        let [o1, o2] = &self.critic_opts;
-        vec![("actor", &self.actor_opt), ("critic", o1), ("critic2", o2), ("alpha", &self.alpha_opt)]
+        [("actor", &self.actor_opt), ("alpha", &self.alpha_opt)].into_iter().chain(self.twins.optimizers()).collect()
     }
 
     fn optimizers_mut(&mut self) -> Vec<(&'static str, &mut Adam)> {
-        let [o1, o2] = &mut self.critic_opts;
-        vec![("actor", &mut self.actor_opt), ("critic", o1), ("critic2", o2), ("alpha", &mut self.alpha_opt)]
+        [("actor", &mut self.actor_opt), ("alpha", &mut self.alpha_opt)].into_iter().chain(self.twins.optimizers_mut()).collect()
     }
 
     fn scalars(&self) -> Vec<(&'static str, f64)> {
@@ -276,7 +253,7 @@ mod tests {
         let eps = standard_normal(&mut ChaCha8Rng::seed_from_u64(4), 64, 2, Device::Cpu);
         let y = s.targets(&batch, &eps, 0.3);
         let (a, lp) = sample_with_log_prob(&s.actor, &batch.next_obs, &eps, (-20.0, 2.0));
-        let [q1, q2] = &s.critic_targets;
+        let [q1, q2] = &s.twins.targets;
         let soft = q1.forward(&batch.next_obs, &a).minimum(&q2.forward(&batch.next_obs, &a)) - lp * 0.3;
         let expected = td_target(&batch.reward, &batch.terminated, &soft, 0.95);
         assert!((y - expected).abs().max().double_value(&[]) < 1e-5);
@@ -289,16 +266,16 @@ mod tests {
         let batch = buf.gather(&(0..128).collect::<Vec<_>>(), Device::Cpu);
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         let before: Vec<Tensor> = s.networks().iter().map(|(_, n)| n.flat.values().copy()).collect();
-        let critic_before = s.critics[0].mlp.flat.values().copy();
-        let target_before = s.critic_targets[0].mlp.flat.values().copy();
+        let critic_before = s.twins.critics[0].mlp.flat.values().copy();
+        let target_before = s.twins.targets[0].mlp.flat.values().copy();
         let figures = s.update(std::slice::from_ref(&batch), &QMax::default(), &mut rng);
         assert!(figures.critic_loss.double_value(&[]).is_finite() && figures.actor_loss.double_value(&[]).is_finite());
         for ((name, net), b) in s.networks().iter().zip(&before) {
             assert!(!net.flat.values().equal(b), "{name} did not move");
         }
-        let expected = &target_before + (s.critics[0].mlp.flat.values() - &target_before) * 0.005;
-        assert!((s.critic_targets[0].mlp.flat.values() - expected).abs().max().double_value(&[]) < 1e-6);
-        assert!(!s.critics[0].mlp.flat.values().equal(&critic_before));
+        let expected = &target_before + (s.twins.critics[0].mlp.flat.values() - &target_before) * 0.005;
+        assert!((s.twins.targets[0].mlp.flat.values() - expected).abs().max().double_value(&[]) < 1e-6);
+        assert!(!s.twins.critics[0].mlp.flat.values().equal(&critic_before));
         // A fresh policy's entropy is far above -|A|: alpha falls, step after step.
         let mut alpha = s.alpha();
         assert!(alpha < 1.0);

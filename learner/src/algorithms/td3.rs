@@ -11,7 +11,8 @@
 //! sigma, c and d are `[td3]`'s (0.2, 0.5, 2); network, batch, gamma, tau and learning rates
 //! the shared `[learner]` ones. Gradients by autograd.
 
-use super::{Algorithm, descend, mse, standard_normal};
+use super::twin_critics::TwinCritics;
+use super::{Algorithm, descend, standard_normal};
 use crate::adam::Adam;
 use crate::algorithms::ddpg::td_target;
 use crate::figures::UpdateFigures;
@@ -23,14 +24,12 @@ use cocrit_protocol::ActorLayout;
 use cocrit_protocol::config::{LearnerSection, Td3Section};
 use tch::{Device, Kind, Tensor};
 
-/// The actor, twin critics, their targets and optimizers.
+/// The actor, its target and optimizer, and the twin critics.
 pub struct Td3 {
     pub actor: ActorNet,
     pub actor_target: ActorNet,
-    pub critics: [CriticNet; 2],
-    pub critic_targets: [CriticNet; 2],
+    pub twins: TwinCritics,
     actor_opt: Adam,
-    critic_opts: [Adam; 2],
     gamma: f64,
     tau: f64,
     settings: Td3Section,
@@ -41,15 +40,11 @@ pub struct Td3 {
 impl Td3 {
     pub fn new(device: Device, layout: ActorLayout, config: &LearnerSection, settings: &Td3Section) -> Self {
         let actor = ActorNet::new(device, layout, config.init);
-        let critic = || CriticNet::new(device, layout.obs_dim, layout.act_dim, layout.hidden, config.init);
-        let critics = [critic(), critic()];
         Self {
             actor_target: actor.duplicate(),
-            critic_targets: [critics[0].duplicate(), critics[1].duplicate()],
             actor_opt: Adam::new(&actor.mlp.flat, config.actor_lr),
-            critic_opts: [Adam::new(&critics[0].mlp.flat, config.critic_lr), Adam::new(&critics[1].mlp.flat, config.critic_lr)],
             actor,
-            critics,
+            twins: TwinCritics::new(device, layout, config),
             gamma: config.gamma,
             tau: config.tau,
             settings: settings.clone(),
@@ -68,9 +63,7 @@ impl Td3 {
     pub fn targets(&self, batch: &Batch, noise: &Tensor) -> Tensor {
         tch::no_grad(|| {
             let next_action = self.smoothed_target_action(&batch.next_obs, noise);
-            let [q1, q2] = &self.critic_targets;
-            let q_next = q1.forward(&batch.next_obs, &next_action).minimum(&q2.forward(&batch.next_obs, &next_action));
-            td_target(&batch.reward, &batch.terminated, &q_next, self.gamma)
+            td_target(&batch.reward, &batch.terminated, &self.twins.target_min(&batch.next_obs, &next_action), self.gamma)
         })
     }
 
@@ -78,20 +71,13 @@ impl Td3 {
     fn critic_step(&mut self, batch: &Batch, rng: &mut dyn rand::RngCore) -> (Tensor, Tensor) {
         let noise = standard_normal(rng, batch.size() as i64, batch.action.size()[1], batch.action.device());
         let y = self.targets(batch, &noise);
-        let mut first = None;
-        for (critic, opt) in self.critics.iter_mut().zip(&mut self.critic_opts) {
-            let q = critic.forward(&batch.obs, &batch.action);
-            let loss = mse(&q, &y);
-            descend(&mut critic.mlp, opt, &loss);
-            first.get_or_insert((loss.detach(), q.detach().mean(Kind::Float)));
-        }
         self.critic_steps += 1;
-        first.expect("two critics")
+        self.twins.step(batch, &y)
     }
 
     /// L_mu = -mean Q1(s, mu(s)) through the critic as it stands.
     fn actor_loss(&self, obs: &Tensor) -> Tensor {
-        -self.critics[0].forward(obs, &self.actor.forward(obs)).mean(Kind::Float)
+        -self.twins.critics[0].forward(obs, &self.actor.forward(obs)).mean(Kind::Float)
     }
 }
 
@@ -111,12 +97,8 @@ impl Algorithm for Td3 {
         let actor_loss = if delayed_step_due {
             let loss = self.actor_loss(&batch.obs);
             descend(&mut self.actor.mlp, &mut self.actor_opt, &loss);
-            tch::no_grad(|| {
-                self.actor_target.mlp.soft_update_from(&self.actor.mlp, self.tau);
-                for (target, critic) in self.critic_targets.iter_mut().zip(&self.critics) {
-                    target.mlp.soft_update_from(&critic.mlp, self.tau);
-                }
-            });
+            tch::no_grad(|| self.actor_target.mlp.soft_update_from(&self.actor.mlp, self.tau));
+            self.twins.soft_update(self.tau);
             loss.detach()
         } else {
             tch::no_grad(|| self.actor_loss(&batch.obs))
@@ -133,27 +115,23 @@ impl Algorithm for Td3 {
     }
 
     fn critic(&self) -> &CriticNet {
-        &self.critics[0]
+        &self.twins.critics[0]
     }
 
     fn networks(&self) -> Vec<(&'static str, &Mlp)> {
-        let ([c1, c2], [t1, t2]) = (&self.critics, &self.critic_targets);
-        vec![("actor", &self.actor.mlp), ("critic", &c1.mlp), ("actor_target", &self.actor_target.mlp), ("critic_target", &t1.mlp), ("critic2", &c2.mlp), ("critic2_target", &t2.mlp)]
+        [("actor", &self.actor.mlp), ("actor_target", &self.actor_target.mlp)].into_iter().chain(self.twins.networks()).collect()
     }
 
     fn networks_mut(&mut self) -> Vec<(&'static str, &mut Mlp)> {
-        let ([c1, c2], [t1, t2]) = (&mut self.critics, &mut self.critic_targets);
-        vec![("actor", &mut self.actor.mlp), ("critic", &mut c1.mlp), ("actor_target", &mut self.actor_target.mlp), ("critic_target", &mut t1.mlp), ("critic2", &mut c2.mlp), ("critic2_target", &mut t2.mlp)]
+        [("actor", &mut self.actor.mlp), ("actor_target", &mut self.actor_target.mlp)].into_iter().chain(self.twins.networks_mut()).collect()
     }
 
     fn optimizers(&self) -> Vec<(&'static str, &Adam)> {
-        let [o1, o2] = &self.critic_opts;
-        vec![("actor", &self.actor_opt), ("critic", o1), ("critic2", o2)]
+        [("actor", &self.actor_opt)].into_iter().chain(self.twins.optimizers()).collect()
     }
 
     fn optimizers_mut(&mut self) -> Vec<(&'static str, &mut Adam)> {
-        let [o1, o2] = &mut self.critic_opts;
-        vec![("actor", &mut self.actor_opt), ("critic", o1), ("critic2", o2)]
+        [("actor", &mut self.actor_opt)].into_iter().chain(self.twins.optimizers_mut()).collect()
     }
 
     fn scalars(&self) -> Vec<(&'static str, f64)> {
@@ -194,7 +172,7 @@ mod tests {
         assert!((&a - &expected).abs().max().double_value(&[]) < 1e-6, "the smoothing noise is clipped to +-0.5");
         assert!(a.abs().max().double_value(&[]) <= 1.0);
         let y = t.targets(&batch, &noise);
-        let [q1, q2] = &t.critic_targets;
+        let [q1, q2] = &t.twins.targets;
         let (q1, q2) = (q1.forward(&batch.next_obs, &a), q2.forward(&batch.next_obs, &a));
         assert!(q1.ne_tensor(&q2).any().int64_value(&[]) == 1, "two independent critics");
         let q = Vec::<f32>::try_from(q1.flatten(0, -1)).unwrap().into_iter().zip(Vec::<f32>::try_from(q2.flatten(0, -1)).unwrap()).map(|(a, b)| a.min(b));
@@ -215,12 +193,12 @@ mod tests {
             let mut actor_moves = 0;
             let mut target_moves = 0;
             for _ in 0..6 {
-                let (actor, target, critic) = (t.actor.flatten(), t.critic_targets[1].mlp.flat.values().copy(), t.critics[1].mlp.flat.values().copy());
+                let (actor, target, critic) = (t.actor.flatten(), t.twins.targets[1].mlp.flat.values().copy(), t.twins.critics[1].mlp.flat.values().copy());
                 let figures = t.update(std::slice::from_ref(&batch), &QMax::default(), &mut rng);
                 assert!(figures.actor_loss.double_value(&[]).is_finite());
                 actor_moves += usize::from(t.actor.flatten() != actor);
-                target_moves += usize::from(!t.critic_targets[1].mlp.flat.values().equal(&target));
-                assert!(!t.critics[1].mlp.flat.values().equal(&critic), "both critics step every update");
+                target_moves += usize::from(!t.twins.targets[1].mlp.flat.values().equal(&target));
+                assert!(!t.twins.critics[1].mlp.flat.values().equal(&critic), "both critics step every update");
             }
             assert_eq!((actor_moves, target_moves), (6 / delay as usize, 6 / delay as usize), "delay {delay}");
             assert_eq!(t.critic_steps, 6);
@@ -253,7 +231,7 @@ mod tests {
         let reward = -(&mu - 0.5).square().sum_dim_intlist(1, true, Kind::Float) + 1.0;
         let achieved = reward.mean(Kind::Float).double_value(&[]);
         assert!(achieved > 0.95, "the actor should act near the best action 0.5 (reward 1; the initial actor's ~0.5): {achieved}");
-        let q = t.critics[0].forward(&batch.obs, &mu);
+        let q = t.twins.critics[0].forward(&batch.obs, &mu);
         let error = (q - reward).abs().mean(Kind::Float).double_value(&[]);
         assert!(error < 0.1, "Q(s, mu(s)) should be its reward: mean error {error}");
     }
