@@ -30,6 +30,7 @@ import json
 import math
 import statistics
 import sys
+import textwrap
 import tomllib
 from pathlib import Path
 
@@ -195,6 +196,12 @@ def write_table(runs, out):
     return lines
 
 
+def legend(ax):
+    """The axes' legend below them, long group names wrapped."""
+    handles, labels = ax.get_legend_handles_labels()
+    ax.legend(handles, [textwrap.fill(label, 70) for label in labels], fontsize="x-small", loc="upper center", bbox_to_anchor=(0.5, -0.15), ncols=2, frameon=False)
+
+
 def new_figure(title, rows=1):
     fig, axes = plt.subplots(rows, 1, figsize=FIG_SIZE, dpi=DPI, squeeze=False, layout="constrained")
     fig.suptitle(title)
@@ -223,7 +230,7 @@ def plot_curves(env, groups, out):
         ax.fill_between(x, lo, hi, alpha=0.2)
     ax.set_xlabel("env steps")
     ax.set_ylabel("mean test return")
-    ax.legend(fontsize="small")
+    legend(ax)
     return save(fig, out / f"curves-{env}.png")
 
 
@@ -232,19 +239,19 @@ def plot_compat(env, groups, out):
     scored = {g: m for g, m in scored.items() if m}
     if not scored:
         return None
-    fig, axes = new_figure(f"{env}: actor-critic compatibility (sum over 3 x 3 layer pairs, mean over seeds)", rows=2)
+    fig, axes = new_figure(f"{env}: actor-critic CKA and NBS (sums over 3 x 3 layer pairs)", rows=2)
     for group, members in scored.items():
         for ax, k, name in ((axes[0], 1, "CKA"), (axes[1], 2, "NBS")):
             x, mean, _, _ = on_grid(members, lambda r: r.compat[0], lambda r, k=k: r.compat[k])
             ax.plot(x, mean, label=group)
             ax.set_ylabel(name)
     axes[1].set_xlabel("env steps")
-    axes[0].legend(fontsize="small")
+    legend(axes[1])
     return save(fig, out / f"compat-{env}.png")
 
 
 def plot_overestimation(env, groups, out):
-    fig, (ax,) = new_figure(f"{env}: the critic's mean Q (solid) against the mean discounted return (dashed)")
+    fig, (ax,) = new_figure(f"{env}: critic's mean Q (solid), mean discounted return (dashed)")
     for group, members in groups.items():
         finite = [r for r in members if np.isfinite(r.mean_q).all() and np.isfinite(r.discounted).all()]
         if not finite:
@@ -253,12 +260,12 @@ def plot_overestimation(env, groups, out):
         _, ret, _, _ = on_grid(finite, lambda r: r.steps, lambda r: r.discounted)
         share = [r.summary.get("overestimation_share_above_max") for r in finite]
         share = [s for s in share if isinstance(s, (int, float)) and math.isfinite(s)]
-        label = f"{group}" + (f" (Q above max return: {100 * statistics.fmean(share):.0f} % of evaluations)" if share else "")
+        label = f"{group}" + (f", Q above the max return in {100 * statistics.fmean(share):.0f} % of evaluations" if share else "")
         line, = ax.plot(x, q, label=label)
         ax.plot(x, ret, linestyle="--", color=line.get_color())
     ax.set_xlabel("env steps")
     ax.set_ylabel("discounted return")
-    ax.legend(fontsize="small")
+    legend(ax)
     return save(fig, out / f"overestimation-{env}.png")
 
 
@@ -273,7 +280,7 @@ def plot_sensitivity(env, groups, out):
             if len(sets) < 2 or not all(set(m[0].varying) == {field} for m in sets):
                 continue
             points = sorted((float(m[0].varying[field]), *aggregate(m)[:2]) for m in sets)
-            fig, (ax,) = new_figure(f"{env}, {algo}: best mean test return against {short} (mean +- std over seeds)")
+            fig, (ax,) = new_figure(f"{env}, {algo}: best mean test return against {short} (mean +- std)")
             ax.errorbar([p[0] for p in points], [p[1] for p in points], yerr=[p[2] for p in points], marker="o", capsize=4)
             ax.set_xlabel(f"{short} ({field})")
             ax.set_ylabel("best mean test return")
