@@ -80,3 +80,20 @@ pub fn pids_matching(needles: &[&str]) -> Vec<i32> {
     }
     out
 }
+
+/// Runs the Python unittest files in `dir` (relative to the repository root) with the set-up's
+/// interpreter (`COCRIT_PYTHON`, or `python3` from PATH, which the scripts make `.venv`'s);
+/// fails the test, with Python's output, unless they pass and at least `min_tests` ran, none
+/// skipped.
+pub fn python_tests_pass(dir: &str, min_tests: usize) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let out = Command::new(std::env::var_os("COCRIT_PYTHON").unwrap_or_else(|| "python3".into()))
+        .args(["-m", "unittest", "discover", "-v", "-s", dir])
+        .current_dir(&root)
+        .output()
+        .expect("starting python (deploy/setup.sh installs the Python packages into .venv)");
+    let text = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "the Python tests in {dir} failed:\n{text}");
+    let ran: usize = text.lines().find_map(|l| l.strip_prefix("Ran ")).and_then(|l| l.split(' ').next()).and_then(|n| n.parse().ok()).unwrap_or(0);
+    assert!(ran >= min_tests && !text.contains("skipped"), "too few tests ran in {dir}, or some were skipped:\n{text}");
+}
