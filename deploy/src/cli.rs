@@ -246,12 +246,12 @@ mod tests {
         let e = args(&["--config", cfg.to_str().unwrap(), "--run-dir", dir.join("run").to_str().unwrap()]).resolve().unwrap_err().to_string();
         assert!(e.contains("learner.replay_capacity") && e.contains("100000000000") && e.contains("GiB") && e.contains("at most"), "{e}");
         assert!(!dir.join("run").exists(), "nothing is created for a refused run");
-        // The figures: the swing-up's rows are 2 * 5 + 1 + 3 = 14 floats, 56 bytes.
+        // The figures: the swing-up's rows are 2 * 5 + 1 + 4 = 15 floats, 60 bytes.
         let mut config = RunConfig::default();
         config.learner.replay_capacity = 1000;
-        check_replay_memory(&config, Some(56_000)).unwrap();
-        let e = check_replay_memory(&config, Some(55_999)).unwrap_err().to_string();
-        assert!(e.contains("56 bytes a row on inverted_pendulum_swingup") && e.contains("at most 999 rows"), "{e}");
+        check_replay_memory(&config, Some(60_000)).unwrap();
+        let e = check_replay_memory(&config, Some(59_999)).unwrap_err().to_string();
+        assert!(e.contains("60 bytes a row on inverted_pendulum_swingup") && e.contains("at most 999 rows"), "{e}");
         check_replay_memory(&config, None).unwrap();
         assert!(available_memory().is_some_and(|b| b > 1 << 20), "this machine reports MemAvailable");
         std::fs::remove_dir_all(&dir).unwrap();
