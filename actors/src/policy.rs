@@ -1,7 +1,8 @@
 //! The actor network's forward pass in plain Rust, from the flat weight vector the learner
-//! broadcasts (layout in `cocrit_protocol::layout`): the deterministic policy's action, or a
-//! squashed Gaussian's mean action and samples. Tests in the learner pin both heads to the
-//! tch forward pass.
+//! broadcasts (layout in `cocrit_protocol::layout`): the deterministic policy's action, a
+//! squashed Gaussian's mean action and samples, or a Gaussian's (state-independent log std)
+//! mean action, samples with their log-density, and its value network's estimates. Tests in
+//! the learner pin every head to the tch forward pass.
 
 use cocrit_protocol::layout::{Activation, ActorLayout, PolicyHead};
 use cocrit_protocol::messages::{MessageError, WeightsHeader};
@@ -73,8 +74,39 @@ impl Policy {
             *a = match self.layout.head {
                 PolicyHead::Deterministic => *u,
                 PolicyHead::SquashedGaussian => u.tanh(),
+                PolicyHead::Gaussian => u.clamp(-1.0, 1.0),
             };
         }
+    }
+
+    /// A Gaussian policy's exploring action: `action` = mean + std eps, eps ~ N(0, I), not
+    /// clipped (the env's input is its clip to [-1, 1]); returns the sample's log-density
+    /// sum_i (-eps_i^2 / 2 - log std_i - ln(2 pi) / 2).
+    pub fn sample_gaussian<R: Rng>(&mut self, obs: &[f32], action: &mut [f32], rng: &mut R) -> f32 {
+        assert_eq!(self.layout.head, PolicyHead::Gaussian, "only a Gaussian policy has a state-independent log std");
+        self.forward(obs);
+        let start = self.layout.policy_param_count();
+        let log_std = &self.params[start..start + self.layout.act_dim];
+        let mut log_prob = 0.0f32;
+        for ((a, u), s) in action.iter_mut().zip(&self.head_out).zip(log_std) {
+            let eps: f32 = StandardNormal.sample(rng);
+            *a = u + s.exp() * eps;
+            log_prob += -0.5 * eps * eps - s - HALF_LN_2PI;
+        }
+        log_prob
+    }
+
+    /// V(obs) by the value network that comes with a Gaussian policy.
+    pub fn value(&mut self, obs: &[f32]) -> f32 {
+        let layers = self.layout.value_layers().expect("only a Gaussian policy comes with a value network");
+        let start = self.layout.policy_param_count() + self.layout.log_std_len();
+        let (p1, rest) = self.params[start..].split_at(layers[0].0 * layers[0].1 + layers[0].1);
+        let (p2, p3) = rest.split_at(layers[1].0 * layers[1].1 + layers[1].1);
+        let mut out = [0.0f32];
+        dense(p1, obs, &mut self.hidden_a, layers[0].2);
+        dense(p2, &self.hidden_a, &mut self.hidden_b, layers[1].2);
+        dense(p3, &self.hidden_b, &mut out, layers[2].2);
+        out[0]
     }
 
     /// An exploring action: a squashed Gaussian's sample tanh(mean + std eps), eps ~ N(0, I),
@@ -92,16 +124,19 @@ impl Policy {
         }
     }
 
-    /// The last layer's outputs on `obs`, into `head_out`.
+    /// The policy's last layer's outputs on `obs`, into `head_out`.
     fn forward(&mut self, obs: &[f32]) {
         let [l1, l2, l3] = self.layout.layers();
-        let (p1, rest) = self.params.split_at(l1.0 * l1.1 + l1.1);
+        let (p1, rest) = self.params[..self.layout.policy_param_count()].split_at(l1.0 * l1.1 + l1.1);
         let (p2, p3) = rest.split_at(l2.0 * l2.1 + l2.1);
         dense(p1, obs, &mut self.hidden_a, l1.2);
         dense(p2, &self.hidden_a, &mut self.hidden_b, l2.2);
         dense(p3, &self.hidden_b, &mut self.head_out, l3.2);
     }
 }
+
+/// ln(2 pi) / 2, the Gaussian log-density's constant per dimension.
+const HALF_LN_2PI: f32 = 0.918_938_5;
 
 /// out = act(W x + b) with `params` = [W (out x in, row-major), b (out)].
 fn dense(params: &[f32], input: &[f32], out: &mut [f32], activation: Activation) {
@@ -192,6 +227,46 @@ mod tests {
         };
         let (upper, lower) = (spread(5.0, (-20.0, -3.0), &mut rng), spread(-30.0, (-1.0, 2.0), &mut rng));
         assert!((upper / (-3f64).exp() - 1.0).abs() < 0.05 && (lower / (-1f64).exp() - 1.0).abs() < 0.05, "{upper} {lower}");
+    }
+
+    #[test]
+    fn a_gaussian_acts_with_its_clipped_mean_samples_around_it_and_values_states() {
+        // obs 1, hidden 1, act 2: h1 = relu(x), h2 = tanh(h1), mean = (3 h2, -h2), log std
+        // (-1, 0.5); value: relu(2x), tanh(.), 4 (.) - 1.
+        let layout = ActorLayout::new(1, 1, 2).with_head(PolicyHead::Gaussian);
+        let mut p = Policy::new(layout);
+        #[rustfmt::skip]
+        let params = [1.0, 0.0,  1.0, 0.0,  3.0, -1.0, 0.0, 0.0,   -1.0, 0.5,   2.0, 0.0,  1.0, 0.0,  4.0, -1.0];
+        assert_eq!(params.len(), layout.param_count());
+        p.load_params(&params);
+        let h2 = 0.5f32.tanh();
+        let mean = [3.0 * h2, -h2];
+        let mut out = [0.0; 2];
+        p.act(&[0.5], &mut out);
+        assert_eq!(out, [mean[0].min(1.0), mean[1]], "evaluation takes the mean, clipped to [-1, 1]");
+        assert!((p.value(&[0.5]) - (4.0 * 1.0f32.tanh() - 1.0)).abs() < 1e-6);
+        assert!((p.value(&[-0.5]) + 1.0).abs() < 1e-6, "relu cuts a negative input");
+        // Samples: N(mean, diag(e^-1, e^0.5)^2), unclipped, each with its log-density.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let std = [(-1.0f32).exp(), 0.5f32.exp()];
+        let n = 20_000;
+        let (mut sums, mut squares, mut beyond) = ([0.0f64; 2], [0.0f64; 2], 0);
+        for _ in 0..n {
+            let log_prob = p.sample_gaussian(&[0.5], &mut out, &mut rng);
+            let density: f32 = (0..2).map(|i| -0.5 * ((out[i] - mean[i]) / std[i]).powi(2) - std[i].ln() - 0.5 * (2.0 * std::f32::consts::PI).ln()).sum();
+            assert!((log_prob - density).abs() < 1e-4, "{log_prob} vs {density}");
+            beyond += out.iter().filter(|a| a.abs() > 1.0).count();
+            for i in 0..2 {
+                sums[i] += f64::from(out[i] - mean[i]);
+                squares[i] += f64::from(out[i] - mean[i]).powi(2);
+            }
+        }
+        for i in 0..2 {
+            let (m, sd) = (sums[i] / n as f64, (squares[i] / n as f64).sqrt());
+            assert!(m.abs() < 5.0 * f64::from(std[i]) / (n as f64).sqrt(), "dimension {i}: mean offset {m}");
+            assert!((sd / f64::from(std[i]) - 1.0).abs() < 0.02, "dimension {i}: std {sd} vs {}", std[i]);
+        }
+        assert!(beyond > 0, "samples are not clipped");
     }
 
     #[test]

@@ -102,6 +102,11 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
                 }
                 // SAC explores by its own distribution; `[actor]`'s noise does not apply.
                 PolicyHead::SquashedGaussian => policy.sample(&obs, &mut action, &mut rng),
+                // Into transition rows the env's input goes: the sample clipped to [-1, 1].
+                PolicyHead::Gaussian => {
+                    policy.sample_gaussian(&obs, &mut action, &mut rng);
+                    action.iter_mut().for_each(|a| *a = a.clamp(-1.0, 1.0));
+                }
             }
         } else {
             action.iter_mut().for_each(|a| *a = rng.random_range(-1.0..=1.0));

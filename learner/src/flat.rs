@@ -111,6 +111,18 @@ impl FlatParameters {
         let _ = Tensor::cat_out(&self.gradients, &flat, 0);
     }
 
+    /// The gradients of `loss` with respect to every parameter of every one of `networks`,
+    /// each into its own gradient buffer, from one backward pass (zero for a parameter the
+    /// loss does not depend on).
+    pub fn compute_gradients_jointly(loss: &Tensor, networks: &mut [&mut FlatParameters]) {
+        let inputs: Vec<Tensor> = networks.iter().flat_map(|n| n.views.iter().map(Tensor::shallow_clone)).collect();
+        let mut per_parameter = Tensor::run_backward(&[loss], &inputs, false, false).into_iter();
+        for net in networks.iter_mut() {
+            let flat: Vec<Tensor> = per_parameter.by_ref().zip(&net.views).take(net.views.len()).map(|(g, p)| if g.defined() { g.view([-1]) } else { p.detach().zeros_like().view([-1]) }).collect();
+            let _ = Tensor::cat_out(&net.gradients, &flat, 0);
+        }
+    }
+
     /// values <- values + weight (source - values), in one operation.
     pub fn lerp_towards(&mut self, source: &FlatParameters, weight: f64) {
         let _ = self.values.lerp_(&source.values, weight);

@@ -2,7 +2,10 @@
 //! its own VarStore so that optimizers, target copies and soft updates address one network.
 //!
 //! Actor: Linear(obs, h) ReLU, Linear(h, h) Tanh, Linear(h, act) Tanh; SAC's squashed
-//! Gaussian actor ends in Linear(h, 2 act) (mean and log std, see `cocrit_protocol::layout`).
+//! Gaussian actor ends in Linear(h, 2 act) (mean and log std, see `cocrit_protocol::layout`);
+//! the on-policy Gaussian actor (A2C, PPO) in Linear(h, act), the mean, beside a log std
+//! variable of its own (`log_std`, one per action dimension, in the same flat buffer).
+//! Value: Linear(obs, h) ReLU, Linear(h, h) Tanh, Linear(h, 1), V(s) of the on-policy methods.
 //! Critic: Linear(obs + act, h) ReLU, Linear(h, h) Tanh, Linear(h, 1); D4PG's categorical
 //! critic ends in Linear(h, atoms), the logits of a distribution of returns.
 //!
@@ -48,23 +51,37 @@ fn linear_config(init: NetworkInit, fan_in: i64) -> nn::LinearConfig {
     nn::LinearConfig { ws_init, bs_init: Some(pytorch), bias: true }
 }
 
-/// Three linear layers, the variables they live in, and the flat buffer those are views of.
+/// Three linear layers (and, for the on-policy Gaussian actor, a log std variable after them),
+/// the variables they live in, and the flat buffer those are views of.
 #[derive(Debug)]
 pub struct Mlp {
     pub vs: nn::VarStore,
     layers: [nn::Linear; 3],
     init: NetworkInit,
+    /// A state-independent log std over the outputs (`log_std`), the flat buffer's last entries.
+    log_std: Option<Tensor>,
     pub flat: FlatParameters,
 }
 
 impl Mlp {
     fn new(device: Device, sizes: [i64; 4], init: NetworkInit) -> Self {
+        Self::build(device, sizes, init, None)
+    }
+
+    /// Three layers and a log std variable of `sizes[3]` entries, each `initial`.
+    fn with_log_std(device: Device, sizes: [i64; 4], init: NetworkInit, initial: f64) -> Self {
+        Self::build(device, sizes, init, Some(initial))
+    }
+
+    fn build(device: Device, sizes: [i64; 4], init: NetworkInit, log_std: Option<f64>) -> Self {
         let vs = nn::VarStore::new(device);
         let root = vs.root();
         let layer = |name: &str, k: usize| nn::linear(&root / name, sizes[k], sizes[k + 1], linear_config(init, sizes[k]));
         let layers = [layer("l1", 0), layer("l2", 1), layer("l3", 2)];
-        let flat = FlatParameters::adopt(layers.iter().flat_map(|l| [l.ws.shallow_clone(), l.bs.as_ref().expect("linear layers have biases").shallow_clone()]).collect());
-        Self { vs, layers, init, flat }
+        let log_std = log_std.map(|v| root.var("log_std", &[sizes[3]], nn::Init::Const(v)));
+        let variables = layers.iter().flat_map(|l| [l.ws.shallow_clone(), l.bs.as_ref().expect("linear layers have biases").shallow_clone()]).chain(log_std.as_ref().map(Tensor::shallow_clone)).collect();
+        let flat = FlatParameters::adopt(variables);
+        Self { vs, layers, init, log_std, flat }
     }
 
     /// The three layers' outputs after their activations (the last one is the network's output).
@@ -94,7 +111,7 @@ impl Mlp {
     /// A network of the same shape with the same values on `device` (a target network, or a
     /// snapshot for work off the update path).
     pub fn duplicate_on(&self, sizes: [i64; 4], device: Device) -> Self {
-        let mut copy = Self::new(device, sizes, self.init);
+        let mut copy = Self::build(device, sizes, self.init, self.log_std.as_ref().map(|_| 0.0));
         tch::no_grad(|| copy.flat.copy_from(&self.flat));
         copy
     }
@@ -118,9 +135,15 @@ impl Mlp {
     pub fn device(&self) -> Device {
         self.vs.device()
     }
+
+    /// The log std variable, where the network has one.
+    pub fn log_std(&self) -> Option<&Tensor> {
+        self.log_std.as_ref()
+    }
 }
 
-/// The policy: deterministic mu(s), or a squashed Gaussian (the layout's head).
+/// The policy: deterministic mu(s), a squashed Gaussian, or a Gaussian with a
+/// state-independent log std (the layout's head).
 #[derive(Debug)]
 pub struct ActorNet {
     pub mlp: Mlp,
@@ -128,8 +151,19 @@ pub struct ActorNet {
 }
 
 impl ActorNet {
+    /// A deterministic or squashed Gaussian actor (a Gaussian one's log std starts at 0).
     pub fn new(device: Device, layout: ActorLayout, init: NetworkInit) -> Self {
-        Self { mlp: Mlp::new(device, Self::sizes(layout), init), layout }
+        Self::with_initial_log_std(device, layout, init, 0.0)
+    }
+
+    /// An actor whose log std, if its head has a state-independent one, starts at `log_std`.
+    pub fn with_initial_log_std(device: Device, layout: ActorLayout, init: NetworkInit, log_std: f64) -> Self {
+        let sizes = Self::sizes(layout);
+        let mlp = match layout.head {
+            PolicyHead::Gaussian => Mlp::with_log_std(device, sizes, init, log_std),
+            PolicyHead::Deterministic | PolicyHead::SquashedGaussian => Mlp::new(device, sizes, init),
+        };
+        Self { mlp, layout }
     }
 
     fn sizes(l: ActorLayout) -> [i64; 4] {
@@ -141,7 +175,8 @@ impl ActorNet {
     /// The squashed Gaussian's: its last layer is the Gaussian's parameters.
     pub const GAUSSIAN_ACTIVATIONS: [Activation; 3] = [Activation::Relu, Activation::Tanh, Activation::Identity];
 
-    /// The action without exploration: mu(obs), or a squashed Gaussian's tanh(mean).
+    /// The action without exploration: mu(obs), a squashed Gaussian's tanh(mean), or a
+    /// Gaussian's mean clipped to [-1, 1].
     pub fn forward(&self, obs: &Tensor) -> Tensor {
         let [_, _, out] = self.layer_outputs(obs);
         out
@@ -155,7 +190,18 @@ impl ActorNet {
                 let [h1, h2, out] = self.mlp.layer_outputs(obs, Self::GAUSSIAN_ACTIVATIONS);
                 [h1, h2, out.narrow(1, 0, self.layout.act_dim as i64).tanh()]
             }
+            PolicyHead::Gaussian => {
+                let [h1, h2, mean] = self.mlp.layer_outputs(obs, Self::GAUSSIAN_ACTIVATIONS);
+                [h1, h2, mean.clamp(-1.0, 1.0)]
+            }
         }
+    }
+
+    /// A Gaussian's mean ([rows, act]) and its state-independent log std ([act]).
+    pub fn mean_and_log_std(&self, obs: &Tensor) -> (Tensor, Tensor) {
+        let log_std = self.mlp.log_std().expect("only a Gaussian actor has a state-independent log std");
+        let [_, _, mean] = self.mlp.layer_outputs(obs, Self::GAUSSIAN_ACTIVATIONS);
+        (mean, log_std.shallow_clone())
     }
 
     /// A squashed Gaussian's mean and log standard deviation before any clamp ([rows, act] each).
@@ -188,6 +234,35 @@ impl ActorNet {
     /// A copy of [`Self::broadcast_values`].
     pub fn flatten(&self) -> Vec<f32> {
         Vec::<f32>::try_from(self.mlp.flat.values().to_device(Device::Cpu)).expect("a flat f32 buffer")
+    }
+}
+
+/// The state-value function V(s) of the on-policy methods.
+#[derive(Debug)]
+pub struct ValueNet {
+    pub mlp: Mlp,
+}
+
+impl ValueNet {
+    pub fn new(device: Device, obs_dim: usize, hidden: usize, init: NetworkInit) -> Self {
+        Self { mlp: Mlp::new(device, Self::sizes(obs_dim, hidden), init) }
+    }
+
+    fn sizes(obs_dim: usize, hidden: usize) -> [i64; 4] {
+        [obs_dim as i64, hidden as i64, hidden as i64, 1]
+    }
+
+    pub const ACTIVATIONS: [Activation; 3] = [Activation::Relu, Activation::Tanh, Activation::Identity];
+
+    /// V(obs), [rows, 1].
+    pub fn forward(&self, obs: &Tensor) -> Tensor {
+        let [_, _, v] = self.mlp.layer_outputs(obs, Self::ACTIVATIONS);
+        v
+    }
+
+    pub fn duplicate_on(&self, device: Device) -> Self {
+        let [obs_dim, hidden, _, _] = self.mlp.sizes();
+        Self { mlp: self.mlp.duplicate_on(Self::sizes(obs_dim as usize, hidden as usize), device) }
     }
 }
 
@@ -321,6 +396,41 @@ mod tests {
                 let expected = (mean[3 * i + k] + std[3 * i + k] * eps).tanh();
                 assert!((action[k] - expected).abs() < 1e-5, "row {i} dim {k}: a sample");
             }
+        }
+    }
+
+    #[test]
+    fn the_gaussians_rust_forward_equals_tchs_mean_log_density_and_value() {
+        use rand::SeedableRng;
+        tch::manual_seed(6);
+        let layout = ActorLayout::new(7, 64, 3).with_head(PolicyHead::Gaussian);
+        let actor = ActorNet::with_initial_log_std(Device::Cpu, layout, NetworkInit::Pytorch, -0.5);
+        let value = ValueNet::new(Device::Cpu, 7, 64, NetworkInit::Pytorch);
+        // The broadcast: the actor's buffer (layers, then log std), then the value network's.
+        let mut params = actor.flatten();
+        assert_eq!(params.len(), layout.policy_param_count() + layout.log_std_len());
+        assert!(params[layout.policy_param_count()..].iter().all(|&v| v == -0.5), "log std starts where asked");
+        params.extend(Vec::<f32>::try_from(value.mlp.flat.values()).unwrap());
+        assert_eq!(params.len(), layout.param_count());
+        let mut policy = Policy::new(layout);
+        policy.load_params(&params);
+        let obs = Tensor::randn([32, 7], (tch::Kind::Float, Device::Cpu)) * 2.0;
+        let inputs = Vec::<f32>::try_from(obs.flatten(0, -1)).unwrap();
+        let mean_action = Vec::<f32>::try_from(actor.forward(&obs).flatten(0, -1)).unwrap();
+        let values = Vec::<f32>::try_from(value.forward(&obs).flatten(0, -1)).unwrap();
+        let (mean, log_std) = actor.mean_and_log_std(&obs);
+        let mut action = [0.0; 3];
+        for (i, x) in inputs.chunks_exact(7).enumerate() {
+            policy.act(x, &mut action);
+            for k in 0..3 {
+                assert!((action[k] - mean_action[3 * i + k]).abs() < 1e-5, "row {i} dim {k}: the mean action");
+            }
+            assert!((policy.value(x) - values[i]).abs() < 1e-5, "row {i}: V(s)");
+            // The sample's log-density by tch's formula at the action the Rust policy drew.
+            let log_prob = policy.sample_gaussian(x, &mut action, &mut rand_chacha::ChaCha8Rng::seed_from_u64(i as u64));
+            let a = Tensor::from_slice(&action).view([1, 3]);
+            let expected = crate::algorithms::gaussian::log_prob(&mean.narrow(0, i as i64, 1), &log_std, &a).double_value(&[0, 0]);
+            assert!((f64::from(log_prob) - expected).abs() < 1e-4, "row {i}: log pi rust {log_prob} vs tch {expected}");
         }
     }
 

@@ -445,6 +445,78 @@ impl Default for D4pgSection {
     }
 }
 
+/// PPO's own settings (Schulman et al. 2017; the paper's clip 0.2, GAE lambda 0.95 and
+/// trajectory length, SB3's defaults where it is silent; gamma and the network sizes come from
+/// `[learner]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PpoSection {
+    /// Env steps each actor collects per policy iteration. Default 2048 (SB3's; the paper
+    /// writes 2049).
+    pub segment_steps: usize,
+    /// Passes over each iteration's data. Default 10.
+    pub epochs: usize,
+    /// Steps per gradient step. Default 64.
+    pub minibatch_size: usize,
+    /// The probability ratio is clipped to [1 - clip_range, 1 + clip_range]. Default 0.2.
+    pub clip_range: f64,
+    /// GAE's lambda. Default 0.95.
+    pub gae_lambda: f64,
+    /// Advantages normalized per minibatch (mean 0, std 1). Default true.
+    pub normalize_advantages: bool,
+    /// Weight of the entropy bonus. Default 0.0.
+    pub entropy_coef: f64,
+    /// Weight of the value loss. Default 0.5.
+    pub value_coef: f64,
+    /// The gradient's global norm is clipped to this. Default 0.5.
+    pub max_grad_norm: f64,
+    /// Adam's learning rate (policy, log std and value network alike). Default 3e-4.
+    pub learning_rate: f64,
+    /// The Gaussian's log std before the first update. Default 0.0.
+    pub initial_log_std: f64,
+    /// Policy versions a segment may lag behind the learner's and still be trained on.
+    /// Default 0: only segments of the current policy (the actors wait for new weights).
+    pub max_policy_lag: u64,
+}
+
+impl Default for PpoSection {
+    fn default() -> Self {
+        Self { segment_steps: 2048, epochs: 10, minibatch_size: 64, clip_range: 0.2, gae_lambda: 0.95, normalize_advantages: true, entropy_coef: 0.0, value_coef: 0.5, max_grad_norm: 0.5, learning_rate: 3e-4, initial_log_std: 0.0, max_policy_lag: 0 }
+    }
+}
+
+/// A2C's own settings (Mnih et al. 2016, synchronous; the paper's entropy beta 1e-3, SB3's
+/// defaults where it is silent; gamma and the network sizes come from `[learner]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct A2cSection {
+    /// Env steps each actor collects per update. Default 5.
+    pub segment_steps: usize,
+    /// GAE's lambda. Default 0.95 (SB3's A2C uses 1.0, the plain n-step return).
+    pub gae_lambda: f64,
+    /// Advantages normalized per update (mean 0, std 1). Default false (SB3's).
+    pub normalize_advantages: bool,
+    /// Weight of the entropy bonus. Default 1e-3 (the paper's beta).
+    pub entropy_coef: f64,
+    /// Weight of the value loss. Default 0.5.
+    pub value_coef: f64,
+    /// The gradient's global norm is clipped to this. Default 0.5.
+    pub max_grad_norm: f64,
+    /// Adam's learning rate. Default 7e-4 (SB3's, with its RMSprop).
+    pub learning_rate: f64,
+    /// The Gaussian's log std before the first update. Default 0.0.
+    pub initial_log_std: f64,
+    /// Policy versions a segment may lag behind and still be trained on. Default 0
+    /// (synchronous, as the original).
+    pub max_policy_lag: u64,
+}
+
+impl Default for A2cSection {
+    fn default() -> Self {
+        Self { segment_steps: 5, gae_lambda: 0.95, normalize_advantages: false, entropy_coef: 1e-3, value_coef: 0.5, max_grad_norm: 0.5, learning_rate: 7e-4, initial_log_std: 0.0, max_policy_lag: 0 }
+    }
+}
+
 /// The actors: exploration and batching.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -508,6 +580,8 @@ pub struct RunConfig {
     pub td3: Td3Section,
     pub sac: SacSection,
     pub d4pg: D4pgSection,
+    pub ppo: PpoSection,
+    pub a2c: A2cSection,
     /// Present when the run's env is a Gymnasium env stepped by Python actors.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gym: Option<GymSection>,
@@ -598,6 +672,25 @@ impl RunConfig {
         check("d4pg.atoms", d.atoms as f64, (2..=1001).contains(&d.atoms), "an integer in 2..=1001")?;
         check("d4pg.v_min", d.v_min, d.v_min.is_finite() && d.v_min < d.v_max, "a finite number below d4pg.v_max")?;
         check("d4pg.v_max", d.v_max, d.v_max.is_finite(), "a finite number")?;
+        let p = &self.ppo;
+        check("ppo.segment_steps", p.segment_steps as f64, (1..=1_000_000).contains(&p.segment_steps), "an integer in 1..=1000000")?;
+        check("ppo.epochs", p.epochs as f64, (1..=1000).contains(&p.epochs), "an integer in 1..=1000")?;
+        check("ppo.minibatch_size", p.minibatch_size as f64, (1..=1_000_000).contains(&p.minibatch_size), "an integer in 1..=1000000")?;
+        check("ppo.clip_range", p.clip_range, p.clip_range > 0.0 && p.clip_range <= 1.0, "a number in (0, 1]")?;
+        check("ppo.gae_lambda", p.gae_lambda, (0.0..=1.0).contains(&p.gae_lambda), "a number in [0, 1]")?;
+        check("ppo.entropy_coef", p.entropy_coef, p.entropy_coef >= 0.0 && p.entropy_coef.is_finite(), "a finite number >= 0")?;
+        check("ppo.value_coef", p.value_coef, p.value_coef >= 0.0 && p.value_coef.is_finite(), "a finite number >= 0")?;
+        check("ppo.max_grad_norm", p.max_grad_norm, p.max_grad_norm > 0.0, "a number > 0 (inf: no clipping)")?;
+        check("ppo.learning_rate", p.learning_rate, p.learning_rate > 0.0 && p.learning_rate.is_finite(), "a finite number > 0")?;
+        check("ppo.initial_log_std", p.initial_log_std, p.initial_log_std.abs() <= 10.0, "a number in [-10, 10]")?;
+        let c = &self.a2c;
+        check("a2c.segment_steps", c.segment_steps as f64, (1..=1_000_000).contains(&c.segment_steps), "an integer in 1..=1000000")?;
+        check("a2c.gae_lambda", c.gae_lambda, (0.0..=1.0).contains(&c.gae_lambda), "a number in [0, 1]")?;
+        check("a2c.entropy_coef", c.entropy_coef, c.entropy_coef >= 0.0 && c.entropy_coef.is_finite(), "a finite number >= 0")?;
+        check("a2c.value_coef", c.value_coef, c.value_coef >= 0.0 && c.value_coef.is_finite(), "a finite number >= 0")?;
+        check("a2c.max_grad_norm", c.max_grad_norm, c.max_grad_norm > 0.0, "a number > 0 (inf: no clipping)")?;
+        check("a2c.learning_rate", c.learning_rate, c.learning_rate > 0.0 && c.learning_rate.is_finite(), "a finite number > 0")?;
+        check("a2c.initial_log_std", c.initial_log_std, c.initial_log_std.abs() <= 10.0, "a number in [-10, 10]")?;
         let s = &self.sac;
         if let EntropyTarget::Nats(h) = s.target_entropy {
             check("sac.target_entropy", h, h.is_finite(), "\"auto\" or a finite number")?;
@@ -687,6 +780,40 @@ mod tests {
         c.sac.log_std_min = 3.0;
         let e = c.validate().unwrap_err().to_string();
         assert!(e.contains("sac.log_std_min") && e.contains("below sac.log_std_max"), "{e}");
+    }
+
+    #[test]
+    fn the_on_policy_sections_parse_with_their_defaults_and_refuse_what_is_not_allowed() {
+        let c = RunConfig::default();
+        let p = &c.ppo;
+        assert_eq!((p.segment_steps, p.epochs, p.minibatch_size, p.clip_range, p.gae_lambda, p.max_policy_lag), (2048, 10, 64, 0.2, 0.95, 0));
+        assert_eq!((p.entropy_coef, p.value_coef, p.max_grad_norm, p.learning_rate, p.normalize_advantages), (0.0, 0.5, 0.5, 3e-4, true));
+        let a = &c.a2c;
+        assert_eq!((a.segment_steps, a.entropy_coef, a.gae_lambda, a.max_grad_norm, a.normalize_advantages), (5, 1e-3, 0.95, 0.5, false));
+        let c = RunConfig::from_toml("[ppo]
+segment_steps = 512
+epochs = 4
+[a2c]
+entropy_coef = 0.01
+", "x").unwrap();
+        assert_eq!((c.ppo.segment_steps, c.ppo.epochs, c.a2c.entropy_coef), (512, 4, 0.01));
+        assert_eq!(RunConfig::from_toml(&c.to_toml(), "x").unwrap(), c, "the sections survive config.toml");
+        let e = RunConfig::from_toml("[ppo]
+clip = 0.1
+", "cfg.toml").unwrap_err().to_string();
+        assert!(e.contains("clip") && e.contains("clip_range"), "{e}");
+        for (toml, field) in [("[ppo]
+clip_range = 0.0
+", "ppo.clip_range"), ("[ppo]
+minibatch_size = 0
+", "ppo.minibatch_size"), ("[a2c]
+gae_lambda = 1.5
+", "a2c.gae_lambda"), ("[a2c]
+segment_steps = 0
+", "a2c.segment_steps")] {
+            let e = RunConfig::from_toml(toml, "x").unwrap().validate().unwrap_err().to_string();
+            assert!(e.contains(field), "{toml}: {e}");
+        }
     }
 
     #[test]

@@ -22,6 +22,14 @@ pub enum MessageError {
     NonFinite { actor_id: u32, row: usize },
     #[error("transition row {row} from actor {actor_id} spans {steps} env steps; allowed: a whole number in 1..={max}", max = TransitionRow::MAX_STEPS)]
     Steps { actor_id: u32, row: usize, steps: f32 },
+    #[error("segment from actor {actor_id} has obs/action sizes {obs_dim}/{act_dim}, expected {expected_obs}/{expected_act}")]
+    SegmentDimensions { actor_id: u32, obs_dim: u32, act_dim: u32, expected_obs: usize, expected_act: usize },
+    #[error("segment from actor {actor_id} announces {steps} steps of {width} floats but carries {len} floats (allowed: 1..={max} steps)")]
+    SegmentLength { actor_id: u32, steps: u32, width: usize, len: usize, max: usize },
+    #[error("segment step {step} from actor {actor_id} holds a non-finite value")]
+    SegmentNonFinite { actor_id: u32, step: usize },
+    #[error("segment step {step} from actor {actor_id} has terminated {terminated} and truncated {truncated}; allowed: each 0 or 1, not both 1")]
+    SegmentFlags { actor_id: u32, step: usize, terminated: f32, truncated: f32 },
     #[error("weights with layout hash {got:#x} do not fit this policy (layout hash {expected:#x})")]
     Layout { got: u64, expected: u64 },
     #[error("weights announce {announced} parameters but carry {len}, expected {expected}")]
@@ -133,6 +141,91 @@ impl<'a> TransitionRow<'a> {
         out.push(flag(self.terminated));
         out.push(flag(self.from_warmup));
         out.push(self.steps as f32);
+    }
+}
+
+/// Header of one on-policy segment (A2C, PPO): `steps` consecutive env steps of one actor,
+/// all acted by the policy of `policy_version`; the payload is a [`SegmentStep`] per step.
+#[repr(C)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("cocrit::SegmentHeader")]
+pub struct SegmentHeader {
+    /// Policy version (the weights' [`WeightsHeader::version`]) that acted every step.
+    pub policy_version: u64,
+    /// Learner epoch of those weights.
+    pub learner_epoch: u32,
+    pub actor_id: u32,
+    pub steps: u32,
+    pub obs_dim: u32,
+    pub act_dim: u32,
+    /// The segment's number in its actor process (1, 2, ...).
+    pub sequence: u32,
+}
+
+impl SegmentHeader {
+    /// Checks the header against the run's sizes, the payload's length (at most `max_steps`
+    /// steps), every value for finiteness and the end flags. Returns the number of steps.
+    pub fn validate(&self, payload: &[f32], obs_dim: usize, act_dim: usize, max_steps: usize) -> Result<usize, MessageError> {
+        if self.obs_dim as usize != obs_dim || self.act_dim as usize != act_dim {
+            return Err(MessageError::SegmentDimensions { actor_id: self.actor_id, obs_dim: self.obs_dim, act_dim: self.act_dim, expected_obs: obs_dim, expected_act: act_dim });
+        }
+        let width = SegmentStep::width(obs_dim, act_dim);
+        let steps = self.steps as usize;
+        if steps == 0 || steps > max_steps || steps.checked_mul(width) != Some(payload.len()) {
+            return Err(MessageError::SegmentLength { actor_id: self.actor_id, steps: self.steps, width, len: payload.len(), max: max_steps });
+        }
+        if let Some(i) = payload.iter().position(|v| !v.is_finite()) {
+            return Err(MessageError::SegmentNonFinite { actor_id: self.actor_id, step: i / width });
+        }
+        let flag = |v: f32| v == 0.0 || v == 1.0;
+        for (step, row) in payload.chunks_exact(width).enumerate() {
+            let (terminated, truncated) = (row[obs_dim + act_dim + 1], row[obs_dim + act_dim + 2]);
+            if !flag(terminated) || !flag(truncated) || terminated + truncated > 1.0 {
+                return Err(MessageError::SegmentFlags { actor_id: self.actor_id, step, terminated, truncated });
+            }
+        }
+        Ok(steps)
+    }
+}
+
+/// One step of an on-policy segment, as a view into a row of floats: `[obs (obs_dim), action
+/// (act_dim), reward, terminated (0 or 1), truncated (0 or 1), log_prob, value, next_value]`.
+/// `action` is the Gaussian's sample before the env's clip to [-1, 1] and `log_prob` its
+/// log-density under the acting policy; `value` is V(obs) and `next_value` V(next state) by the
+/// acting policy's value network: the bootstrap at a truncation (time limit or blow-up) and at
+/// the segment's last step. At a terminal state `next_value` is 0.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SegmentStep<'a> {
+    pub obs: &'a [f32],
+    pub action: &'a [f32],
+    pub reward: f32,
+    pub terminated: bool,
+    pub truncated: bool,
+    pub log_prob: f32,
+    pub value: f32,
+    pub next_value: f32,
+}
+
+impl<'a> SegmentStep<'a> {
+    /// Floats per step.
+    pub const fn width(obs_dim: usize, act_dim: usize) -> usize {
+        obs_dim + act_dim + 6
+    }
+
+    /// Reads a step of exactly [`Self::width`] floats.
+    pub fn parse(row: &'a [f32], obs_dim: usize, act_dim: usize) -> Self {
+        debug_assert_eq!(row.len(), Self::width(obs_dim, act_dim));
+        let (obs, rest) = row.split_at(obs_dim);
+        let (action, rest) = rest.split_at(act_dim);
+        Self { obs, action, reward: rest[0], terminated: rest[1] != 0.0, truncated: rest[2] != 0.0, log_prob: rest[3], value: rest[4], next_value: rest[5] }
+    }
+
+    /// Appends this step's floats to `out`.
+    pub fn append_to(&self, out: &mut Vec<f32>) {
+        let flag = |b: bool| if b { 1.0 } else { 0.0 };
+        out.extend_from_slice(self.obs);
+        out.extend_from_slice(self.action);
+        out.extend_from_slice(&[self.reward, flag(self.terminated), flag(self.truncated), self.log_prob, self.value, self.next_value]);
     }
 }
 
@@ -321,6 +414,61 @@ mod tests {
         }
     }
 
+    fn segment(obs_dim: usize, act_dim: usize, steps: usize) -> Vec<f32> {
+        let mut out = Vec::new();
+        for t in 0..steps {
+            let obs: Vec<f32> = (0..obs_dim).map(|i| (t * 10 + i) as f32).collect();
+            let action: Vec<f32> = (0..act_dim).map(|i| 1.5 - i as f32).collect();
+            SegmentStep { obs: &obs, action: &action, reward: t as f32, terminated: t == 1, truncated: t == 2, log_prob: -1.25, value: 0.5, next_value: if t == 1 { 0.0 } else { 0.75 } }.append_to(&mut out);
+        }
+        out
+    }
+
+    #[test]
+    fn segment_step_round_trip() {
+        let (o, a) = (3, 2);
+        let data = segment(o, a, 3);
+        let width = SegmentStep::width(o, a);
+        assert_eq!(width, 11);
+        assert_eq!(data.len(), 3 * width);
+        let step = SegmentStep::parse(&data[width..2 * width], o, a);
+        assert_eq!(step.obs, &[10.0, 11.0, 12.0]);
+        assert_eq!(step.action, &[1.5, 0.5], "the unclipped sample");
+        assert_eq!((step.reward, step.terminated, step.truncated), (1.0, true, false));
+        assert_eq!((step.log_prob, step.value, step.next_value), (-1.25, 0.5, 0.0));
+        let truncated = SegmentStep::parse(&data[2 * width..], o, a);
+        assert!(truncated.truncated && !truncated.terminated);
+        assert_eq!(truncated.next_value, 0.75);
+    }
+
+    #[test]
+    fn segment_header_validation() {
+        let (o, a) = (3, 2);
+        let width = SegmentStep::width(o, a);
+        let data = segment(o, a, 4);
+        let header = SegmentHeader { steps: 4, obs_dim: 3, act_dim: 2, actor_id: 5, policy_version: 9, ..Default::default() };
+        assert_eq!(header.validate(&data, o, a, 2048), Ok(4));
+        assert!(matches!(header.validate(&data, o, 1, 2048), Err(MessageError::SegmentDimensions { .. })));
+        assert!(matches!(header.validate(&data, o, a, 3), Err(MessageError::SegmentLength { .. })), "longer than allowed");
+        assert!(matches!(SegmentHeader { steps: 5, ..header }.validate(&data, o, a, 2048), Err(MessageError::SegmentLength { .. })));
+        assert!(matches!(SegmentHeader { steps: 0, ..header }.validate(&[], o, a, 2048), Err(MessageError::SegmentLength { .. })));
+        assert!(SegmentHeader { steps: u32::MAX, ..header }.validate(&data, o, a, usize::MAX).is_err());
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            let mut d = data.clone();
+            d[3 * width - 1] = bad;
+            assert_eq!(header.validate(&d, o, a, 2048), Err(MessageError::SegmentNonFinite { actor_id: 5, step: 2 }));
+        }
+        // The end flags: each 0 or 1, never both.
+        for (terminated, truncated) in [(1.0, 1.0), (0.5, 0.0), (0.0, 2.0), (-1.0, 0.0)] {
+            let mut d = data.clone();
+            d[3 * width + o + a + 1] = terminated;
+            d[3 * width + o + a + 2] = truncated;
+            let e = header.validate(&d, o, a, 2048).unwrap_err();
+            assert_eq!(e, MessageError::SegmentFlags { actor_id: 5, step: 3, terminated, truncated });
+            assert!(e.to_string().contains("not both 1"), "{e}");
+        }
+    }
+
     #[test]
     fn weights_header_validation() {
         let w = vec![0.0f32; 10];
@@ -355,6 +503,7 @@ mod tests {
         // repr(C) layouts: sizes equal the sum of the fields, so both sides read the same bytes.
         assert_eq!(std::mem::size_of::<TransitionHeader>(), 8 + 5 * 4 + 4);
         assert_eq!(std::mem::size_of::<EpisodeSummary>(), 3 * 8 + 2 * 4 + 8);
+        assert_eq!(std::mem::size_of::<SegmentHeader>(), 8 + 6 * 4);
         assert_eq!(std::mem::size_of::<WeightsHeader>(), 2 * 8 + 4 * 4);
         assert_eq!(std::mem::size_of::<EvalRequestHeader>(), 3 * 8 + 32 + 8);
         assert_eq!(std::mem::size_of::<EvalResultHeader>(), 6 * 8 + 4 * 4);

@@ -82,7 +82,7 @@ def run(config, namespace, actor_id, incarnation):
     policy = Policy.for_run(config, obs_dim, act_dim)
     inbox = WeightsInbox()
     # D4PG's rows span N steps (`[d4pg] n_step`); every other algorithm's one.
-    adder = NStepAdder(config.get("d4pg", {}).get("n_step", 5) if config["run"]["algo"] == "d4pg" else 1, gamma)
+    adder = NStepAdder(config["d4pg"]["n_step"] if config["run"]["algo"] == "d4pg" else 1, gamma)
     rows_out = []
     batch_version, batch_epoch = None, 0
     rewards, episode_from_warmup = [], False

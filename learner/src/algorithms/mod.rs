@@ -7,10 +7,17 @@
 //!   written out for speed;
 //! - `td3`: twin critics, target policy smoothing, delayed actor and target updates;
 //! - `sac`: squashed Gaussian actor, twin critics, automatic entropy temperature;
-//! - `d4pg`: categorical critic, N-step returns (assembled by the actors).
+//! - `d4pg`: categorical critic, N-step returns (assembled by the actors);
+//! - `ppo`, `a2c`: the on-policy methods, a Gaussian actor and a value network (`actor_value`)
+//!   trained on the current policy's segments (`rollout`: GAE), `gaussian` their densities.
 
+pub mod a2c;
+pub mod actor_value;
 pub mod d4pg;
 pub mod ddpg;
+pub mod gaussian;
+pub mod ppo;
+pub mod rollout;
 pub mod sac;
 pub mod td3;
 pub mod twin_critics;
