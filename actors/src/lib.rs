@@ -13,4 +13,5 @@ pub mod nstep;
 pub mod policy;
 pub mod returns;
 pub mod seeds;
+pub mod segments;
 pub mod training;
