@@ -36,6 +36,11 @@ fn main() -> Result<()> {
     } else {
         let actor_id = args.actor_id.context("either --actor-id N or --evaluator is required")?;
         let _span = tracing::info_span!("actor", id = actor_id).entered();
-        cocrit_actors::training::run(&config, namespace, ActorIdentity { actor_id, incarnation: args.incarnation }).map(|_| ())
+        let id = ActorIdentity { actor_id, incarnation: args.incarnation };
+        if config.run.algo.on_policy() {
+            cocrit_actors::on_policy::run(&config, namespace, id).map(|_| ())
+        } else {
+            cocrit_actors::training::run(&config, namespace, id).map(|_| ())
+        }
     }
 }

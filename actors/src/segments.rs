@@ -43,8 +43,10 @@ impl SegmentRecorder {
         self.rows.is_empty()
     }
 
-    /// Hands the segment's steps over and starts the next segment (from the same state).
+    /// Hands the segment's steps over and starts the next segment (from the same state, whose
+    /// V(s) the next step computes afresh: the next segment acts with new weights).
     pub fn take(&mut self) -> Vec<f32> {
+        self.value_of_next = None;
         std::mem::take(&mut self.rows)
     }
 

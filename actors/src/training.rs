@@ -226,9 +226,9 @@ pub fn record_step(env: &mut dyn Env, obs: &[f32], action: &[f32], from_warmup: 
 /// What the actor has taken from the weights service: whether it holds trained weights, the
 /// newest learner epoch it has heard from, and the newest lockstep acknowledgement.
 #[derive(Debug, Default)]
-struct WeightsInbox {
-    have_weights: bool,
-    newest_epoch: u32,
+pub(crate) struct WeightsInbox {
+    pub have_weights: bool,
+    pub newest_epoch: u32,
     acked_sequence: u32,
 }
 
@@ -236,7 +236,7 @@ impl WeightsInbox {
     /// Takes every queued weights sample: weights from a learner epoch older than one already
     /// heard from are rejected (a replaced learner's weights are never acted with again), and
     /// version 0 is only an acknowledgement (no update yet: keep acting at random).
-    fn receive(&mut self, rx: &SliceSubscriber<WeightsHeader>, policy: &mut Policy, report: &mut ActorReport) -> Result<()> {
+    pub fn receive(&mut self, rx: &SliceSubscriber<WeightsHeader>, policy: &mut Policy, report: &mut ActorReport) -> Result<()> {
         while let Some(sample) = rx.receive().context("receiving weights")? {
             let header = *sample.user_header();
             if header.learner_epoch < self.newest_epoch {
@@ -288,9 +288,9 @@ impl WeightsInbox {
 /// How often a lockstep actor looks for the learner's acknowledgement.
 const ACK_POLL: Duration = Duration::from_micros(50);
 
-/// Sends one batch, retrying while the learner's queue is full or no learner is connected.
-/// Returns false if termination was requested before it was delivered.
-fn send_batch(tx: &SlicePublisher<TransitionHeader>, header: &TransitionHeader, rows: &[f32], services: &RunServices) -> Result<bool> {
+/// Sends one batch (or segment), retrying while the learner's queue is full or no learner is
+/// connected. Returns false if termination was requested before it was delivered.
+pub(crate) fn send_batch<H: Copy + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Default>(tx: &SlicePublisher<H>, header: &H, rows: &[f32], services: &RunServices) -> Result<bool> {
     loop {
         if services.termination_requested() {
             return Ok(false);
@@ -305,7 +305,7 @@ fn send_batch(tx: &SlicePublisher<TransitionHeader>, header: &TransitionHeader, 
 }
 
 /// Sends one episode summary with the same retry rules as [`send_batch`].
-fn send_summary(tx: &Publisher<Ipc, EpisodeSummary, ()>, summary: EpisodeSummary, services: &RunServices) -> Result<bool> {
+pub(crate) fn send_summary(tx: &Publisher<Ipc, EpisodeSummary, ()>, summary: EpisodeSummary, services: &RunServices) -> Result<bool> {
     loop {
         if services.termination_requested() {
             return Ok(false);

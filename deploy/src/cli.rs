@@ -166,8 +166,12 @@ fn env_spec(config: &RunConfig) -> Result<EnvShape> {
 }
 
 /// The replay buffer's rows must fit in the memory the machine has available (`available`
-/// bytes; unknown: not checked), or the learner dies on its first allocation.
+/// bytes; unknown: not checked), or the learner dies on its first allocation. The on-policy
+/// algorithms keep no replay buffer.
 fn check_replay_memory(config: &RunConfig, available: Option<u64>) -> Result<()> {
+    if config.run.algo.on_policy() {
+        return Ok(());
+    }
     let spec = env_spec(config)?;
     let row_bytes = (TransitionRow::width(spec.obs_dim, spec.act_dim) * std::mem::size_of::<f32>()) as u64;
     let capacity = config.learner.replay_capacity as u64;
@@ -196,7 +200,8 @@ pub fn check_shared_memory(config: &RunConfig, actors: usize, free: Option<u64>)
         actors,
         obs_dim: spec.obs_dim,
         act_dim: spec.act_dim,
-        batch_rows: config.actor.batch_rows,
+        batch_rows: if config.run.algo.on_policy() { 0 } else { config.actor.batch_rows },
+        segment_steps: config.on_policy_segments().map_or(0, |(steps, _)| steps),
         param_count: layout.param_count(),
         eval_episodes: config.run.eval_episodes as usize,
         max_episode_steps: spec.max_episode_steps,
@@ -253,6 +258,8 @@ mod tests {
         let e = check_replay_memory(&config, Some(59_999)).unwrap_err().to_string();
         assert!(e.contains("60 bytes a row on inverted_pendulum_swingup") && e.contains("at most 999 rows"), "{e}");
         check_replay_memory(&config, None).unwrap();
+        config.run.algo = cocrit_protocol::Algo::Ppo;
+        check_replay_memory(&config, Some(1)).expect("PPO keeps no replay buffer");
         assert!(available_memory().is_some_and(|b| b > 1 << 20), "this machine reports MemAvailable");
         std::fs::remove_dir_all(&dir).unwrap();
     }

@@ -9,7 +9,7 @@
 //! a temporary folder, fsynced and renamed into place, so a crash mid-write leaves the
 //! previous one intact; the two newest are kept.
 
-use crate::algorithms::Algorithm;
+use crate::algorithms::Checkpointed;
 use crate::compat::Scores;
 use crate::evaluation::Evaluations;
 use crate::overestimation::Overestimation;
@@ -92,7 +92,7 @@ fn optimizer_state(opt: &crate::adam::Adam) -> OptimizerState {
 
 /// Writes a checkpoint of `algo` and `state` (its scalar, optimizer and CRC fields are filled
 /// here). Returns its folder.
-pub fn write(run_dir: &Path, algo: &dyn Algorithm, state: &mut LearnerState) -> Result<PathBuf> {
+pub fn write(run_dir: &Path, algo: &dyn Checkpointed, state: &mut LearnerState) -> Result<PathBuf> {
     let root = folder(run_dir);
     std::fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
     let name = format!("ckpt-{:012}", state.counters.env_steps);
@@ -254,7 +254,7 @@ pub fn newest_valid(run_dir: &Path) -> Result<Option<(PathBuf, LearnerState)>> {
 /// Loads the checkpoint's networks, optimizer moments and scalars into `algo`, the algorithm
 /// `algo_name` names; refuses a checkpoint of another algorithm, or one whose names are not
 /// exactly the algorithm's.
-pub fn restore(dir: &Path, algo: &mut dyn Algorithm, algo_name: &str, state: &LearnerState) -> Result<()> {
+pub fn restore(dir: &Path, algo: &mut dyn Checkpointed, algo_name: &str, state: &LearnerState) -> Result<()> {
     ensure!(
         state.algo == algo_name,
         "{} was written by a run of algo {}, and this run's algo is {algo_name}: resume it with --algo {}, or start a new run",
@@ -288,7 +288,7 @@ pub fn restore(dir: &Path, algo: &mut dyn Algorithm, algo_name: &str, state: &Le
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::algorithms::{self, testing::random_buffer};
+    use crate::algorithms::{self, Algorithm, testing::random_buffer};
     use cocrit_protocol::{Algo, RunConfig};
     use rand::SeedableRng;
     use tch::Device;

@@ -6,14 +6,13 @@
 //! queue only when it has done the updates the steps so far are owed. While it is busy the
 //! queue fills and the actors wait in `send`, so no data is dropped.
 
-use crate::algorithms::{self, Algorithm};
+use crate::algorithms::{self, Algorithm, Checkpointed};
 use crate::checkpoint::{self, Counters, LearnerState};
 use crate::compat;
 use crate::evaluation::Evaluations;
 use crate::figures::FigureLog;
 use crate::metrics::{self, CompatRow, RunLog, Summary, SupervisorCounts, TrainRow};
-use crate::networks::CriticNet;
-use crate::overestimation::{Overestimation, Probe};
+use crate::overestimation::{Estimator, Overestimation, Probe};
 use crate::q_max::QMax;
 use crate::replay::{Batch, ReplayBuffer};
 use crate::schedule::Schedule;
@@ -78,19 +77,23 @@ struct Totals {
     last_update: Option<Instant>,
 }
 
-/// The evaluation side of the learner: pending requests with the critic each was sent with,
-/// and what the answers add up to.
-struct EvalBook {
-    evals: Evaluations,
-    critics: BTreeMap<u64, CriticNet>,
-    overestimation: Overestimation,
-    obs_dim: usize,
-    act_dim: usize,
+/// The evaluation side of a learner: pending requests with the critic (or value network) each
+/// was sent with, and what the answers add up to.
+pub(crate) struct EvalBook {
+    pub evals: Evaluations,
+    pub critics: BTreeMap<u64, Estimator>,
+    pub overestimation: Overestimation,
+    pub obs_dim: usize,
+    pub act_dim: usize,
 }
 
 impl EvalBook {
+    pub fn new(eval_every: u64, obs_dim: usize, act_dim: usize) -> Self {
+        Self { evals: Evaluations::new(eval_every), critics: BTreeMap::new(), overestimation: Overestimation::default(), obs_dim, act_dim }
+    }
+
     /// Records every answer that has arrived; writes its evals.csv row.
-    fn collect(&mut self, rx: &services::SliceSubscriber<EvalResultHeader>, log: &mut RunLog) -> Result<()> {
+    pub fn collect(&mut self, rx: &services::SliceSubscriber<EvalResultHeader>, log: &mut RunLog) -> Result<()> {
         while let Some(result) = rx.receive().context("receiving evaluation results")? {
             let header = *result.user_header();
             let probe = match header.probe(result.payload(), self.obs_dim, self.act_dim) {
@@ -120,24 +123,27 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
     learner.finish(interrupted)
 }
 
-/// The learner's ports on the run's services (the node last, so that it outlives them).
-struct Ports {
-    transitions: services::SliceSubscriber<TransitionHeader>,
-    episodes: iceoryx2::port::subscriber::Subscriber<services::Ipc, EpisodeSummary, ()>,
-    weights: SlicePublisher<WeightsHeader>,
-    eval_requests: SlicePublisher<EvalRequestHeader>,
-    eval_results: services::SliceSubscriber<EvalResultHeader>,
-    wakeup: iceoryx2::port::listener::Listener<services::Ipc>,
-    services: RunServices,
+/// A learner's ports on the run's services (the node last, so that it outlives them): the
+/// actors' input (`H`: transition batches, or the on-policy segments), their episode summaries,
+/// the weights broadcast, the evaluator's requests and results, and the wake-up.
+pub(crate) struct Ports<H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Default> {
+    pub input: services::SliceSubscriber<H>,
+    pub episodes: iceoryx2::port::subscriber::Subscriber<services::Ipc, EpisodeSummary, ()>,
+    pub weights: SlicePublisher<WeightsHeader>,
+    pub eval_requests: SlicePublisher<EvalRequestHeader>,
+    pub eval_results: services::SliceSubscriber<EvalResultHeader>,
+    pub wakeup: iceoryx2::port::listener::Listener<services::Ipc>,
+    pub services: RunServices,
 }
 
-impl Ports {
-    fn open(run_dir: &Path, param_count: usize) -> Result<Self> {
+impl<H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Default> Ports<H> {
+    /// Opens the ports, the input on the service `input` opens.
+    pub fn open(run_dir: &Path, param_count: usize, input: impl FnOnce(&RunServices) -> Result<services::SliceService<H>, services::ServiceError>) -> Result<Self> {
         let services = RunServices::new(RunNamespace::for_run_dir(run_dir)?, "learner")?;
         let episodes = services.episodes()?;
         let wakeup = services.learner_wakeup()?;
         Ok(Self {
-            transitions: services::slice_subscriber(&services.transitions()?)?,
+            input: services::slice_subscriber(&input(&services)?)?,
             episodes: episodes.subscriber_builder().create().map_err(|e| anyhow::anyhow!("episode subscriber: {e:?}"))?,
             weights: services::latest_slice_publisher(&services.weights()?, param_count)?,
             eval_requests: services::latest_slice_publisher(&services.eval_requests()?, param_count)?,
@@ -145,6 +151,12 @@ impl Ports {
             wakeup: wakeup.listener_builder().create().map_err(|e| anyhow::anyhow!("wake-up listener: {e:?}"))?,
             services,
         })
+    }
+
+    /// Sleeps until an actor notifies or `limit` passes.
+    pub fn wait(&self, limit: Duration) -> Result<()> {
+        self.wakeup.timed_wait(|_| {}, limit).map_err(|e| anyhow::anyhow!("waiting for actors: {e:?}"))?;
+        Ok(())
     }
 }
 
@@ -180,7 +192,7 @@ struct Learner<'a> {
     log: RunLog,
     /// Lockstep: the batch whose updates are being done, acknowledged once they are.
     ack_due: Option<u32>,
-    ports: Ports,
+    ports: Ports<TransitionHeader>,
 }
 
 impl<'a> Learner<'a> {
@@ -205,7 +217,7 @@ impl<'a> Learner<'a> {
         tch::set_num_threads(lc.threads as i32);
         tch::manual_seed(config.run.seed as i64);
         let device = crate::device::resolve(lc.device)?;
-        let ports = Ports::open(run_dir, layout.param_count())?;
+        let ports = Ports::open(run_dir, layout.param_count(), RunServices::transitions)?;
         let mut algo = algorithms::build(device, layout, config)?;
         let mut learner_state = None;
         let restored = if resume { checkpoint::newest_valid(run_dir)? } else { None };
@@ -239,7 +251,7 @@ impl<'a> Learner<'a> {
             replay: ReplayBuffer::new(lc.replay_capacity, obs_dim, act_dim),
             rng: ChaCha8Rng::seed_from_u64(config.run.seed ^ 0x006c_6561_726e_6572),
             batches: (0..lc.critic_steps_per_update).map(|_| Batch::new(lc.batch_size, obs_dim, act_dim, device)).collect(),
-            book: EvalBook { evals: Evaluations::new(config.run.eval_every), critics: BTreeMap::new(), overestimation: Overestimation::default(), obs_dim, act_dim },
+            book: EvalBook::new(config.run.eval_every, obs_dim, act_dim),
             totals: Totals::default(),
             period: Period::start(FigureLog::new(device)),
             schedules: Schedules { log: Schedule::new(lc.log_every, lc.log_every), refresh: Schedule::new(lc.baseline_every, 0), checkpoint: Schedule::new(lc.checkpoint_every, lc.checkpoint_every) },
@@ -290,7 +302,7 @@ impl<'a> Learner<'a> {
                 return Ok(false);
             }
             if self.ingest()? == 0 {
-                self.ports.wakeup.timed_wait(|_| {}, IDLE_WAIT).map_err(|e| anyhow::anyhow!("waiting for actors: {e:?}"))?;
+                self.ports.wait(IDLE_WAIT)?;
                 continue;
             }
             if self.book.evals.due(self.totals.counters.env_steps) {
@@ -361,7 +373,7 @@ impl<'a> Learner<'a> {
     fn ingest(&mut self) -> Result<u64> {
         let lockstep = self.config.run.lockstep;
         let max_batches = if lockstep { 1 } else { MAX_BATCHES_PER_INGEST };
-        let (rows, last_sequence) = ingest_available(&self.ports.transitions, &mut self.replay, &mut self.totals, &mut self.period, self.env.obs_dim, self.env.act_dim, self.epoch, max_batches)?;
+        let (rows, last_sequence) = ingest_available(&self.ports.input, &mut self.replay, &mut self.totals, &mut self.period, self.env.obs_dim, self.env.act_dim, self.epoch, max_batches)?;
         if lockstep {
             self.ack_due = last_sequence;
         }
@@ -395,7 +407,7 @@ impl<'a> Learner<'a> {
     fn evaluate(&mut self) -> Result<()> {
         let (env_steps, updates) = (self.totals.counters.env_steps, self.totals.counters.updates);
         let request_id = self.book.evals.request(env_steps, updates);
-        self.book.critics.insert(request_id, self.algo.critic().duplicate_on(Device::Cpu));
+        self.book.critics.insert(request_id, Estimator::Critic(self.algo.critic().duplicate_on(Device::Cpu)));
         let header = EvalRequestHeader { request_id, env_steps, updates, weights: self.weights_header(0), episodes: self.config.run.eval_episodes, _reserved: 0 };
         publish(&self.ports.eval_requests, header, self.algo.policy_mut().broadcast_values())?;
         if self.config.learner.compat_scores {
@@ -490,7 +502,7 @@ impl<'a> Learner<'a> {
             while self.book.evals.pending() > 0 && Instant::now() < deadline && !self.ports.services.termination_requested() {
                 self.book.collect(&self.ports.eval_results, &mut self.log)?;
                 let _ = self.ports.eval_requests.update_connections();
-                self.ports.wakeup.timed_wait(|_| {}, Duration::from_millis(20)).map_err(|e| anyhow::anyhow!("waiting for the evaluator: {e:?}"))?;
+                self.ports.wait(Duration::from_millis(20))?;
             }
             if self.book.evals.pending() > 0 {
                 tracing::warn!(pending = self.book.evals.pending(), "evaluations left unanswered at the end of the run");
@@ -508,7 +520,7 @@ impl<'a> Learner<'a> {
             self.write_checkpoint()?;
         }
         self.log.finish();
-        save_networks(self.run_dir, self.algo.as_ref(), &self.replay)?;
+        save_networks(self.run_dir, self.algo.as_ref(), Some(&self.replay))?;
         let summary = self.summary(interrupted);
         metrics::write_summary(self.run_dir, &summary)?;
         tracing::info!(env_steps = summary.env_steps, updates = summary.updates, best = summary.best_mean_test_return, wall_s = format!("{:.1}", summary.wall_s), "learner finished");
@@ -625,7 +637,7 @@ fn ingest_available(
 }
 
 /// Appends a line to `resumes.jsonl`: which checkpoint a learner epoch resumed from.
-fn record_resume(run_dir: &Path, epoch: u32, dir: &Path, state: &LearnerState) -> Result<()> {
+pub(crate) fn record_resume(run_dir: &Path, epoch: u32, dir: &Path, state: &LearnerState) -> Result<()> {
     use std::io::Write;
     let line = serde_json::json!({
         "epoch": epoch,
@@ -641,21 +653,22 @@ fn record_resume(run_dir: &Path, epoch: u32, dir: &Path, state: &LearnerState) -
 }
 
 /// Writes the final networks (safetensors, by the algorithm's names: `actor`, `critic`, ...) and
-/// the replay buffer's rows to `run_dir/networks`, for offline compatibility scores and for
-/// replaying the trained policy.
-fn save_networks(run_dir: &Path, algo: &dyn Algorithm, replay: &ReplayBuffer) -> Result<()> {
+/// the replay buffer's rows, if there is one, to `run_dir/networks`, for offline compatibility
+/// scores and for replaying the trained policy.
+pub(crate) fn save_networks(run_dir: &Path, algo: &dyn Checkpointed, replay: Option<&ReplayBuffer>) -> Result<()> {
     let dir = run_dir.join("networks");
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     for (name, net) in algo.networks() {
         net.save(&dir.join(format!("{name}.safetensors")))?;
     }
+    let Some(replay) = replay else { return Ok(()) };
     let path = dir.join("replay.safetensors");
     tch::Tensor::write_safetensors(&[("rows", replay.rows_tensor())], &path).map_err(|e| anyhow::anyhow!("saving {}: {e}", path.display()))?;
     Ok(())
 }
 
 /// Publishes `params` behind `header` on a latest-value slice service.
-fn publish<H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Default>(tx: &SlicePublisher<H>, header: H, params: &[f32]) -> Result<()> {
+pub(crate) fn publish<H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Default>(tx: &SlicePublisher<H>, header: H, params: &[f32]) -> Result<()> {
     let mut sample = tx.loan_slice_uninit(params.len()).map_err(|e| anyhow::anyhow!("loaning a sample: {e:?}"))?;
     *sample.user_header_mut() = header;
     sample.write_from_slice(params).send().map_err(|e| anyhow::anyhow!("sending: {e:?}"))?;

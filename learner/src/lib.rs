@@ -1,7 +1,8 @@
 //! The learner side of cocrit: replay buffer, tch networks, the training algorithms (DDPG and
-//! the paper's variants with the compatible critic and Q_max clipping, TD3, SAC) behind one
-//! interface, the overestimation probe, evaluation bookkeeping,
-//! metrics and the learner loop that ties them to the actors.
+//! the paper's variants with the compatible critic and Q_max clipping, TD3, SAC, D4PG; A2C and
+//! PPO), the overestimation probe, evaluation bookkeeping, metrics, and the two learner loops
+//! that tie them to the actors: `learner` over a replay buffer, `segment_learner` over the
+//! current policy's segments.
 
 pub mod adam;
 pub mod algorithms;
@@ -22,6 +23,7 @@ pub mod overestimation;
 pub mod q_max;
 pub mod replay;
 pub mod schedule;
+pub mod segment_learner;
 
 /// The run's env: the `[gym]` section's for a Gymnasium run, else the registry's.
 pub fn env_shape(config: &cocrit_protocol::RunConfig) -> Result<cocrit_protocol::EnvShape, cocrit_protocol::ConfigError> {

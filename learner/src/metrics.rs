@@ -73,6 +73,41 @@ pub struct TrainRow {
     pub alpha: f64,
 }
 
+/// One row of an on-policy run's train.csv (A2C, PPO): averages over the logging period that
+/// ends at `env_steps`, of its iterations (one update over one rollout each).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct OnPolicyTrainRow {
+    pub env_steps: u64,
+    /// Iterations so far (the weights the actors act with are version `updates + 1`).
+    pub updates: u64,
+    /// Gradient steps so far (PPO: epochs x minibatches per iteration; A2C: one).
+    pub gradient_steps: u64,
+    pub wall_s: f64,
+    pub env_steps_per_s: f64,
+    pub updates_per_s: f64,
+    /// Mean over the period's fresh segments of (learner version - segment version).
+    pub policy_lag: f64,
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    /// The policy's entropy after each iteration.
+    pub entropy: f64,
+    /// PPO's approximate KL divergence from the acting policy and share of clipped ratios
+    /// (NaN for A2C).
+    pub approx_kl: f64,
+    pub clip_fraction: f64,
+    /// The gradient's global norm before the clip, at each iteration's last step.
+    pub grad_norm: f64,
+    /// Mean V(s) of the rollouts' states, as the actors computed it.
+    pub mean_value: f64,
+    pub episodes: u64,
+    /// Mean return of the training episodes that ended in the period (sampled actions).
+    pub train_return: f64,
+    /// Steps of refused segments (stale or invalid) so far.
+    pub rejected_steps: u64,
+    /// Share of the actors' time in the period spent waiting for new weights.
+    pub actor_waiting_share: f64,
+}
+
 /// One row of compat.csv: the actor-critic compatibility scores at an evaluation.
 #[derive(Debug, Clone)]
 pub struct CompatRow {
@@ -169,6 +204,17 @@ pub struct Summary {
     pub mean_compat_s: f64,
 }
 
+/// What the terminal shows of a train.csv row.
+struct Progress {
+    env_steps: u64,
+    updates: u64,
+    env_steps_per_s: f64,
+    updates_per_s: f64,
+    policy_lag: f64,
+    /// The loss to show, by name.
+    loss: (&'static str, f64),
+}
+
 /// The CSV files of a run and its terminal output.
 pub struct RunLog {
     evals: csv::Writer<File>,
@@ -255,21 +301,32 @@ impl RunLog {
     }
 
     pub fn train(&mut self, row: &TrainRow, last_test_return: Option<f64>) -> Result<()> {
+        let progress = Progress { env_steps: row.env_steps, updates: row.updates, env_steps_per_s: row.env_steps_per_s, updates_per_s: row.updates_per_s, policy_lag: row.policy_lag, loss: ("critic_loss", row.critic_loss) };
+        self.train_record(row, progress, last_test_return)
+    }
+
+    pub fn on_policy_train(&mut self, row: &OnPolicyTrainRow, last_test_return: Option<f64>) -> Result<()> {
+        let progress = Progress { env_steps: row.env_steps, updates: row.updates, env_steps_per_s: row.env_steps_per_s, updates_per_s: row.updates_per_s, policy_lag: row.policy_lag, loss: ("value_loss", row.value_loss) };
+        self.train_record(row, progress, last_test_return)
+    }
+
+    /// Writes a train.csv row and shows its progress.
+    fn train_record<R: Serialize>(&mut self, row: &R, p: Progress, last_test_return: Option<f64>) -> Result<()> {
         self.train.serialize(row)?;
         self.train.flush()?;
         let last = last_test_return.map_or("-".to_string(), |r| format!("{r:.1}"));
         match &self.progress {
             Some(bar) => {
-                bar.set_position(row.env_steps);
-                bar.set_message(format!("{:.0} steps/s {:.0} upd/s lag {:.0} test {last}", row.env_steps_per_s, row.updates_per_s, row.policy_lag));
+                bar.set_position(p.env_steps);
+                bar.set_message(format!("{:.0} steps/s {:.0} upd/s lag {:.0} test {last}", p.env_steps_per_s, p.updates_per_s, p.policy_lag));
             }
             None => tracing::info!(
-                env_steps = row.env_steps,
-                updates = row.updates,
-                env_steps_per_s = format!("{:.0}", row.env_steps_per_s),
-                updates_per_s = format!("{:.0}", row.updates_per_s),
-                policy_lag = format!("{:.1}", row.policy_lag),
-                critic_loss = format!("{:.4}", row.critic_loss),
+                env_steps = p.env_steps,
+                updates = p.updates,
+                env_steps_per_s = format!("{:.0}", p.env_steps_per_s),
+                updates_per_s = format!("{:.0}", p.updates_per_s),
+                policy_lag = format!("{:.1}", p.policy_lag),
+                loss = format!("{}={:.4}", p.loss.0, p.loss.1),
                 last_test_return = last,
                 "training"
             ),
@@ -284,8 +341,56 @@ impl RunLog {
     }
 }
 
+/// `summary.json` of an on-policy run (A2C, PPO).
+#[derive(Debug, Clone, Serialize)]
+pub struct OnPolicySummary {
+    pub env: String,
+    pub algo: String,
+    pub seed: u64,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub actors: usize,
+    /// Steps of every segment received, refused ones included (the samples the run drew).
+    pub env_steps: u64,
+    /// Iterations: one update over one rollout each.
+    pub updates: u64,
+    pub gradient_steps: u64,
+    pub episodes: u64,
+    pub wall_s: f64,
+    pub best_mean_test_return: f64,
+    pub final_mean_test_return: f64,
+    pub evaluations: usize,
+    pub env_steps_per_s: f64,
+    pub updates_per_s: f64,
+    /// Gradient steps per second of time spent in updates (the learner's own ceiling).
+    pub gradient_steps_per_update_s: f64,
+    pub mean_policy_lag: f64,
+    /// Segments trained on, and those refused as stale (made by an older policy version than
+    /// `max_policy_lag` allows, or by a replaced learner's weights) or invalid, with their steps.
+    pub fresh_segments: u64,
+    pub stale_segments: u64,
+    pub invalid_segments: u64,
+    pub rejected_steps: u64,
+    /// Share of the actors' time spent waiting for new weights after a segment.
+    pub actor_waiting_share: f64,
+    pub actor_restarts: u64,
+    pub evaluator_restarts: u64,
+    pub learner_restarts: u64,
+    pub dead_nodes_cleaned: u64,
+    pub blown_up_episodes: u64,
+    pub learner_epoch: u32,
+    pub checkpoints_written: u64,
+    pub mean_broadcast_us: f64,
+    pub broadcasts: u64,
+    pub completed: bool,
+    /// The probe with the value network: share of the evaluations after the first update whose
+    /// mean V(s) exceeded the maximum mean discounted return so far, and the peak excess.
+    pub overestimation_share_above_max: f64,
+    pub overestimation_peak_excess_pct: f64,
+}
+
 /// Writes `summary.json` atomically (temp file, then rename).
-pub fn write_summary(run_dir: &Path, summary: &Summary) -> Result<()> {
+pub fn write_summary<S: Serialize>(run_dir: &Path, summary: &S) -> Result<()> {
     let tmp = run_dir.join("summary.json.tmp");
     std::fs::write(&tmp, serde_json::to_string_pretty(summary)? + "\n").with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, run_dir.join("summary.json")).context("renaming summary.json")?;

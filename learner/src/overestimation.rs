@@ -1,14 +1,24 @@
 //! The overestimation probe (Fig. 6-8 of the paper): at each evaluation, the critic's mean
-//! Q(s, a) over the states and actions the test episodes visited (those with a full horizon,
-//! see the evaluator) against the mean of their discounted returns-to-go, and over the run,
-//! how often and by how much the mean Q exceeded the maximum mean discounted return.
+//! Q(s, a) (A2C's and PPO's: the value network's mean V(s)) over the states and actions the
+//! test episodes visited (those with a full horizon, see the evaluator) against the mean of
+//! their discounted returns-to-go, and over the run, how often and by how much the mean Q
+//! exceeded the maximum mean discounted return.
 //!
 //! The run's figures count only evaluations after the first update: before it the critic is
 //! its initialization (Q ~ 0), which sits above a negative return by construction and says
 //! nothing about overestimation. Their returns still count in the maximum return so far.
 
-use crate::networks::CriticNet;
+use crate::networks::{CriticNet, ValueNet};
 use tch::{Kind, Tensor};
+
+/// What a probe sets against the returns: the critic's Q(s, a) of the off-policy methods, or
+/// the value network's V(s) of A2C and PPO (the value of the state under the stochastic
+/// policy, set against the returns of its mean action: the test episodes act
+/// deterministically).
+pub enum Estimator {
+    Critic(CriticNet),
+    Value(ValueNet),
+}
 
 /// One evaluation's comparison.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -24,8 +34,8 @@ impl Probe {
         Self { mean_q, mean_discounted_return, overestimation_ratio: (mean_q - mean_discounted_return) / mean_discounted_return.abs() }
     }
 
-    /// Evaluates `critic` on probe rows `[obs, action, R_t]`; None for an empty probe.
-    pub fn measure(critic: &CriticNet, rows: &[f32], obs_dim: usize, act_dim: usize) -> Option<Self> {
+    /// Evaluates `estimator` on probe rows `[obs, action, R_t]`; None for an empty probe.
+    pub fn measure(estimator: &Estimator, rows: &[f32], obs_dim: usize, act_dim: usize) -> Option<Self> {
         let width = obs_dim + act_dim + 1;
         let n = rows.len() / width;
         if n == 0 {
@@ -35,7 +45,10 @@ impl Probe {
         let obs = table.narrow(1, 0, obs_dim as i64);
         let action = table.narrow(1, obs_dim as i64, act_dim as i64);
         let returns = table.narrow(1, (obs_dim + act_dim) as i64, 1);
-        let q = tch::no_grad(|| critic.forward(&obs, &action));
+        let q = tch::no_grad(|| match estimator {
+            Estimator::Critic(critic) => critic.forward(&obs, &action),
+            Estimator::Value(value) => value.forward(&obs),
+        });
         Some(Self::new(q.mean(Kind::Double).double_value(&[]), returns.mean(Kind::Double).double_value(&[])))
     }
 }
@@ -110,11 +123,19 @@ mod tests {
         let act = Tensor::from_slice(&[0.3f32, 1.0, -1.0]).view([3, 1]);
         let q = Vec::<f32>::try_from(critic.forward(&obs, &act).flatten(0, -1)).unwrap();
         let mean_q = q.iter().map(|&v| f64::from(v)).sum::<f64>() / 3.0;
+        let value = ValueNet::new(Device::Cpu, 2, 8, NetworkInit::Pytorch);
+        let v = Vec::<f32>::try_from(value.forward(&obs).flatten(0, -1)).unwrap();
+        let mean_v = v.iter().map(|&x| f64::from(x)).sum::<f64>() / 3.0;
+        let critic = Estimator::Critic(critic);
         let p = Probe::measure(&critic, &rows, 2, 1).unwrap();
         assert!((p.mean_q - mean_q).abs() < 1e-6);
         assert!((p.mean_discounted_return - 4.0).abs() < 1e-12);
         assert!((p.overestimation_ratio - (mean_q - 4.0) / 4.0).abs() < 1e-6);
         assert!(Probe::measure(&critic, &[], 2, 1).is_none());
+        // The on-policy methods' probe: V(s) of the same states, the actions unread.
+        let p = Probe::measure(&Estimator::Value(value), &rows, 2, 1).unwrap();
+        assert!((p.mean_q - mean_v).abs() < 1e-6 && (mean_v - mean_q).abs() > 1e-3);
+        assert!((p.mean_discounted_return - 4.0).abs() < 1e-12);
     }
 
     #[test]

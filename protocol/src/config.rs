@@ -40,11 +40,20 @@ pub enum Algo {
     /// Distributed distributional DDPG (Barth-Maron et al. 2018): a categorical critic and
     /// N-step returns, settings in `[d4pg]`.
     D4pg,
+    /// Advantage actor-critic (Mnih et al. 2016), synchronous: a Gaussian policy and a value
+    /// network trained on the actors' newest segments, settings in `[a2c]`.
+    A2c,
+    /// Proximal policy optimization (Schulman et al. 2017), clipped objective, settings in
+    /// `[ppo]`.
+    Ppo,
 }
 
 impl Algo {
-    pub const ALLOWED: &'static str = "ddpg, ddpg-c, ddpg-os, ddpg-cos, td3, sac, d4pg";
-    pub const ALL: [Algo; 7] = [Algo::Ddpg, Algo::DdpgC, Algo::DdpgOs, Algo::DdpgCos, Algo::Td3, Algo::Sac, Algo::D4pg];
+    pub const ALLOWED: &'static str = "ddpg, ddpg-c, ddpg-os, ddpg-cos, td3, sac, d4pg, a2c, ppo";
+    pub const ALL: [Algo; 9] = [Algo::Ddpg, Algo::DdpgC, Algo::DdpgOs, Algo::DdpgCos, Algo::Td3, Algo::Sac, Algo::D4pg, Algo::A2c, Algo::Ppo];
+    pub const OFF_POLICY_NAMES: &'static str = "ddpg, ddpg-c, ddpg-os, ddpg-cos, td3, sac, d4pg";
+    /// The algorithms that learn from a replay buffer of transitions.
+    pub const OFF_POLICY: [Algo; 7] = [Algo::Ddpg, Algo::DdpgC, Algo::DdpgOs, Algo::DdpgCos, Algo::Td3, Algo::Sac, Algo::D4pg];
     /// DDPG and the paper's variants of it (one implementation in the learner).
     pub const DDPG_FAMILY: [Algo; 4] = [Algo::Ddpg, Algo::DdpgC, Algo::DdpgOs, Algo::DdpgCos];
 
@@ -64,14 +73,24 @@ impl Algo {
             Self::Td3 => "td3",
             Self::Sac => "sac",
             Self::D4pg => "d4pg",
+            Self::A2c => "a2c",
+            Self::Ppo => "ppo",
         }
     }
 
+    /// Whether the algorithm learns from the current policy's segments (A2C, PPO) rather than
+    /// from a replay buffer.
+    pub fn on_policy(self) -> bool {
+        matches!(self, Self::A2c | Self::Ppo)
+    }
+
     /// What the actors' network outputs: SAC's actor is a squashed Gaussian that the actors
-    /// sample from; every other algorithm's is deterministic and explores by added noise.
+    /// sample from; A2C's and PPO's a Gaussian with a state-independent log std, and their
+    /// value network; every other algorithm's is deterministic and explores by added noise.
     pub fn policy_head(self) -> crate::layout::PolicyHead {
         match self {
             Self::Sac => crate::layout::PolicyHead::SquashedGaussian,
+            Self::A2c | Self::Ppo => crate::layout::PolicyHead::Gaussian,
             _ => crate::layout::PolicyHead::Deterministic,
         }
     }
@@ -625,6 +644,16 @@ impl RunConfig {
         if self.run.algo == Algo::D4pg { self.d4pg.n_step as usize } else { 1 }
     }
 
+    /// The on-policy algorithm's segment length and allowed policy lag (`[a2c]`'s or `[ppo]`'s);
+    /// None for the off-policy algorithms.
+    pub fn on_policy_segments(&self) -> Option<(usize, u64)> {
+        match self.run.algo {
+            Algo::A2c => Some((self.a2c.segment_steps, self.a2c.max_policy_lag)),
+            Algo::Ppo => Some((self.ppo.segment_steps, self.ppo.max_policy_lag)),
+            _ => None,
+        }
+    }
+
     /// Checks every value's range. Environment names are checked by whoever knows the
     /// registry (the launcher), since this crate does not depend on the environments.
     pub fn validate(&self) -> Result<(), ConfigError> {
@@ -637,8 +666,15 @@ impl RunConfig {
         if r.lockstep && r.actors != ActorCount::Fixed(1) {
             return Err(ConfigError::Invalid { field: "run.lockstep", value: format!("true with actors = {}", r.actors), allowed: "true only with actors = 1" });
         }
+        if self.gym.is_some() && r.algo.on_policy() {
+            return Err(ConfigError::Invalid { field: "run.algo", value: format!("{} with a [gym] env", r.algo), allowed: "an off-policy algorithm with [gym] (the Python actor sends transitions only; a2c and ppo run on the registered envs)" });
+        }
+        if r.lockstep && r.algo.on_policy() {
+            return Err(ConfigError::Invalid { field: "run.lockstep", value: format!("true with algo = {}", r.algo), allowed: "false for a2c and ppo (they are synchronous already: an actor waits for the weights after each segment)" });
+        }
         check("run.steps", r.steps as f64, r.steps > 0, "an integer > 0")?;
-        if r.warmup >= r.steps {
+        // A2C and PPO act with their policy from the first step: no warm-up.
+        if r.warmup >= r.steps && !r.algo.on_policy() {
             return Err(ConfigError::Invalid { field: "run.warmup", value: format!("{} with run.steps = {}", r.warmup, r.steps), allowed: "an integer below run.steps (a run whose warm-up is its whole budget never updates)" });
         }
         check("run.eval_every", r.eval_every as f64, r.eval_every > 0, "an integer > 0")?;
@@ -744,8 +780,12 @@ mod tests {
         assert!(!Algo::DdpgOs.compatible_critic() && Algo::DdpgOs.clips_to_q_max());
         assert!(Algo::DdpgCos.compatible_critic() && Algo::DdpgCos.clips_to_q_max());
         assert_eq!(RunConfig::default().run.algo, Algo::DdpgCos);
-        assert!(Algo::parse("td4").unwrap_err().to_string().contains("ddpg, ddpg-c, ddpg-os, ddpg-cos, td3, sac, d4pg"));
+        assert!(Algo::parse("td4").unwrap_err().to_string().contains("ddpg, ddpg-c, ddpg-os, ddpg-cos, td3, sac, d4pg, a2c, ppo"));
         assert_eq!(Algo::ALL.iter().filter(|a| a.policy_head() == crate::layout::PolicyHead::SquashedGaussian).collect::<Vec<_>>(), [&Algo::Sac]);
+        let gaussian: Vec<_> = Algo::ALL.into_iter().filter(|a| a.policy_head() == crate::layout::PolicyHead::Gaussian).collect();
+        assert_eq!(gaussian, [Algo::A2c, Algo::Ppo]);
+        assert_eq!(Algo::ALL.into_iter().filter(|a| a.on_policy()).collect::<Vec<_>>(), gaussian);
+        assert!(Algo::OFF_POLICY.iter().all(|a| !a.on_policy()) && Algo::OFF_POLICY.len() + 2 == Algo::ALL.len());
     }
 
     #[test]
@@ -845,6 +885,8 @@ segment_steps = 0
         assert!(e.contains("run.warmup") && e.contains("10000 with run.steps = 3000") && e.contains("below run.steps"), "{e}");
         c.run.warmup = 2999;
         c.validate().unwrap();
+        (c.run.warmup, c.run.algo) = (10_000, Algo::A2c);
+        c.validate().expect("the on-policy methods have no warm-up");
     }
 
     #[test]
@@ -884,6 +926,15 @@ segment_steps = 0
         assert!(e.contains("run.lockstep") && e.contains("actors = auto") && e.contains("actors = 1"), "{e}");
         c.run.actors = ActorCount::Fixed(1);
         c.validate().unwrap();
+        c.run.algo = Algo::Ppo;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("run.lockstep") && e.contains("algo = ppo") && e.contains("synchronous"), "{e}");
+        c.run.lockstep = false;
+        assert_eq!(c.on_policy_segments(), Some((2048, 0)));
+        c.run.algo = Algo::A2c;
+        assert_eq!(c.on_policy_segments(), Some((5, 0)));
+        c.run.algo = Algo::Td3;
+        assert_eq!(c.on_policy_segments(), None);
     }
 
     #[test]

@@ -16,15 +16,15 @@ pub mod shm_fault;
 
 pub use config::{Algo, ConfigError, EnergyReduction, EntropyTarget, EnvShape, GymSection, LearnerDevice, NetworkInit, NoiseKind, RunConfig};
 pub use messages::{
-    EpisodeSummary, EvalRequestHeader, EvalResultHeader, TransitionHeader, TransitionRow,
-    WeightsHeader,
+    EpisodeSummary, EvalRequestHeader, EvalResultHeader, SegmentHeader, SegmentStep, TransitionHeader,
+    TransitionRow, WeightsHeader,
 };
 pub use layout::{ActorLayout, PolicyHead};
 pub use namespace::RunNamespace;
 
 /// Bumped whenever a message layout or a service setting changes. Every service carries it as
 /// an attribute; a process built with another version cannot open the services of this one.
-pub const PROTOCOL_VERSION: u32 = 7;
+pub const PROTOCOL_VERSION: u32 = 8;
 
 /// Most actor processes one run may have (service capacities are sized for it).
 pub const MAX_ACTORS: usize = 32;

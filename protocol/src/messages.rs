@@ -160,6 +160,9 @@ pub struct SegmentHeader {
     pub act_dim: u32,
     /// The segment's number in its actor process (1, 2, ...).
     pub sequence: u32,
+    /// Microseconds the actor waited, before the segment's first step, for the weights that
+    /// acted it (the freshness rule's cost).
+    pub waited_us: u64,
 }
 
 impl SegmentHeader {
@@ -503,7 +506,7 @@ mod tests {
         // repr(C) layouts: sizes equal the sum of the fields, so both sides read the same bytes.
         assert_eq!(std::mem::size_of::<TransitionHeader>(), 8 + 5 * 4 + 4);
         assert_eq!(std::mem::size_of::<EpisodeSummary>(), 3 * 8 + 2 * 4 + 8);
-        assert_eq!(std::mem::size_of::<SegmentHeader>(), 8 + 6 * 4);
+        assert_eq!(std::mem::size_of::<SegmentHeader>(), 2 * 8 + 6 * 4);
         assert_eq!(std::mem::size_of::<WeightsHeader>(), 2 * 8 + 4 * 4);
         assert_eq!(std::mem::size_of::<EvalRequestHeader>(), 3 * 8 + 32 + 8);
         assert_eq!(std::mem::size_of::<EvalResultHeader>(), 6 * 8 + 4 * 4);

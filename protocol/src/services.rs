@@ -5,7 +5,7 @@
 //! as an attribute: a process built from another protocol version is refused at open time
 //! with a message that says so.
 
-use crate::messages::{EpisodeSummary, EvalRequestHeader, EvalResultHeader, TransitionHeader, WeightsHeader};
+use crate::messages::{EpisodeSummary, EvalRequestHeader, EvalResultHeader, SegmentHeader, TransitionHeader, WeightsHeader};
 use crate::{MAX_ACTORS, PROTOCOL_VERSION, RunNamespace};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -62,6 +62,7 @@ impl QueueShape {
 }
 
 pub const TRANSITIONS: QueueShape = QueueShape { max_publishers: MAX_PUBLISHERS, max_subscribers: 2, history: 0, subscriber_buffer: TRANSITION_QUEUE_DEPTH, subscriber_borrowed: 1 };
+pub const SEGMENTS: QueueShape = QueueShape { max_publishers: MAX_PUBLISHERS, max_subscribers: 2, history: 0, subscriber_buffer: 1, subscriber_borrowed: 1 };
 pub const EPISODES: QueueShape = QueueShape { max_publishers: MAX_PUBLISHERS, max_subscribers: 2, history: 0, subscriber_buffer: EPISODE_QUEUE_DEPTH, subscriber_borrowed: 1 };
 pub const WEIGHTS: QueueShape = QueueShape { max_publishers: 2, max_subscribers: MAX_PUBLISHERS, history: 1, subscriber_buffer: 1, subscriber_borrowed: 1 };
 pub const EVAL_REQUESTS: QueueShape = QueueShape { max_publishers: 2, max_subscribers: 4, history: EVAL_QUEUE_DEPTH, subscriber_buffer: EVAL_QUEUE_DEPTH, subscriber_borrowed: 1 };
@@ -159,22 +160,35 @@ impl RunServices {
         ServiceName::new(&full).map_err(|e| ServiceError::Open { service: full, cause: format!("{e:?}") })
     }
 
-    /// Transition batches, actors to learner, with backpressure (no overflow, no loss).
-    pub fn transitions(&self) -> Result<SliceService<TransitionHeader>, ServiceError> {
-        let name = self.name("transitions")?;
+    /// A publish-subscribe service of `[f32]` slices behind a header `H`, queued as `shape`
+    /// says; `safe_overflow` replaces the oldest sample of a full queue (latest-value
+    /// services) instead of making the publisher wait (no loss).
+    fn slice_service<H: std::fmt::Debug + ZeroCopySend + Default>(&self, service: &str, shape: QueueShape, safe_overflow: bool) -> Result<SliceService<H>, ServiceError> {
+        let name = self.name(service)?;
         self.node
             .service_builder(&name)
             .publish_subscribe::<[f32]>()
-            .user_header::<TransitionHeader>()
-            .max_publishers(TRANSITIONS.max_publishers)
-            .max_subscribers(TRANSITIONS.max_subscribers)
+            .user_header::<H>()
+            .max_publishers(shape.max_publishers)
+            .max_subscribers(shape.max_subscribers)
             .max_nodes(MAX_NODES)
-            .history_size(TRANSITIONS.history)
-            .subscriber_max_buffer_size(TRANSITIONS.subscriber_buffer)
-            .subscriber_max_borrowed_samples(TRANSITIONS.subscriber_borrowed)
-            .enable_safe_overflow(false)
+            .history_size(shape.history)
+            .subscriber_max_buffer_size(shape.subscriber_buffer)
+            .subscriber_max_borrowed_samples(shape.subscriber_borrowed)
+            .enable_safe_overflow(safe_overflow)
             .open_or_create_with_attributes(&verifier())
             .map_err(|e| pubsub_error(&name, e))
+    }
+
+    /// Transition batches, actors to learner, with backpressure (no overflow, no loss).
+    pub fn transitions(&self) -> Result<SliceService<TransitionHeader>, ServiceError> {
+        self.slice_service("transitions", TRANSITIONS, false)
+    }
+
+    /// The on-policy actors' segments, actors to learner, with backpressure: one queued per
+    /// actor (an actor waits for new weights after each).
+    pub fn segments(&self) -> Result<SliceService<SegmentHeader>, ServiceError> {
+        self.slice_service("segments", SEGMENTS, false)
     }
 
     /// Episode summaries, actors to learner, with backpressure.
@@ -197,56 +211,17 @@ impl RunServices {
     /// The actor's weights, learner to actors: latest value only (history 1, buffer 1,
     /// overflow replaces the older sample).
     pub fn weights(&self) -> Result<SliceService<WeightsHeader>, ServiceError> {
-        let name = self.name("weights")?;
-        self.node
-            .service_builder(&name)
-            .publish_subscribe::<[f32]>()
-            .user_header::<WeightsHeader>()
-            .max_publishers(WEIGHTS.max_publishers)
-            .max_subscribers(WEIGHTS.max_subscribers)
-            .max_nodes(MAX_NODES)
-            .history_size(WEIGHTS.history)
-            .subscriber_max_buffer_size(WEIGHTS.subscriber_buffer)
-            .subscriber_max_borrowed_samples(WEIGHTS.subscriber_borrowed)
-            .enable_safe_overflow(true)
-            .open_or_create_with_attributes(&verifier())
-            .map_err(|e| pubsub_error(&name, e))
+        self.slice_service("weights", WEIGHTS, true)
     }
 
     /// Evaluation requests (a weights snapshot each), learner to evaluator.
     pub fn eval_requests(&self) -> Result<SliceService<EvalRequestHeader>, ServiceError> {
-        let name = self.name("eval_requests")?;
-        self.node
-            .service_builder(&name)
-            .publish_subscribe::<[f32]>()
-            .user_header::<EvalRequestHeader>()
-            .max_publishers(EVAL_REQUESTS.max_publishers)
-            .max_subscribers(EVAL_REQUESTS.max_subscribers)
-            .max_nodes(MAX_NODES)
-            .history_size(EVAL_REQUESTS.history)
-            .subscriber_max_buffer_size(EVAL_REQUESTS.subscriber_buffer)
-            .subscriber_max_borrowed_samples(EVAL_REQUESTS.subscriber_borrowed)
-            .enable_safe_overflow(true)
-            .open_or_create_with_attributes(&verifier())
-            .map_err(|e| pubsub_error(&name, e))
+        self.slice_service("eval_requests", EVAL_REQUESTS, true)
     }
 
     /// Evaluation results, evaluator to learner.
     pub fn eval_results(&self) -> Result<SliceService<EvalResultHeader>, ServiceError> {
-        let name = self.name("eval_results")?;
-        self.node
-            .service_builder(&name)
-            .publish_subscribe::<[f32]>()
-            .user_header::<EvalResultHeader>()
-            .max_publishers(EVAL_RESULTS.max_publishers)
-            .max_subscribers(EVAL_RESULTS.max_subscribers)
-            .max_nodes(MAX_NODES)
-            .history_size(EVAL_RESULTS.history)
-            .subscriber_max_buffer_size(EVAL_RESULTS.subscriber_buffer)
-            .subscriber_max_borrowed_samples(EVAL_RESULTS.subscriber_borrowed)
-            .enable_safe_overflow(true)
-            .open_or_create_with_attributes(&verifier())
-            .map_err(|e| pubsub_error(&name, e))
+        self.slice_service("eval_results", EVAL_RESULTS, true)
     }
 
     /// Wake-up events for the learner: an actor notifies after every batch and summary, so an
@@ -407,6 +382,37 @@ mod tests {
             assert_eq!(sample.user_header().validate(sample.payload(), o, a), Ok(2));
         }
         assert!(rx.receive().unwrap().is_none(), "the refused batch was not delivered");
+    }
+
+    #[test]
+    fn segments_round_trip_through_shared_memory_one_queued_per_actor() {
+        use crate::messages::SegmentStep;
+        let ns = namespace("segments");
+        let learner = RunServices::new(ns.clone(), "learner").unwrap();
+        let actor = RunServices::new(ns, "actor-0").unwrap();
+        let rx = slice_subscriber(&learner.segments().unwrap()).unwrap();
+        let (o, a, steps) = (2, 1, 3);
+        let width = SegmentStep::width(o, a);
+        let tx = blocking_slice_publisher(&actor.segments().unwrap(), steps * width).unwrap();
+        assert!(rx.receive().unwrap().is_none());
+        let header = |k: u64| SegmentHeader { policy_version: k, learner_epoch: 1, actor_id: 3, steps: steps as u32, obs_dim: o as u32, act_dim: a as u32, sequence: k as u32, waited_us: 10 * k };
+        // Flags 0 (mid-episode steps), every other value distinct.
+        let rows = |k: u64| (0..steps * width).map(|i| if matches!(i % width, 4 | 5) { 0.0 } else { (k * 100 + i as u64) as f32 }).collect::<Vec<f32>>();
+        let send = |k: u64| {
+            let mut sample = tx.loan_slice_uninit(steps * width).unwrap();
+            *sample.user_header_mut() = header(k);
+            sample.write_from_slice(&rows(k)).send()
+        };
+        assert_eq!(send(1).unwrap(), 1);
+        // One segment queued: the second waits for the window and is refused, not dropped.
+        let full = send(2);
+        assert!(matches!(full, Err(iceoryx2::port::SendError::UnableToDeliver)), "{full:?}");
+        let sample = rx.receive().unwrap().expect("the queued segment");
+        assert_eq!((*sample.user_header(), sample.payload()), (header(1), rows(1).as_slice()));
+        assert_eq!(sample.user_header().validate(sample.payload(), o, a, steps), Ok(steps));
+        drop(sample);
+        assert_eq!(send(2).unwrap(), 1, "room again once the learner took it");
+        assert_eq!(rx.receive().unwrap().unwrap().user_header().policy_version, 2);
     }
 
     #[test]

@@ -14,7 +14,7 @@ import numpy as np
 
 import iceoryx2 as iox2
 
-PROTOCOL_VERSION = 7
+PROTOCOL_VERSION = 8
 VERSION_KEY = "cocrit.protocol_version"
 MAX_ACTORS = 32
 MAX_PUBLISHERS = MAX_ACTORS + 2
@@ -157,9 +157,16 @@ DETERMINISTIC = "deterministic"
 SQUASHED_GAUSSIAN = "squashed-gaussian"
 
 
+ON_POLICY = ("a2c", "ppo")
+
+
 def policy_head(algo):
     """What the actor network of `run.algo` outputs: SAC's is a squashed Gaussian (mean, then
-    log std per action dimension); every other algorithm's the action through a tanh."""
+    log std per action dimension); every other off-policy algorithm's the action through a
+    tanh. The on-policy algorithms' segments are the Rust actor's only: refused here."""
+    if algo in ON_POLICY:
+        raise ValueError(f"run.algo = {algo}: the Python actor runs the off-policy algorithms only "
+                         "(ddpg, ddpg-c, ddpg-os, ddpg-cos, td3, sac, d4pg); a2c and ppo need the Rust actor (a registered env, no [gym])")
     return SQUASHED_GAUSSIAN if algo == "sac" else DETERMINISTIC
 
 

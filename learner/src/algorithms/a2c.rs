@@ -10,6 +10,7 @@
 
 use super::actor_value::{ActorValue, OnPolicyFigures};
 use super::rollout::Rollout;
+use super::OnPolicy;
 use cocrit_protocol::config::{A2cSection, LearnerSection};
 use cocrit_protocol::ActorLayout;
 use tch::{Device, Kind, Tensor};
@@ -47,9 +48,24 @@ impl A2c {
     }
 }
 
+impl OnPolicy for A2c {
+    fn update(&mut self, rollout: &Rollout, _rng: &mut dyn rand::RngCore) -> OnPolicyFigures {
+        A2c::update(self, rollout)
+    }
+
+    fn nets(&self) -> &ActorValue {
+        &self.nets
+    }
+
+    fn nets_mut(&mut self) -> &mut ActorValue {
+        &mut self.nets
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::algorithms::Checkpointed;
     use cocrit_protocol::messages::SegmentStep;
     use cocrit_protocol::PolicyHead;
 

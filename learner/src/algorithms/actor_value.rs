@@ -5,6 +5,7 @@
 //! The actors receive both: the broadcast is the actor's buffer (layers, then log std), then
 //! the value network's, the protocol's layout for a Gaussian head.
 
+use super::Checkpointed;
 use crate::adam::Adam;
 use crate::flat::FlatParameters;
 use crate::networks::{ActorNet, Mlp, ValueNet};
@@ -82,20 +83,32 @@ impl ActorValue {
         &self.broadcast
     }
 
-    pub fn networks(&self) -> Vec<(&'static str, &Mlp)> {
+}
+
+/// Both networks and both optimizers; no scalars.
+impl Checkpointed for ActorValue {
+    fn networks(&self) -> Vec<(&'static str, &Mlp)> {
         vec![("actor", &self.actor.mlp), ("value", &self.value.mlp)]
     }
 
-    pub fn networks_mut(&mut self) -> Vec<(&'static str, &mut Mlp)> {
+    fn networks_mut(&mut self) -> Vec<(&'static str, &mut Mlp)> {
         vec![("actor", &mut self.actor.mlp), ("value", &mut self.value.mlp)]
     }
 
-    pub fn optimizers(&self) -> Vec<(&'static str, &Adam)> {
+    fn optimizers(&self) -> Vec<(&'static str, &Adam)> {
         vec![("actor", &self.actor_opt), ("value", &self.value_opt)]
     }
 
-    pub fn optimizers_mut(&mut self) -> Vec<(&'static str, &mut Adam)> {
+    fn optimizers_mut(&mut self) -> Vec<(&'static str, &mut Adam)> {
         vec![("actor", &mut self.actor_opt), ("value", &mut self.value_opt)]
+    }
+
+    fn scalars(&self) -> Vec<(&'static str, f64)> {
+        Vec::new()
+    }
+
+    fn set_scalar(&mut self, name: &str, _value: f64) -> anyhow::Result<()> {
+        anyhow::bail!("the on-policy methods have no state named '{name}'; they have none")
     }
 }
 

@@ -15,7 +15,7 @@
 //! `[actor]`'s Gaussian noise. The overestimation probe and the compatibility scores read the
 //! distribution's mean. Gradients by autograd.
 
-use super::{Algorithm, descend};
+use super::{Algorithm, Checkpointed, descend};
 use crate::adam::Adam;
 use crate::figures::UpdateFigures;
 use crate::networks::{ActorNet, CriticNet, Mlp};
@@ -131,6 +131,9 @@ impl Algorithm for D4pg {
         &self.critic
     }
 
+}
+
+impl Checkpointed for D4pg {
     fn networks(&self) -> Vec<(&'static str, &Mlp)> {
         vec![("actor", &self.actor.mlp), ("critic", &self.critic.mlp), ("actor_target", &self.actor_target.mlp), ("critic_target", &self.critic_target.mlp)]
     }

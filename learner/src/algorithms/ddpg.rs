@@ -13,7 +13,7 @@
 //! The gradients come from passes written out (`backprop`) into buffers made once, without
 //! autograd; a test pins a whole update to autograd's.
 
-use super::Algorithm;
+use super::{Algorithm, Checkpointed};
 use crate::adam::Adam;
 use crate::backprop::{Pass, Wanted};
 use crate::compatible::{self, Weighting};
@@ -272,6 +272,9 @@ impl Algorithm for Ddpg {
         &self.critic
     }
 
+}
+
+impl Checkpointed for Ddpg {
     fn networks(&self) -> Vec<(&'static str, &Mlp)> {
         vec![("actor", &self.actor.mlp), ("critic", &self.critic.mlp), ("actor_target", &self.actor_target.mlp), ("critic_target", &self.critic_target.mlp)]
     }

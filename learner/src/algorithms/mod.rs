@@ -1,7 +1,9 @@
-//! The training algorithms behind one interface: what the learner loop asks of an algorithm
+//! The training algorithms behind two interfaces over one checkpointed state (the named
+//! networks, optimizers and scalars): what the replay learner asks of an off-policy algorithm
 //! (an update from sampled batches, the policy the actors run, the critic the probe and the
-//! compatibility scores read, the named networks, optimizers and scalars a checkpoint keeps,
-//! and work over the whole replay buffer before updates), and the machinery they share.
+//! compatibility scores read, and work over the whole replay buffer before updates), what the
+//! segment learner asks of an on-policy one (an update over a rollout, the actor-value pair),
+//! and the machinery they share.
 //!
 //! - `ddpg`: DDPG and the paper's variants (compatible critic, Q_max clipping), with passes
 //!   written out for speed;
@@ -32,8 +34,31 @@ use cocrit_protocol::{ActorLayout, Algo, RunConfig};
 use rand_distr::{Distribution, StandardNormal};
 use tch::{Device, Kind, Tensor};
 
-/// What the learner loop needs of a training algorithm.
-pub trait Algorithm {
+/// The state of an algorithm that a checkpoint keeps, by name: its networks, optimizers and
+/// scalars.
+pub trait Checkpointed {
+    /// Every network by name (checkpoints, the run's final networks); names are file stems.
+    fn networks(&self) -> Vec<(&'static str, &Mlp)>;
+    fn networks_mut(&mut self) -> Vec<(&'static str, &mut Mlp)>;
+
+    /// Every optimizer by name (checkpoints).
+    fn optimizers(&self) -> Vec<(&'static str, &Adam)>;
+    fn optimizers_mut(&mut self) -> Vec<(&'static str, &mut Adam)>;
+
+    /// The rest of the algorithm's state by name (checkpoints, train.csv): the compatible
+    /// critic's baseline, SAC's log alpha, TD3's count of critic steps.
+    fn scalars(&self) -> Vec<(&'static str, f64)>;
+    /// Sets one of [`Self::scalars`] (restoring a checkpoint); an unknown name is an error.
+    fn set_scalar(&mut self, name: &str, value: f64) -> Result<()>;
+
+    /// One of [`Self::scalars`], None where the algorithm has no such thing.
+    fn scalar(&self, name: &str) -> Option<f64> {
+        self.scalars().into_iter().find(|(n, _)| *n == name).map(|(_, v)| v)
+    }
+}
+
+/// What the learner loop needs of an off-policy training algorithm.
+pub trait Algorithm: Checkpointed {
     /// One update: a critic step per batch of `critic_batches` (all of one size) and whatever
     /// the algorithm does after them (actor step, temperature, target updates). Random draws
     /// (TD3's smoothing noise, SAC's samples) come from `rng`, the learner's checkpointed
@@ -56,32 +81,34 @@ pub trait Algorithm {
     /// critics, the first: TD3's and SAC's papers report Q1).
     fn critic(&self) -> &CriticNet;
 
-    /// Every network by name (checkpoints, the run's final networks); names are file stems.
-    fn networks(&self) -> Vec<(&'static str, &Mlp)>;
-    fn networks_mut(&mut self) -> Vec<(&'static str, &mut Mlp)>;
-
-    /// Every optimizer by name (checkpoints).
-    fn optimizers(&self) -> Vec<(&'static str, &Adam)>;
-    fn optimizers_mut(&mut self) -> Vec<(&'static str, &mut Adam)>;
-
-    /// The rest of the algorithm's state by name (checkpoints, train.csv): the compatible
-    /// critic's baseline, SAC's log alpha, TD3's count of critic steps.
-    fn scalars(&self) -> Vec<(&'static str, f64)>;
-    /// Sets one of [`Self::scalars`] (restoring a checkpoint); an unknown name is an error.
-    fn set_scalar(&mut self, name: &str, value: f64) -> Result<()>;
-
-    /// One of [`Self::scalars`], None where the algorithm has no such thing.
-    fn scalar(&self, name: &str) -> Option<f64> {
-        self.scalars().into_iter().find(|(n, _)| *n == name).map(|(_, v)| v)
-    }
-
     fn device(&self) -> Device {
         self.policy().device()
     }
 }
 
-/// The algorithm `config.run.algo` names, its networks freshly initialized (from tch's
-/// generator: seed it first) for the actor `layout`.
+/// What the on-policy learner loop needs of A2C and PPO: an update over one iteration's
+/// rollout, and the actor-value pair (the actors' policy, the probe's value network, and what
+/// a checkpoint keeps).
+pub trait OnPolicy {
+    /// One iteration's update on `rollout`; minibatch shuffles draw from `rng`.
+    fn update(&mut self, rollout: &rollout::Rollout, rng: &mut dyn rand::RngCore) -> actor_value::OnPolicyFigures;
+    fn nets(&self) -> &actor_value::ActorValue;
+    fn nets_mut(&mut self) -> &mut actor_value::ActorValue;
+}
+
+/// The on-policy algorithm `config.run.algo` names (A2C or PPO), freshly initialized.
+pub fn build_on_policy(device: Device, layout: ActorLayout, config: &RunConfig) -> Result<Box<dyn OnPolicy>> {
+    let algo = config.run.algo;
+    anyhow::ensure!(layout.head == algo.policy_head(), "{algo} runs a {:?} policy, not {:?}", algo.policy_head(), layout.head);
+    Ok(match algo {
+        Algo::A2c => Box::new(a2c::A2c::new(device, layout, &config.learner, &config.a2c)),
+        Algo::Ppo => Box::new(ppo::Ppo::new(device, layout, &config.learner, &config.ppo)),
+        other => anyhow::bail!("{other} is an off-policy algorithm: the replay learner runs it"),
+    })
+}
+
+/// The off-policy algorithm `config.run.algo` names, its networks freshly initialized (from
+/// tch's generator: seed it first) for the actor `layout`.
 pub fn build(device: Device, layout: ActorLayout, config: &RunConfig) -> Result<Box<dyn Algorithm>> {
     let algo = config.run.algo;
     anyhow::ensure!(layout.head == algo.policy_head(), "{algo} runs a {:?} policy, not {:?}", algo.policy_head(), layout.head);
@@ -90,6 +117,7 @@ pub fn build(device: Device, layout: ActorLayout, config: &RunConfig) -> Result<
         Algo::Td3 => Box::new(td3::Td3::new(device, layout, &config.learner, &config.td3)),
         Algo::Sac => Box::new(sac::Sac::new(device, layout, &config.learner, &config.sac)),
         Algo::D4pg => Box::new(d4pg::D4pg::new(device, layout, &config.learner, &config.d4pg)),
+        Algo::A2c | Algo::Ppo => anyhow::bail!("{algo} is an on-policy algorithm: the segment learner runs it"),
     })
 }
 

@@ -12,6 +12,7 @@
 
 use super::actor_value::{ActorValue, OnPolicyFigures};
 use super::rollout::Rollout;
+use super::OnPolicy;
 use cocrit_protocol::config::{LearnerSection, PpoSection};
 use cocrit_protocol::ActorLayout;
 use rand::seq::SliceRandom;
@@ -94,9 +95,24 @@ impl Ppo {
     }
 }
 
+impl OnPolicy for Ppo {
+    fn update(&mut self, rollout: &Rollout, rng: &mut dyn rand::RngCore) -> OnPolicyFigures {
+        Ppo::update(self, rollout, rng)
+    }
+
+    fn nets(&self) -> &ActorValue {
+        &self.nets
+    }
+
+    fn nets_mut(&mut self) -> &mut ActorValue {
+        &mut self.nets
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::algorithms::Checkpointed;
     use cocrit_protocol::messages::SegmentStep;
     use cocrit_protocol::PolicyHead;
     use rand::SeedableRng;

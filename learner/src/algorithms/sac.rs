@@ -13,7 +13,7 @@
 //! The actors sample from the policy; evaluation takes tanh(m(s)). Gradients by autograd.
 
 use super::twin_critics::TwinCritics;
-use super::{Algorithm, descend, standard_normal};
+use super::{Algorithm, Checkpointed, descend, standard_normal};
 use crate::adam::Adam;
 use crate::algorithms::ddpg::td_target;
 use crate::figures::UpdateFigures;
@@ -142,6 +142,9 @@ impl Algorithm for Sac {
         &self.twins.critics[0]
     }
 
+}
+
+impl Checkpointed for Sac {
     fn networks(&self) -> Vec<(&'static str, &Mlp)> {
         [("actor", &self.actor.mlp)].into_iter().chain(self.twins.networks()).collect()
     }

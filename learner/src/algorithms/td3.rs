@@ -12,7 +12,7 @@
 //! the shared `[learner]` ones. Gradients by autograd.
 
 use super::twin_critics::TwinCritics;
-use super::{Algorithm, descend, standard_normal};
+use super::{Algorithm, Checkpointed, descend, standard_normal};
 use crate::adam::Adam;
 use crate::algorithms::ddpg::td_target;
 use crate::figures::UpdateFigures;
@@ -118,6 +118,9 @@ impl Algorithm for Td3 {
         &self.twins.critics[0]
     }
 
+}
+
+impl Checkpointed for Td3 {
     fn networks(&self) -> Vec<(&'static str, &Mlp)> {
         [("actor", &self.actor.mlp), ("actor_target", &self.actor_target.mlp)].into_iter().chain(self.twins.networks()).collect()
     }

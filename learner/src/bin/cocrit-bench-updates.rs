@@ -27,13 +27,21 @@ use tch::Device;
 /// Updates before each algorithm's timed rounds (PyTorch's benchmark warms up with 50 too).
 const WARMUP_UPDATES: usize = 50;
 
+/// An off-policy algorithm by name (the on-policy ones update per rollout, not per batch).
+fn off_policy_algo(name: &str) -> Result<Algo, String> {
+    match Algo::parse(name) {
+        Ok(algo) if !algo.on_policy() => Ok(algo),
+        _ => Err(format!("'{name}' is not an off-policy algorithm; allowed: {}", Algo::OFF_POLICY_NAMES)),
+    }
+}
+
 #[derive(Parser, Debug)]
 #[command(about = "Learner updates/s without IPC, per algorithm")]
 struct Args {
     #[arg(long, default_value = "inverted_pendulum_swingup")]
     env: String,
-    /// Algorithms to time (repeat the flag for several) [default: every one]
-    #[arg(long = "algo", value_parser = |s: &str| Algo::parse(s))]
+    /// Off-policy algorithms to time (repeat the flag for several) [default: every one]
+    #[arg(long = "algo", value_parser = off_policy_algo)]
     algos: Vec<Algo>,
     /// Updates per timed round.
     #[arg(long, default_value_t = 1000)]
@@ -107,7 +115,7 @@ fn main() -> Result<()> {
         println!("|---|---|---|---|---|");
     }
     let mut ddpg_rate = None;
-    let algos = if args.algos.is_empty() { Algo::ALL.to_vec() } else { args.algos.clone() };
+    let algos = if args.algos.is_empty() { Algo::OFF_POLICY.to_vec() } else { args.algos.clone() };
     for algo in algos {
         tch::manual_seed(0);
         run_config.run.algo = algo;
