@@ -14,7 +14,7 @@ use crate::seeds::{actor_rng_seed, training_episode_seed};
 use crate::segments::SegmentRecorder;
 use crate::training::{ActorIdentity, ActorReport, WeightsInbox, send_batch, send_summary};
 use anyhow::{Context, Result};
-use cocrit_protocol::messages::{EpisodeSummary, SegmentHeader, SegmentStep, WeightsHeader};
+use cocrit_protocol::messages::{SegmentHeader, SegmentStep, WeightsHeader};
 use cocrit_protocol::services::{self, RunServices, SliceSubscriber};
 use cocrit_protocol::{RunConfig, RunNamespace};
 use rand::SeedableRng;
@@ -65,18 +65,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
             report.env_steps += 1;
             std::mem::swap(&mut obs, &mut next_obs);
             if let Some(end) = recorded.end {
-                let summary = EpisodeSummary {
-                    episode_return: rewards.total(),
-                    max_discounted_return: rewards.max_return_to_go(config.learner.gamma),
-                    policy_version: version,
-                    actor_id: id.actor_id,
-                    length: rewards.len() as u32,
-                    terminated: u8::from(end.terminated),
-                    truncated: u8::from(end.truncated),
-                    blew_up: u8::from(end.blew_up),
-                    from_warmup: 0,
-                    _reserved: [0; 4],
-                };
+                let summary = end.summary(&rewards, config.learner.gamma, version, id.actor_id, false);
                 if !send_summary(&episode_tx, summary, &services)? {
                     break 'segments;
                 }

@@ -125,18 +125,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
         // The summary goes before the batch holding the episode's last step, so a learner
         // has seen every summary of the steps it trains on (lockstep relies on it).
         if let Some(end) = recorded.end {
-            let summary = EpisodeSummary {
-                episode_return: rewards.total(),
-                max_discounted_return: rewards.max_return_to_go(config.learner.gamma),
-                policy_version: version,
-                actor_id: id.actor_id,
-                length: rewards.len() as u32,
-                terminated: u8::from(end.terminated),
-                truncated: u8::from(end.truncated),
-                blew_up: u8::from(end.blew_up),
-                from_warmup: u8::from(episode_from_warmup),
-                _reserved: [0; 4],
-            };
+            let summary = end.summary(&rewards, config.learner.gamma, version, id.actor_id, episode_from_warmup);
             if !send_summary(&episode_tx, summary, &services)? {
                 break;
             }
@@ -191,6 +180,24 @@ pub struct EpisodeEnd {
     pub truncated: bool,
     /// The physics blew up (then also `truncated`, never `terminated`).
     pub blew_up: bool,
+}
+
+impl EpisodeEnd {
+    /// The summary of the episode this ends: its `rewards`, acted by policy `version`.
+    pub fn summary(&self, rewards: &EpisodeRewards, gamma: f64, version: u64, actor_id: u32, from_warmup: bool) -> EpisodeSummary {
+        EpisodeSummary {
+            episode_return: rewards.total(),
+            max_discounted_return: rewards.max_return_to_go(gamma),
+            policy_version: version,
+            actor_id,
+            length: rewards.len() as u32,
+            terminated: u8::from(self.terminated),
+            truncated: u8::from(self.truncated),
+            blew_up: u8::from(self.blew_up),
+            from_warmup: u8::from(from_warmup),
+            _reserved: [0; 4],
+        }
+    }
 }
 
 /// What one env step left behind.

@@ -92,6 +92,21 @@ impl EvalBook {
         Self { evals: Evaluations::new(eval_every), critics: BTreeMap::new(), overestimation: Overestimation::default(), obs_dim, act_dim }
     }
 
+    /// At the end of a run: waits for the answers to the evaluations in flight, at most
+    /// [`FINAL_EVAL_TIMEOUT`] (or until a stop is requested); returns whether all came.
+    pub fn await_answers<H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Default>(&mut self, ports: &Ports<H>, log: &mut RunLog) -> Result<bool> {
+        let deadline = Instant::now() + FINAL_EVAL_TIMEOUT;
+        while self.evals.pending() > 0 && Instant::now() < deadline && !ports.services.termination_requested() {
+            self.collect(&ports.eval_results, log)?;
+            let _ = ports.eval_requests.update_connections();
+            ports.wait(Duration::from_millis(20))?;
+        }
+        if self.evals.pending() > 0 {
+            tracing::warn!(pending = self.evals.pending(), "evaluations left unanswered at the end of the run");
+        }
+        Ok(self.evals.pending() == 0)
+    }
+
     /// Records every answer that has arrived; writes its evals.csv row.
     pub fn collect(&mut self, rx: &services::SliceSubscriber<EvalResultHeader>, log: &mut RunLog) -> Result<()> {
         while let Some(result) = rx.receive().context("receiving evaluation results")? {
@@ -498,15 +513,7 @@ impl<'a> Learner<'a> {
             if !self.book.evals.requested_at(self.totals.counters.env_steps) {
                 self.evaluate()?;
             }
-            let deadline = Instant::now() + FINAL_EVAL_TIMEOUT;
-            while self.book.evals.pending() > 0 && Instant::now() < deadline && !self.ports.services.termination_requested() {
-                self.book.collect(&self.ports.eval_results, &mut self.log)?;
-                let _ = self.ports.eval_requests.update_connections();
-                self.ports.wait(Duration::from_millis(20))?;
-            }
-            if self.book.evals.pending() > 0 {
-                tracing::warn!(pending = self.book.evals.pending(), "evaluations left unanswered at the end of the run");
-            } else {
+            if self.book.await_answers(&self.ports, &mut self.log)? {
                 self.write_checkpoint()?;
             }
         } else {

@@ -31,8 +31,6 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 use tch::{Device, Kind};
 
-/// How long the learner waits at the end for the final evaluation before giving up on it.
-const FINAL_EVAL_TIMEOUT: Duration = Duration::from_secs(600);
 /// How long an idle learner sleeps before looking at its queues again, at most.
 const IDLE_WAIT: Duration = Duration::from_millis(2);
 /// Refused segments reported in the log one by one (the rest are counted).
@@ -446,15 +444,7 @@ impl<'a> SegmentLearner<'a> {
             if !self.book.evals.requested_at(self.counters.env_steps) {
                 self.evaluate()?;
             }
-            let deadline = Instant::now() + FINAL_EVAL_TIMEOUT;
-            while self.book.evals.pending() > 0 && Instant::now() < deadline && !self.ports.services.termination_requested() {
-                self.book.collect(&self.ports.eval_results, &mut self.log)?;
-                let _ = self.ports.eval_requests.update_connections();
-                self.ports.wait(Duration::from_millis(20))?;
-            }
-            if self.book.evals.pending() > 0 {
-                tracing::warn!(pending = self.book.evals.pending(), "evaluations left unanswered at the end of the run");
-            } else {
+            if self.book.await_answers(&self.ports, &mut self.log)? {
                 self.write_checkpoint()?;
             }
         } else {

@@ -54,6 +54,15 @@ pub fn wait_with_limit(child: &mut Child, limit: Duration) -> std::process::Exit
     }
 }
 
+/// Waits until the run has written a checkpoint, at most `limit`.
+pub fn wait_for_checkpoint(run_dir: &Path, limit: Duration) {
+    let start = Instant::now();
+    while !std::fs::read_dir(run_dir.join("checkpoints")).is_ok_and(|d| d.filter_map(|e| e.ok()).any(|e| e.file_name().to_string_lossy().starts_with("ckpt-"))) {
+        assert!(start.elapsed() < limit, "no checkpoint in {} within {limit:?}", run_dir.display());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 /// `summary.json` of a finished run.
 pub fn summary(run_dir: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(run_dir.join("summary.json")).expect("summary.json exists");

@@ -3,22 +3,12 @@
 //! checkpoint, restarted by the supervisor and resumed from the checkpoint (the algorithm's
 //! named networks, optimizers and scalars).
 
-use cocrit_tests::{csv_rows, fresh_run_dir, launch, pids_matching, summary, wait_with_limit};
+use cocrit_tests::{csv_rows, fresh_run_dir, launch, pids_matching, summary, wait_for_checkpoint, wait_with_limit};
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
-use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 const LIMIT: Duration = Duration::from_secs(300);
-
-/// Waits until the run has written a checkpoint.
-fn wait_for_checkpoint(run_dir: &Path) {
-    let start = Instant::now();
-    while !std::fs::read_dir(run_dir.join("checkpoints")).is_ok_and(|d| d.filter_map(|e| e.ok()).any(|e| e.file_name().to_string_lossy().starts_with("ckpt-"))) {
-        assert!(start.elapsed() < LIMIT, "no checkpoint in {} within {LIMIT:?}", run_dir.display());
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
 
 #[test]
 fn td3_sac_and_d4pg_train_checkpoint_and_resume_after_their_learner_is_killed() {
@@ -37,7 +27,7 @@ fn td3_sac_and_d4pg_train_checkpoint_and_resume_after_their_learner_is_killed() 
         })
         .collect();
     for dir in &dirs {
-        wait_for_checkpoint(dir);
+        wait_for_checkpoint(dir, LIMIT);
         let learner = pids_matching(&["cocrit-learner", dir.to_str().unwrap()]);
         assert_eq!(learner.len(), 1, "{}", dir.display());
         kill(Pid::from_raw(learner[0]), Signal::SIGKILL).unwrap();

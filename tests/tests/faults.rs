@@ -4,7 +4,7 @@
 use cocrit_protocol::messages::{TransitionHeader, TransitionRow};
 use cocrit_protocol::services::{self, RunServices};
 use cocrit_protocol::RunNamespace;
-use cocrit_tests::{csv_rows, fresh_run_dir, launch, launch_raw, pids_matching, summary, wait_for_path, wait_with_limit};
+use cocrit_tests::{csv_rows, fresh_run_dir, launch, launch_raw, pids_matching, summary, wait_for_checkpoint, wait_for_path, wait_with_limit};
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use std::time::Duration;
@@ -15,27 +15,12 @@ fn eval_steps(run_dir: &std::path::Path) -> Vec<u64> {
     csv_rows(&run_dir.join("evals.csv")).iter().map(|r| r["env_steps"].parse().unwrap()).collect()
 }
 
-/// Waits until the run has written a checkpoint.
-fn wait_for_checkpoint(run_dir: &std::path::Path) {
-    let start = std::time::Instant::now();
-    loop {
-        let written = std::fs::read_dir(run_dir.join("checkpoints"))
-            .map(|d| d.filter_map(|e| e.ok()).any(|e| e.file_name().to_string_lossy().starts_with("ckpt-")))
-            .unwrap_or(false);
-        if written {
-            return;
-        }
-        assert!(start.elapsed() < LIMIT, "no checkpoint within {LIMIT:?}");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
 #[test]
 fn a_learner_killed_mid_run_resumes_from_its_checkpoint() {
     let run_dir = fresh_run_dir("learner-kill");
     let args = ["--steps", "5000", "--actors", "1", "--warmup", "500", "--eval-every", "1000", "--eval-episodes", "1", "--checkpoint-every", "2000", "--seed", "3"];
     let mut launcher = launch(&run_dir, &args);
-    wait_for_checkpoint(&run_dir);
+    wait_for_checkpoint(&run_dir, LIMIT);
     let learner = pids_matching(&["cocrit-learner", run_dir.to_str().unwrap()]);
     assert_eq!(learner.len(), 1);
     kill(Pid::from_raw(learner[0]), Signal::SIGKILL).unwrap();
