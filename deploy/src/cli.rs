@@ -327,7 +327,7 @@ mod tests {
         let dir = temp_dir("bad");
         let e = args(&["--env", "moon_lander", "--run-dir", dir.to_str().unwrap()]).resolve().unwrap_err().to_string();
         assert!(e.contains("moon_lander") && e.contains("inverted_pendulum_swingup"), "{e}");
-        let e = args(&["--algo", "ppo", "--run-dir", dir.to_str().unwrap()]).resolve().unwrap_err().to_string();
+        let e = args(&["--algo", "trpo", "--run-dir", dir.to_str().unwrap()]).resolve().unwrap_err().to_string();
         assert!(e.contains("run.algo") && e.contains("ddpg"), "{e}");
         let e = args(&["--actors", "0", "--run-dir", dir.to_str().unwrap()]).resolve().unwrap_err().to_string();
         assert!(e.contains("run.actors"), "{e}");
