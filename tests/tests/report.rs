@@ -4,5 +4,5 @@
 
 #[test]
 fn the_report_passes_its_python_tests() {
-    cocrit_tests::python_tests_pass("deploy/experiments/tests", 3);
+    cocrit_tests::python_tests_pass("deploy/experiments/tests", 4);
 }
