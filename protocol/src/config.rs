@@ -871,6 +871,10 @@ segment_steps = 0
         let e = c.validate().unwrap_err().to_string();
         assert!(e.contains("gym.id") && e.contains("run.env = 'Hopper-v5'"), "{e}");
         c.run.env = "Pendulum-v1".into();
+        c.run.algo = Algo::Ppo;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("run.algo") && e.contains("ppo with a [gym] env") && e.contains("off-policy"), "{e}");
+        c.run.algo = Algo::DdpgCos;
         c.gym.as_mut().unwrap().obs_dim = 0;
         assert!(c.validate().unwrap_err().to_string().contains("gym.obs_dim"));
         let unknown = RunConfig::default().env_shape(|_| Err::<EnvShape, _>("unknown environment 'x'")).unwrap_err().to_string();

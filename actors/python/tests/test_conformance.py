@@ -55,6 +55,15 @@ class Conformance(unittest.TestCase):
             self.assertEqual(str(protocol.actor_layout_hash(*sizes, head)), layout["hash"], (sizes, head))
             self.assertEqual(protocol.actor_param_count(*sizes, head), layout["param_count"], (sizes, head))
 
+    def test_the_on_policy_algorithms_are_refused_with_the_allowed_ones_named(self):
+        for algo in ("a2c", "ppo"):
+            with self.assertRaises(ValueError) as refused:
+                protocol.policy_head(algo)
+            self.assertIn(f"run.algo = {algo}", str(refused.exception))
+            self.assertIn("Rust actor", str(refused.exception))
+        self.assertEqual(protocol.policy_head("sac"), protocol.SQUASHED_GAUSSIAN)
+        self.assertEqual(protocol.policy_head("ddpg-cos"), protocol.DETERMINISTIC)
+
     def test_the_policy_forward_matches_the_rust_forward_for_both_heads(self):
         for p in self.rust["policies"]:
             policy = Policy(*p["sizes"], p["head"])
