@@ -229,7 +229,7 @@ config.learner.compat_lambda = 1.0
             assert_eq!(path.file_stem().unwrap().to_str().unwrap(), grid.name, "a grid is named as its file");
             counts.insert(grid.name, grid.cells.len());
         }
-        let expected = [("fig10-f", 15), ("fig12-ablation", 12), ("fig13-learning-rates", 12), ("fig3-random-policy", 6), ("fig4-critic-steps", 12), ("fig9-lambda", 15), ("table1", 147)];
+        let expected = [("fig10-f", 15), ("fig12-ablation", 12), ("fig13-learning-rates", 12), ("fig3-random-policy", 6), ("fig4-critic-steps", 12), ("fig9-lambda", 15), ("table1", 189)];
         assert_eq!(counts, expected.map(|(n, c)| (n.to_string(), c)).into_iter().collect());
         let table = Grid::from_file(&dir.join("table1.toml")).unwrap();
         let swingup_d4pg = table.cells.iter().find(|c| c.name == "inverted_pendulum_swingup-d4pg-s0").unwrap();
