@@ -324,19 +324,11 @@ impl<'a> SegmentLearner<'a> {
                 *sum += v;
             }
             self.period.iterations += 1;
-            self.totals.gradient_steps += self.gradient_steps_per_iteration(rollout.len) as u64;
+            self.totals.gradient_steps += figures.gradient_steps;
         }
         self.counters.updates += 1;
         self.totals.update_time += t0.elapsed();
         self.broadcast()
-    }
-
-    /// PPO: epochs x minibatches; A2C: one.
-    fn gradient_steps_per_iteration(&self, rows: usize) -> usize {
-        match self.config.run.algo {
-            Algo::Ppo => self.config.ppo.epochs * rows.div_ceil(self.config.ppo.minibatch_size),
-            _ => 1,
-        }
     }
 
     fn weights_header(&self) -> WeightsHeader {

@@ -54,13 +54,17 @@ pub fn wait_with_limit(child: &mut Child, limit: Duration) -> std::process::Exit
     }
 }
 
-/// Waits until the run has written a checkpoint, at most `limit`.
-pub fn wait_for_checkpoint(run_dir: &Path, limit: Duration) {
+/// Waits until the run has written a checkpoint (at most `limit`), then SIGKILLs its learner
+/// (the one process of the run's learner; the supervisor restarts it, resuming the checkpoint).
+pub fn kill_learner_after_first_checkpoint(run_dir: &Path, limit: Duration) {
     let start = Instant::now();
     while !std::fs::read_dir(run_dir.join("checkpoints")).is_ok_and(|d| d.filter_map(|e| e.ok()).any(|e| e.file_name().to_string_lossy().starts_with("ckpt-"))) {
         assert!(start.elapsed() < limit, "no checkpoint in {} within {limit:?}", run_dir.display());
         std::thread::sleep(Duration::from_millis(50));
     }
+    let learner = pids_matching(&["cocrit-learner", run_dir.to_str().expect("utf-8 path")]);
+    assert_eq!(learner.len(), 1, "one learner of {}", run_dir.display());
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(learner[0]), nix::sys::signal::Signal::SIGKILL).expect("killing the learner");
 }
 
 /// `summary.json` of a finished run.

@@ -3,9 +3,7 @@
 //! checkpoint, restarted by the supervisor and resumed from the checkpoint (the algorithm's
 //! named networks, optimizers and scalars).
 
-use cocrit_tests::{csv_rows, fresh_run_dir, launch, pids_matching, summary, wait_for_checkpoint, wait_with_limit};
-use nix::sys::signal::{Signal, kill};
-use nix::unistd::Pid;
+use cocrit_tests::{csv_rows, fresh_run_dir, kill_learner_after_first_checkpoint, launch, summary, wait_with_limit};
 use std::time::Duration;
 
 const LIMIT: Duration = Duration::from_secs(300);
@@ -27,10 +25,7 @@ fn td3_sac_and_d4pg_train_checkpoint_and_resume_after_their_learner_is_killed() 
         })
         .collect();
     for dir in &dirs {
-        wait_for_checkpoint(dir, LIMIT);
-        let learner = pids_matching(&["cocrit-learner", dir.to_str().unwrap()]);
-        assert_eq!(learner.len(), 1, "{}", dir.display());
-        kill(Pid::from_raw(learner[0]), Signal::SIGKILL).unwrap();
+        kill_learner_after_first_checkpoint(dir, LIMIT);
     }
     for ((launcher, dir), (algo, networks)) in launchers.iter_mut().zip(&dirs).zip(algos) {
         assert!(wait_with_limit(launcher, LIMIT).success(), "{algo}: logs in {}", dir.display());

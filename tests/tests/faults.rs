@@ -4,9 +4,7 @@
 use cocrit_protocol::messages::{TransitionHeader, TransitionRow};
 use cocrit_protocol::services::{self, RunServices};
 use cocrit_protocol::RunNamespace;
-use cocrit_tests::{csv_rows, fresh_run_dir, launch, launch_raw, pids_matching, summary, wait_for_checkpoint, wait_for_path, wait_with_limit};
-use nix::sys::signal::{Signal, kill};
-use nix::unistd::Pid;
+use cocrit_tests::{csv_rows, fresh_run_dir, kill_learner_after_first_checkpoint, launch, launch_raw, summary, wait_for_path, wait_with_limit};
 use std::time::Duration;
 
 const LIMIT: Duration = Duration::from_secs(240);
@@ -20,10 +18,7 @@ fn a_learner_killed_mid_run_resumes_from_its_checkpoint() {
     let run_dir = fresh_run_dir("learner-kill");
     let args = ["--steps", "5000", "--actors", "1", "--warmup", "500", "--eval-every", "1000", "--eval-episodes", "1", "--checkpoint-every", "2000", "--seed", "3"];
     let mut launcher = launch(&run_dir, &args);
-    wait_for_checkpoint(&run_dir, LIMIT);
-    let learner = pids_matching(&["cocrit-learner", run_dir.to_str().unwrap()]);
-    assert_eq!(learner.len(), 1);
-    kill(Pid::from_raw(learner[0]), Signal::SIGKILL).unwrap();
+    kill_learner_after_first_checkpoint(&run_dir, LIMIT);
 
     assert!(wait_with_limit(&mut launcher, LIMIT).success());
     let s = summary(&run_dir);

@@ -3,9 +3,7 @@
 //! learner killed after its first checkpoint, restarted by the supervisor and resumed from the
 //! checkpoint (the actor, the value network and their optimizers).
 
-use cocrit_tests::{csv_rows, fresh_run_dir, launch, pids_matching, summary, wait_for_checkpoint, wait_with_limit};
-use nix::sys::signal::{Signal, kill};
-use nix::unistd::Pid;
+use cocrit_tests::{csv_rows, fresh_run_dir, kill_learner_after_first_checkpoint, launch, summary, wait_with_limit};
 use std::time::Duration;
 
 const LIMIT: Duration = Duration::from_secs(300);
@@ -28,10 +26,7 @@ fn a2c_and_ppo_train_on_fresh_segments_checkpoint_and_resume_after_their_learner
         })
         .collect();
     for dir in &dirs {
-        wait_for_checkpoint(dir, LIMIT);
-        let learner = pids_matching(&["cocrit-learner", dir.to_str().unwrap()]);
-        assert_eq!(learner.len(), 1, "{}", dir.display());
-        kill(Pid::from_raw(learner[0]), Signal::SIGKILL).unwrap();
+        kill_learner_after_first_checkpoint(dir, LIMIT);
     }
     for ((launcher, dir), (algo, steps, segment_steps, _)) in launchers.iter_mut().zip(&dirs).zip(runs) {
         assert!(wait_with_limit(launcher, LIMIT).success(), "{algo}: logs in {}", dir.display());

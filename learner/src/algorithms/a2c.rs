@@ -44,7 +44,7 @@ impl A2c {
         let (total, policy, value, _) = self.losses(rollout);
         let grad_norm = self.nets.descend(&total);
         let entropy = tch::no_grad(|| super::gaussian::entropy(self.nets.actor.mlp.log_std().expect("a Gaussian actor")));
-        OnPolicyFigures { policy_loss: policy.detach(), value_loss: value.detach(), entropy, grad_norm: grad_norm.detach(), approx_kl: None, clip_fraction: None }
+        OnPolicyFigures { policy_loss: policy.detach(), value_loss: value.detach(), entropy, grad_norm: grad_norm.detach(), approx_kl: None, clip_fraction: None, gradient_steps: 1 }
     }
 }
 

@@ -28,6 +28,8 @@ pub struct OnPolicyFigures {
     /// KL divergence from the acting policy) and the share of ratios outside the clip.
     pub approx_kl: Option<Tensor>,
     pub clip_fraction: Option<Tensor>,
+    /// Gradient steps the update took (PPO: epochs x minibatches; A2C: one).
+    pub gradient_steps: u64,
 }
 
 /// The two networks, their optimizers and the gradient clip.

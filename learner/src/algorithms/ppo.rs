@@ -91,6 +91,7 @@ impl Ppo {
             grad_norm: grad_norm.detach(),
             approx_kl: Some(kl_sum / minibatches as f64),
             clip_fraction: Some(clip_sum / minibatches as f64),
+            gradient_steps: (self.settings.epochs * minibatches) as u64,
         }
     }
 }
