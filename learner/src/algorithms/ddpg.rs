@@ -496,8 +496,12 @@ mod tests {
         for algo in Algo::DDPG_FAMILY {
             tch::manual_seed(22);
             let mut ours = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), algo).unwrap();
-            tch::manual_seed(22);
             let mut theirs = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), algo).unwrap();
+            // The same start, copied (tch's generator is shared with the tests running beside
+            // this one, so seeding it twice need not give the same draws twice).
+            for (mine, other) in ours.networks().into_iter().zip(theirs.networks_mut()) {
+                tch::no_grad(|| other.1.flat.copy_from(&mine.1.flat));
+            }
             ours.recompute_baseline(&buf);
             theirs.baseline = ours.baseline;
             for batch in &batches {
