@@ -118,6 +118,7 @@ mod tests {
 
     #[test]
     fn adam_over_the_flat_buffer_equals_tchs_per_tensor_adam_step_for_step() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(0);
         let vs_flat = nn::VarStore::new(Device::Cpu);
         let net_flat = mlp(&vs_flat);
@@ -141,6 +142,7 @@ mod tests {
 
     #[test]
     fn restoring_the_state_continues_identically() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(1);
         let (vs_a, vs_b) = (nn::VarStore::new(Device::Cpu), nn::VarStore::new(Device::Cpu));
         let (net_a, net_b) = (mlp(&vs_a), mlp(&vs_b));

@@ -137,6 +137,7 @@ mod tests {
 
     #[test]
     fn outputs_and_every_gradient_equal_autograds_for_the_actor_and_the_critic() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(21);
         let layout = ActorLayout::new(5, 24, 3);
         let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
@@ -181,6 +182,7 @@ mod tests {
 
     #[test]
     fn relu_units_that_are_off_pass_no_gradient() {
+        let _generator = crate::test_generator::hold();
         // One unit per layer, ReLU everywhere, and a negative pre-activation in layer 1.
         let layout = ActorLayout::new(1, 1, 1);
         let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);

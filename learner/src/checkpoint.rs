@@ -351,6 +351,7 @@ mod tests {
 
     #[test]
     fn every_algorithm_restores_its_networks_optimizers_and_scalars_and_goes_on_identically() {
+        let _generator = crate::test_generator::hold();
         for algo in [Algo::Ddpg, Algo::DdpgCos, Algo::Td3, Algo::Sac, Algo::D4pg] {
             let dir = temp_run_dir(&format!("round-trip-{algo}"));
             let (mut trained, replay) = setup(algo);
@@ -388,6 +389,7 @@ mod tests {
 
     #[test]
     fn a_checkpoint_of_another_algorithm_is_refused_with_both_named() {
+        let _generator = crate::test_generator::hold();
         let dir = temp_run_dir("other-algo");
         let (td3, replay) = setup(Algo::Td3);
         let mut s = state(1000, replay);
@@ -406,6 +408,7 @@ mod tests {
 
     #[test]
     fn damaged_checkpoints_are_detected_and_the_previous_one_is_used() {
+        let _generator = crate::test_generator::hold();
         let dir = temp_run_dir("damaged");
         let (algo, replay) = setup(Algo::DdpgCos);
         let mut s = state(1000, replay);

@@ -241,6 +241,7 @@ mod tests {
 
     #[test]
     fn indices_of_a_kernel_with_itself_are_one_and_random_pairs_lie_in_the_unit_interval() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(1);
         let k = gram(&randn(40, 7));
         assert!((cka(&k, &k) - 1.0).abs() < 1e-9);
@@ -255,6 +256,7 @@ mod tests {
 
     #[test]
     fn indices_are_invariant_to_isotropic_scaling_and_orthogonal_rotation() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(2);
         let (x, y) = (randn(30, 6), randn(30, 4));
         let (k1, k2) = (gram(&x), gram(&y));
@@ -269,6 +271,7 @@ mod tests {
 
     #[test]
     fn nbs_equals_the_eigenvalue_form_of_the_product() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(3);
         let (a, b) = (center(&gram(&randn(12, 5))), center(&gram(&randn(12, 9))));
         let product = a.matmul(&b);
@@ -286,6 +289,7 @@ mod tests {
 
     #[test]
     fn the_sketch_has_exactly_one_signed_one_per_column() {
+        let _generator = crate::test_generator::hold();
         let sketch = CountSketch::new(500, 16, 4);
         let s = sketch.matrix().to_kind(Kind::Double);
         assert_eq!(s.size(), vec![16, 500]);
@@ -307,6 +311,7 @@ mod tests {
 
     #[test]
     fn gradient_kernels_use_gradients_with_respect_to_the_layer_outputs() {
+        let _generator = crate::test_generator::hold();
         // On a tiny critic, K_g of layer 2 must be the Gram of dQ/dh2, checked by finite
         // differences of Q through the last layer.
         tch::manual_seed(5);
@@ -332,6 +337,7 @@ mod tests {
 
     #[test]
     fn sketched_scores_approach_the_exact_scores() {
+        let _generator = crate::test_generator::hold();
         // Exact: N x N kernels without a sketch (the identity "sketch" keeps every sample);
         // N = 1000 keeps the exact eigen decompositions quick.
         tch::manual_seed(6);

@@ -253,6 +253,7 @@ mod tests {
 
     #[test]
     fn at_convergence_every_energy_is_two_and_every_rate_is_one() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(5);
         let layout = ActorLayout::new(4, 32, 3);
         let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
@@ -306,6 +307,7 @@ mod tests {
 
     #[test]
     fn baseline_equals_the_brute_force_mean_and_rates_stay_in_bounds_per_element() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(6);
         let layout = ActorLayout::new(3, 16, 2);
         let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
@@ -346,6 +348,7 @@ mod tests {
 
     #[test]
     fn warmup_rows_left_out_weigh_one_and_without_other_rows_there_is_no_baseline() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(7);
         let layout = ActorLayout::new(3, 16, 2);
         let actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);

@@ -127,6 +127,7 @@ mod tests {
 
     #[test]
     fn a_period_reads_the_means_and_extremes_of_its_updates_and_the_next_starts_empty() {
+        let _generator = crate::test_generator::hold();
         let mut log = FigureLog::new(Device::Cpu);
         // More updates than the table starts with, a third of them without rates.
         let n = INITIAL_ROWS as usize + 500;

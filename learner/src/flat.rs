@@ -167,6 +167,7 @@ mod tests {
 
     #[test]
     fn views_alias_the_buffer_both_ways_and_keep_their_values_in_order() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(0);
         let opts = (Kind::Float, Device::Cpu);
         let (w, b) = (Tensor::randn([3, 2], opts), Tensor::randn([3], opts));

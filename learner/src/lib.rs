@@ -24,6 +24,8 @@ pub mod q_max;
 pub mod replay;
 pub mod schedule;
 pub mod segment_learner;
+#[cfg(test)]
+pub(crate) mod test_generator;
 
 /// The run's env: the `[gym]` section's for a Gymnasium run, else the registry's.
 pub fn env_shape(config: &cocrit_protocol::RunConfig) -> Result<cocrit_protocol::EnvShape, cocrit_protocol::ConfigError> {

@@ -349,6 +349,7 @@ mod tests {
 
     #[test]
     fn rust_forward_equals_tch_forward_on_random_inputs() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(3);
         for layout in [ActorLayout::new(5, 256, 1), ActorLayout::new(28, 64, 8)] {
             let net = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
@@ -369,6 +370,7 @@ mod tests {
 
     #[test]
     fn the_squashed_gaussians_rust_forward_equals_tchs_mean_action_and_sample() {
+        let _generator = crate::test_generator::hold();
         use rand::SeedableRng;
         use rand_distr::Distribution;
         tch::manual_seed(5);
@@ -401,6 +403,7 @@ mod tests {
 
     #[test]
     fn the_gaussians_rust_forward_equals_tchs_mean_log_density_and_value() {
+        let _generator = crate::test_generator::hold();
         use rand::SeedableRng;
         tch::manual_seed(6);
         let layout = ActorLayout::new(7, 64, 3).with_head(PolicyHead::Gaussian);
@@ -452,6 +455,7 @@ mod tests {
 
     #[test]
     fn layers_start_as_pytorch_or_kaiming_says_with_their_bounds_and_variance() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(4);
         let layout = ActorLayout::new(26, 256, 6);
         for init in [NetworkInit::Pytorch, NetworkInit::Kaiming] {
@@ -485,6 +489,7 @@ mod tests {
 
     #[test]
     fn one_soft_update_equals_the_per_layer_formula() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(0);
         let layout = ActorLayout::new(3, 4, 2);
         let online = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
@@ -502,6 +507,7 @@ mod tests {
 
     #[test]
     fn the_broadcast_buffer_is_the_actors_parameters_in_the_layout_hashs_order() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(8);
         let layout = ActorLayout::new(5, 16, 2);
         let mut actor = ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch);
@@ -519,6 +525,7 @@ mod tests {
 
     #[test]
     fn safetensors_files_keep_per_layer_names_and_load_into_the_flat_buffer() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(9);
         let dir = std::env::temp_dir().join(format!("cocrit-networks-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();

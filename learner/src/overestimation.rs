@@ -116,6 +116,7 @@ mod tests {
 
     #[test]
     fn measure_on_a_hand_made_batch_equals_the_closed_form() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(9);
         let critic = CriticNet::new(Device::Cpu, 2, 1, 8, NetworkInit::Pytorch);
         let rows = [0.1f32, 0.2, 0.3, 4.0, -0.5, 0.0, 1.0, 6.0, 0.9, -0.9, -1.0, 2.0];

@@ -515,6 +515,7 @@ mod tests {
 
     #[test]
     fn only_the_current_versions_segments_are_kept_and_stale_ones_are_refused_and_counted() {
+        let _generator = crate::test_generator::hold();
         let dir = std::env::temp_dir().join(format!("cocrit-segment-learner-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();

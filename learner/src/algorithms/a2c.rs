@@ -71,6 +71,7 @@ mod tests {
 
     #[test]
     fn the_loss_against_its_closed_form_and_one_step_per_update() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(14);
         let layout = ActorLayout::new(2, 16, 1).with_head(PolicyHead::Gaussian);
         let settings = A2cSection { entropy_coef: 0.1, value_coef: 0.25, ..Default::default() };

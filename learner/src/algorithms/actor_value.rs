@@ -125,6 +125,7 @@ mod tests {
 
     #[test]
     fn one_backward_pass_fills_both_gradient_buffers_as_separate_passes_would() {
+        let _generator = crate::test_generator::hold();
         let mut joint = nets(f64::INFINITY);
         let obs = Tensor::randn([8, 3], (Kind::Float, Device::Cpu));
         let actions = Tensor::randn([8, 2], (Kind::Float, Device::Cpu));
@@ -140,6 +141,7 @@ mod tests {
 
     #[test]
     fn the_global_norm_is_clipped_over_both_networks() {
+        let _generator = crate::test_generator::hold();
         let obs = Tensor::randn([8, 3], (Kind::Float, Device::Cpu));
         let loss = |n: &ActorValue| (n.actor.forward(&obs).sum(Kind::Float) + n.value.forward(&obs).sum(Kind::Float)) * 100.0;
         let mut clipped = nets(0.5);
@@ -160,6 +162,7 @@ mod tests {
 
     #[test]
     fn the_broadcast_is_the_actor_then_the_value_network_in_the_protocols_layout() {
+        let _generator = crate::test_generator::hold();
         let mut n = nets(0.5);
         let layout = n.actor.layout;
         let (actor, value) = (n.actor.flatten(), Vec::<f32>::try_from(n.value.mlp.flat.values()).unwrap());

@@ -203,6 +203,7 @@ mod tests {
 
     #[test]
     fn random_distributions_keep_their_mass_and_their_mean_where_nothing_is_clipped() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(3);
         let probs = Tensor::rand([64, 51], (Kind::Float, Device::Cpu)).softmax(1, Kind::Float);
         let support = Tensor::linspace(-10.0, 10.0, 51, (Kind::Float, Device::Cpu));
@@ -219,6 +220,7 @@ mod tests {
 
     #[test]
     fn targets_discount_n_step_rows_by_gamma_to_their_steps_and_stop_at_terminal_states() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(4);
         let settings = D4pgSection { atoms: 11, v_min: -10.0, v_max: 10.0, ..Default::default() };
         let d = D4pg::new(Device::Cpu, ActorLayout::new(2, 16, 1), &LearnerSection::default(), &settings);
@@ -244,6 +246,7 @@ mod tests {
 
     #[test]
     fn updates_fit_the_distribution_and_q_is_its_mean() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(5);
         let settings = D4pgSection { atoms: 21, v_min: -5.0, v_max: 5.0, ..Default::default() };
         let mut d = D4pg::new(Device::Cpu, ActorLayout::new(4, 32, 2), &LearnerSection { critic_lr: 1e-3, ..Default::default() }, &settings);

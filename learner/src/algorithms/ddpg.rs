@@ -318,6 +318,7 @@ mod tests {
 
     #[test]
     fn with_lambda_zero_the_compatible_loss_is_ddpgs() {
+        let _generator = crate::test_generator::hold();
         use cocrit_protocol::EnergyReduction;
         let layout = ActorLayout::new(4, 32, 2);
         let buf = random_buffer(500, 4, 2, 11);
@@ -347,6 +348,7 @@ mod tests {
 
     #[test]
     fn os_variants_clip_targets_to_q_max_and_plain_ones_do_not() {
+        let _generator = crate::test_generator::hold();
         let layout = ActorLayout::new(4, 32, 2);
         let config = LearnerSection::default();
         let buf = random_buffer(256, 4, 2, 13);
@@ -375,6 +377,7 @@ mod tests {
 
     #[test]
     fn more_critic_steps_per_update_move_the_critic_further() {
+        let _generator = crate::test_generator::hold();
         let layout = ActorLayout::new(4, 32, 2);
         let config = LearnerSection::default();
         let buf = random_buffer(256, 4, 2, 14);
@@ -391,6 +394,7 @@ mod tests {
 
     #[test]
     fn the_actor_step_computes_no_critic_parameter_gradient_and_moves_only_the_actor() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(16);
         let layout = ActorLayout::new(4, 32, 2);
         let buf = random_buffer(128, 4, 2, 17);
@@ -447,6 +451,7 @@ mod tests {
 
     #[test]
     fn the_written_out_gradients_equal_autograds_for_every_variant_and_energy() {
+        let _generator = crate::test_generator::hold();
         use cocrit_protocol::EnergyReduction;
         let layout = ActorLayout::new(5, 32, 3);
         let buf = random_buffer(400, 5, 3, 18);
@@ -490,6 +495,7 @@ mod tests {
 
     #[test]
     fn updates_follow_the_autograd_update_closely_over_several_steps() {
+        let _generator = crate::test_generator::hold();
         let layout = ActorLayout::new(4, 32, 2);
         let buf = random_buffer(512, 4, 2, 20);
         let batches: Vec<Batch> = (0..4).map(|k| buf.gather(&(k * 128..k * 128 + 128).collect::<Vec<_>>(), Device::Cpu)).collect();
@@ -538,6 +544,7 @@ mod tests {
 
     #[test]
     fn targets_use_the_target_networks_and_updates_move_them_by_tau() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(1);
         let layout = ActorLayout::new(3, 16, 2);
         let config = LearnerSection::default();
@@ -567,6 +574,7 @@ mod tests {
 
     #[test]
     fn critic_fits_a_constant_reward_bandit() {
+        let _generator = crate::test_generator::hold();
         // Single-step episodes with r = 1: Q(s, a) must approach 1.
         tch::manual_seed(2);
         let layout = ActorLayout::new(2, 32, 1);

@@ -140,6 +140,7 @@ mod tests {
 
     #[test]
     fn the_clipped_objective_against_its_closed_form() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(11);
         let settings = PpoSection { normalize_advantages: false, entropy_coef: 0.01, value_coef: 0.5, ..Default::default() };
         let ppo = Ppo::new(Device::Cpu, layout(), &LearnerSection::default(), &settings);
@@ -168,6 +169,7 @@ mod tests {
 
     #[test]
     fn normalized_advantages_have_mean_zero_and_unit_std_per_minibatch() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(12);
         let ppo = Ppo::new(Device::Cpu, layout(), &LearnerSection::default(), &PpoSection::default());
         // Ratio 1 everywhere: L_pi = -mean of the normalized advantages = 0 whatever they were.
@@ -181,6 +183,7 @@ mod tests {
 
     #[test]
     fn an_update_takes_epochs_times_minibatches_steps_and_improves_the_surrogate() {
+        let _generator = crate::test_generator::hold();
         tch::manual_seed(13);
         let settings = PpoSection { epochs: 3, minibatch_size: 4, ..Default::default() };
         let mut ppo = Ppo::new(Device::Cpu, layout(), &LearnerSection::default(), &settings);

@@ -203,6 +203,7 @@ mod tests {
 
     #[test]
     fn the_log_prob_of_the_squashed_gaussian_is_the_change_of_variables_density() {
+        let _generator = crate::test_generator::hold();
         let (m, s) = (0.3f64, -0.4f64);
         let actor = constant_gaussian(m as f32, s as f32);
         let obs = Tensor::zeros([201, 1], (Kind::Float, Device::Cpu));
@@ -230,6 +231,7 @@ mod tests {
 
     #[test]
     fn the_temperature_loss_and_its_first_step_follow_the_entropy_gap() {
+        let _generator = crate::test_generator::hold();
         let mut sac = sac(1, 3, 2);
         assert_eq!(sac.target_entropy, -2.0, "-|A|");
         assert!((sac.alpha() - 1.0).abs() < 1e-6, "initial alpha");
@@ -250,6 +252,7 @@ mod tests {
 
     #[test]
     fn soft_targets_subtract_alpha_log_pi_at_the_sampled_next_action() {
+        let _generator = crate::test_generator::hold();
         let s = sac(2, 4, 2);
         let buf = random_buffer(64, 4, 2, 3);
         let batch = buf.gather(&(0..64).collect::<Vec<_>>(), Device::Cpu);
@@ -264,6 +267,7 @@ mod tests {
 
     #[test]
     fn updates_move_every_network_but_the_targets_only_by_tau_and_alpha_towards_the_target_entropy() {
+        let _generator = crate::test_generator::hold();
         let mut s = sac(5, 4, 2);
         let buf = random_buffer(256, 4, 2, 6);
         let batch = buf.gather(&(0..128).collect::<Vec<_>>(), Device::Cpu);

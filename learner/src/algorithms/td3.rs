@@ -164,6 +164,7 @@ mod tests {
 
     #[test]
     fn targets_take_the_twin_minimum_at_the_smoothed_clipped_target_action() {
+        let _generator = crate::test_generator::hold();
         let t = td3(1, &Td3Section::default());
         let buf = random_buffer(64, 4, 2, 2);
         let batch = buf.gather(&(0..64).collect::<Vec<_>>(), Device::Cpu);
@@ -188,6 +189,7 @@ mod tests {
 
     #[test]
     fn the_actor_and_the_targets_move_every_policy_delay_critic_steps() {
+        let _generator = crate::test_generator::hold();
         let buf = random_buffer(256, 4, 2, 3);
         let batch = buf.gather(&(0..128).collect::<Vec<_>>(), Device::Cpu);
         let mut rng = ChaCha8Rng::seed_from_u64(4);
@@ -211,6 +213,7 @@ mod tests {
 
     #[test]
     fn the_critics_fit_a_constant_reward_bandit_and_the_actor_climbs_the_critic() {
+        let _generator = crate::test_generator::hold();
         // Single-step episodes, r = 1 - |a - 0.5|^2: Q approaches r, mu(s) approaches 0.5.
         tch::manual_seed(6);
         let config = LearnerSection { actor_lr: 3e-3, critic_lr: 1e-3, ..Default::default() };
