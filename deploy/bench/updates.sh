@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # The learner's update rate beside PyTorch's, in one command, on one core:
 #
-#   deploy/bench/updates.sh [--env NAME] [--rounds R] [--seconds S] [--threads T] [--core C]
+#   deploy/bench/updates.sh [--env NAME] [--algo A]... [--rounds R] [--seconds S] [--threads T] [--core C]
 #
-# Alternates R rounds (default 3) of our update benchmark (`cocrit-bench-updates --json`: every
-# algorithm, about S seconds each, default 4) with R rounds of ../shared/anchors/torch_update_rate.py
+# Alternates R rounds (default 3) of our update benchmark (`cocrit-bench-updates --json`: the
+# algorithms named by --algo, default the DDPG family ddpg, ddpg-c, ddpg-os, ddpg-cos; about S
+# seconds each, default 4) with R rounds of ../shared/anchors/torch_update_rate.py
 # (the same DDPG update in PyTorch eager, with foreach and with fused Adam, run with the project's
 # .venv python), every process pinned to core C (default 0) with T intra-op threads (default 1).
 # Prints one JSON line per algorithm and side, {"side", "algo", "env", "threads",
@@ -15,18 +16,20 @@ set -eo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/../setup.sh"
 cd "$COCRIT_ROOT"
 
-env=half_cheetah rounds=3 seconds=4 threads=1 core=0
+env=half_cheetah rounds=3 seconds=4 threads=1 core=0 algos=()
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --env) env="$2"; shift 2 ;;
+        --algo) algos+=(--algo "$2"); shift 2 ;;
         --rounds) rounds="$2"; shift 2 ;;
         --seconds) seconds="$2"; shift 2 ;;
         --threads) threads="$2"; shift 2 ;;
         --core) core="$2"; shift 2 ;;
-        -h|--help) sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
-        *) echo "updates.sh: unknown argument '$1' (allowed: --env NAME, --rounds R, --seconds S, --threads T, --core C)" >&2; exit 2 ;;
+        -h|--help) sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        *) echo "updates.sh: unknown argument '$1' (allowed: --env NAME, --algo A, --rounds R, --seconds S, --threads T, --core C)" >&2; exit 2 ;;
     esac
 done
+[[ ${#algos[@]} -gt 0 ]] || algos=(--algo ddpg --algo ddpg-c --algo ddpg-os --algo ddpg-cos)
 anchor="$COCRIT_ROOT/../shared/anchors/torch_update_rate.py"
 [[ -f "$anchor" ]] || { echo "updates.sh: the PyTorch anchor $anchor is missing" >&2; exit 1; }
 cargo build --release --quiet -p cocrit-learner --bin cocrit-bench-updates
@@ -37,7 +40,7 @@ trap 'rm -f "$lines"' EXIT
 updates=$((seconds * 300))
 for ((round = 1; round <= rounds; round++)); do
     echo "updates.sh: round $round of $rounds on core $core" >&2
-    taskset -c "$core" target/release/cocrit-bench-updates --env "$env" --json --rounds 1 --updates "$updates" --threads "$threads" \
+    taskset -c "$core" target/release/cocrit-bench-updates --env "$env" --json --rounds 1 --updates "$updates" --threads "$threads" "${algos[@]}" \
         | sed "s/^{/{\"round\": $round, /" >>"$lines"
     read -r obs act < <(tail -n 1 "$lines" | "$COCRIT_VENV/bin/python" -c 'import json, sys; l = json.loads(sys.stdin.read()); print(l["obs"], l["act"])')
     taskset -c "$core" "$COCRIT_VENV/bin/python" -W ignore "$anchor" --obs "$obs" --act "$act" --threads "$threads" --seconds "$seconds" --no-compile 2>/dev/null \
@@ -63,10 +66,11 @@ def ratio(a, b, name):
     per_round = [rates[a][k] / rates[b][k] for k in sorted(rates[a]) if k in rates[b]]
     print(json.dumps({"ratio": name, "median": round(statistics.median(per_round), 3), "per_round": [round(x, 3) for x in per_round]}))
 ddpg = ("cocrit", "ddpg", None)
-for variant in ("eager_fused_adam", "eager_foreach_adam"):
-    if ("pytorch", "ddpg", variant) in rates:
-        ratio(ddpg, ("pytorch", "ddpg", variant), f"cocrit ddpg / pytorch ddpg {variant}")
-for (side, algo, _) in list(rates):
-    if side == "cocrit" and algo != "ddpg":
-        ratio((side, algo, None), ddpg, f"cocrit {algo} / cocrit ddpg")
+if ddpg in rates:
+    for variant in ("eager_fused_adam", "eager_foreach_adam"):
+        if ("pytorch", "ddpg", variant) in rates:
+            ratio(ddpg, ("pytorch", "ddpg", variant), f"cocrit ddpg / pytorch ddpg {variant}")
+    for (side, algo, _) in list(rates):
+        if side == "cocrit" and algo != "ddpg":
+            ratio((side, algo, None), ddpg, f"cocrit {algo} / cocrit ddpg")
 PY
