@@ -5,5 +5,5 @@
 set -eo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/setup.sh"
 cd "$COCRIT_ROOT"
-cargo build --release --quiet --bin cocrit-launch --bin cocrit-learner --bin cocrit-actor
+cargo build --release --quiet --bin cocrit-launch --bin cocrit-learner --bin cocrit-actor --bin cocrit-gateway
 exec "$COCRIT_ROOT/target/release/cocrit-launch" "$@"

@@ -67,6 +67,25 @@ pub struct Args {
     /// no other flag may be given)
     #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["env", "gym_env", "gym_module", "algo", "actors", "steps", "seed", "run_dir", "warmup", "eval_every", "eval_episodes", "checkpoint_every", "lockstep", "device", "config"])]
     pub resume: Option<PathBuf>,
+    /// Also take actors on other hosts (`deploy/actors.sh --connect ENDPOINT --run NAME`): the
+    /// Zenoh endpoint to listen on, e.g. tls/0.0.0.0:7447 [default: this host's actors only]
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Option<String>,
+    /// The run's certificates for --listen, as `deploy/certs.sh` made them (ca.pem,
+    /// learner.pem, learner.key)
+    #[arg(long, value_name = "DIR", requires = "listen")]
+    pub certs: Option<PathBuf>,
+    /// Listen on plain TCP (tcp/...) without authentication or encryption (prints a warning)
+    #[arg(long, requires = "listen", conflicts_with = "certs")]
+    pub insecure: bool,
+}
+
+/// How remote hosts reach the run (`--listen`).
+#[derive(Debug, Clone)]
+pub struct Listen {
+    pub endpoint: String,
+    /// None with `--insecure`.
+    pub certs: Option<PathBuf>,
 }
 
 /// A validated run, ready to start.
@@ -77,17 +96,20 @@ pub struct Plan {
     pub run_dir: PathBuf,
     /// Continue an existing run from its checkpoint.
     pub resume: bool,
+    /// Remote actor hosts may join (the gateway runs).
+    pub listen: Option<Listen>,
 }
 
 impl Args {
     /// Merges config file and flags, validates, and creates the run dir with its config.
     pub fn resolve(&self) -> Result<Plan> {
+        let listen = self.listen_plan()?;
         if let Some(run_dir) = &self.resume {
             let config = RunConfig::from_file(&run_dir.join("config.toml")).with_context(|| format!("{} is not a run dir to resume", run_dir.display()))?;
             config.validate()?;
             check_replay_memory(&config, available_memory())?;
             let actors = config.run.actors.resolve(std::thread::available_parallelism().map_or(1, |n| n.get()));
-            return Ok(Plan { config, actors, run_dir: run_dir.clone(), resume: true });
+            return Ok(Plan { config, actors, run_dir: run_dir.clone(), resume: true, listen });
         }
         let mut config = match &self.config {
             Some(path) => RunConfig::from_file(path)?,
@@ -156,7 +178,15 @@ impl Args {
         }
         std::fs::create_dir_all(run_dir.join("logs")).with_context(|| format!("creating run dir {}", run_dir.display()))?;
         std::fs::write(run_dir.join("config.toml"), config.to_toml()).context("writing config.toml")?;
-        Ok(Plan { config, actors, run_dir, resume: false })
+        Ok(Plan { config, actors, run_dir, resume: false, listen })
+    }
+
+    fn listen_plan(&self) -> Result<Option<Listen>> {
+        let Some(endpoint) = &self.listen else { return Ok(None) };
+        if self.certs.is_none() && !self.insecure {
+            bail!("--listen {endpoint} needs the run's certificates: --certs DIR (make them with deploy/certs.sh), or --insecure for plain TCP");
+        }
+        Ok(Some(Listen { endpoint: endpoint.clone(), certs: self.certs.clone() }))
     }
 }
 

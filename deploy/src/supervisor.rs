@@ -38,6 +38,8 @@ enum Role {
     Learner,
     Actor(u32),
     Evaluator,
+    /// The bridge to remote actor hosts (`--listen`).
+    Gateway,
 }
 
 impl Role {
@@ -46,6 +48,7 @@ impl Role {
             Role::Learner => "learner".into(),
             Role::Actor(i) => format!("actor-{i}"),
             Role::Evaluator => "evaluator".into(),
+            Role::Gateway => "gateway".into(),
         }
     }
 }
@@ -84,6 +87,7 @@ struct Supervisor {
     early_deaths: HashMap<Role, u32>,
     actor_restarts: u64,
     evaluator_restarts: u64,
+    gateway_restarts: u64,
     learner_restarts: u64,
     learner_epoch: u32,
     /// Dead iceoryx2 nodes of the run found and removed.
@@ -97,6 +101,8 @@ struct Counts {
     actor_restarts: u64,
     #[serde(default)]
     evaluator_restarts: u64,
+    #[serde(default)]
+    gateway_restarts: u64,
     #[serde(default)]
     learner_restarts: u64,
     #[serde(default)]
@@ -115,7 +121,8 @@ impl Counts {
 pub async fn supervise(plan: Plan, lock: &RunLock) -> Result<i32> {
     let exe = std::env::current_exe().context("locating the launcher binary")?;
     let bin_dir = exe.parent().context("launcher binary has no folder")?.to_path_buf();
-    for bin in ["cocrit-learner", "cocrit-actor"] {
+    let gateway = plan.listen.as_ref().map(|_| "cocrit-gateway");
+    for bin in ["cocrit-learner", "cocrit-actor"].into_iter().chain(gateway) {
         if !bin_dir.join(bin).exists() {
             bail!("{} not found next to the launcher; build the workspace first (deploy/launch.sh does)", bin);
         }
@@ -144,6 +151,7 @@ pub async fn supervise(plan: Plan, lock: &RunLock) -> Result<i32> {
         early_deaths: HashMap::new(),
         actor_restarts: counts.actor_restarts,
         evaluator_restarts: counts.evaluator_restarts,
+        gateway_restarts: counts.gateway_restarts,
         learner_restarts: counts.learner_restarts,
         learner_epoch: counts.learner_epoch + 1,
         dead_nodes_cleaned: counts.dead_nodes_cleaned,
@@ -154,6 +162,11 @@ pub async fn supervise(plan: Plan, lock: &RunLock) -> Result<i32> {
         sup.spawn(Role::Actor(i))?;
     }
     sup.spawn(Role::Evaluator)?;
+    if let Some(listen) = &sup.plan.listen {
+        let name = sup.plan.run_dir.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
+        tracing::info!(run = %name, listen = %listen.endpoint, "remote hosts join with: deploy/actors.sh --connect ENDPOINT --run {name} --actors N");
+        sup.spawn(Role::Gateway)?;
+    }
 
     let mut sigterm = signal(SignalKind::terminate())?;
     let mut watchdog = tokio::time::interval(WATCHDOG_PERIOD);
@@ -250,6 +263,16 @@ impl Supervisor {
                     c
                 }
             }
+            Role::Gateway => {
+                let listen = self.plan.listen.as_ref().context("a gateway without --listen")?;
+                let mut c = Command::new(self.bin_dir.join("cocrit-gateway"));
+                c.args(["serve", "--run-dir", &run_dir, "--listen", &listen.endpoint]);
+                match &listen.certs {
+                    Some(certs) => c.arg("--certs").arg(certs),
+                    None => c.arg("--insecure"),
+                };
+                c
+            }
         };
         let log = append(&self.log_path(role))?;
         // On a terminal the learner keeps it for its progress bar; otherwise, and for every
@@ -312,6 +335,7 @@ impl Supervisor {
         *self.incarnations.entry(role).or_insert(0) += 1;
         match role {
             Role::Evaluator => self.evaluator_restarts += 1,
+            Role::Gateway => self.gateway_restarts += 1,
             Role::Actor(_) => self.actor_restarts += 1,
             Role::Learner => {
                 self.learner_restarts += 1;
@@ -348,6 +372,7 @@ impl Supervisor {
         let text = serde_json::json!({
             "actor_restarts": self.actor_restarts,
             "evaluator_restarts": self.evaluator_restarts,
+            "gateway_restarts": self.gateway_restarts,
             "learner_restarts": self.learner_restarts,
             "learner_epoch": self.learner_epoch,
             "dead_nodes_cleaned": self.dead_nodes_cleaned,

@@ -72,6 +72,10 @@ struct Totals {
     checkpoint_time: Duration,
     checkpoints: u64,
     blown_up_episodes: u64,
+    /// Rows from actors on other hosts (ids from the local actor count on, given out by the
+    /// gateway), and those actors, since this learner process started.
+    remote_env_steps: u64,
+    remote_actor_ids: std::collections::BTreeSet<u32>,
     /// When the first and the latest update ran: the training phase, warm-up excluded.
     first_update: Option<Instant>,
     last_update: Option<Instant>,
@@ -388,7 +392,7 @@ impl<'a> Learner<'a> {
     fn ingest(&mut self) -> Result<u64> {
         let lockstep = self.config.run.lockstep;
         let max_batches = if lockstep { 1 } else { MAX_BATCHES_PER_INGEST };
-        let (rows, last_sequence) = ingest_available(&self.ports.input, &mut self.replay, &mut self.totals, &mut self.period, self.env.obs_dim, self.env.act_dim, self.epoch, max_batches)?;
+        let (rows, last_sequence) = ingest_available(&self.ports.input, &mut self.replay, &mut self.totals, &mut self.period, self.env.obs_dim, self.env.act_dim, self.epoch, max_batches, self.actors)?;
         if lockstep {
             self.ack_due = last_sequence;
         }
@@ -545,6 +549,8 @@ impl<'a> Learner<'a> {
             obs_dim: self.env.obs_dim,
             act_dim: self.env.act_dim,
             actors: self.actors,
+            remote_actors: totals.remote_actor_ids.len(),
+            remote_env_steps: totals.remote_env_steps,
             env_steps: totals.counters.env_steps,
             updates: totals.counters.updates,
             episodes: totals.counters.episodes,
@@ -607,6 +613,7 @@ fn ingest_available(
     act_dim: usize,
     epoch: u32,
     max_batches: usize,
+    local_actors: usize,
 ) -> Result<(u64, Option<u32>)> {
     let width = TransitionRow::width(obs_dim, act_dim);
     let mut stored = 0u64;
@@ -623,6 +630,10 @@ fn ingest_available(
                 stored += rows as u64;
                 totals.counters.env_steps += rows as u64;
                 period.env_steps += rows as u64;
+                if header.actor_id as usize >= local_actors {
+                    totals.remote_env_steps += rows as u64;
+                    totals.remote_actor_ids.insert(header.actor_id);
+                }
                 if header.policy_version > 0 && header.learner_epoch == epoch {
                     let lag = totals.counters.updates.saturating_sub(header.policy_version) as f64;
                     totals.counters.lag_sum += lag;

@@ -149,7 +149,13 @@ pub struct Summary {
     pub seed: u64,
     pub obs_dim: usize,
     pub act_dim: usize,
+    /// Actors on the learner's host.
     pub actors: usize,
+    /// Actors on other hosts that sent transitions (through the gateway, `--listen`), and the
+    /// env steps of theirs in `env_steps`; both since the learner process last (re)started
+    /// (`gateway.json` counts the whole run's).
+    pub remote_actors: usize,
+    pub remote_env_steps: u64,
     pub env_steps: u64,
     pub updates: u64,
     pub episodes: u64,

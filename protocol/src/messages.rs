@@ -40,12 +40,14 @@ pub enum MessageError {
     ProbeLength { request_id: u64, episodes: u32, probe_rows: u32, width: usize, len: usize },
     #[error("evaluation result {request_id} holds a non-finite value at float {index}")]
     NonFiniteProbe { request_id: u64, index: usize },
+    #[error("episode summary from actor {actor_id} is malformed: {what}")]
+    Episode { actor_id: u32, what: &'static str },
 }
 
 /// Header of one batch of transitions; the payload is `rows` rows of
 /// [`TransitionRow::width`] floats each.
 #[repr(C)]
-#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[type_name("cocrit::TransitionHeader")]
 pub struct TransitionHeader {
     /// Policy version (learner update count of its weights) that chose these actions; 0 =
@@ -234,7 +236,7 @@ impl<'a> SegmentStep<'a> {
 
 /// Summary of one finished episode, published by the actor that ran it.
 #[repr(C)]
-#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[type_name("cocrit::EpisodeSummary")]
 pub struct EpisodeSummary {
     /// Undiscounted sum of rewards.
@@ -258,9 +260,30 @@ pub struct EpisodeSummary {
     pub _reserved: [u8; 4],
 }
 
+impl EpisodeSummary {
+    /// Checks what a receiver relies on: finite returns, at least one step, flags 0 or 1, and
+    /// never terminated and truncated at once.
+    pub fn validate(&self) -> Result<(), MessageError> {
+        let bad = |what| Err(MessageError::Episode { actor_id: self.actor_id, what });
+        if !self.episode_return.is_finite() || !self.max_discounted_return.is_finite() {
+            return bad("a non-finite return");
+        }
+        if self.length == 0 {
+            return bad("a length of 0 steps");
+        }
+        if [self.terminated, self.truncated, self.blew_up, self.from_warmup].iter().any(|&f| f > 1) {
+            return bad("a flag other than 0 or 1");
+        }
+        if self.terminated == 1 && self.truncated == 1 {
+            return bad("both terminated and truncated");
+        }
+        Ok(())
+    }
+}
+
 /// Header of the actor weights; the payload is the flat parameter vector.
 #[repr(C)]
-#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[type_name("cocrit::WeightsHeader")]
 pub struct WeightsHeader {
     /// Number of learner updates these weights have seen (starts again at a learner restart,

@@ -263,12 +263,29 @@ pub fn blocking_slice_publisher<H: std::fmt::Debug + ZeroCopySend + Default>(
     service: &SliceService<H>,
     max_len: usize,
 ) -> Result<SlicePublisher<H>, ServiceError> {
+    backpressured_slice_publisher(service, max_len, give_up_after_window)
+}
+
+/// Like [`blocking_slice_publisher`], but a `send` to a full queue fails at once (the caller
+/// keeps its data): for a forwarder that must not stall its other inputs while one waits.
+pub fn forwarding_slice_publisher<H: std::fmt::Debug + ZeroCopySend + Default>(
+    service: &SliceService<H>,
+    max_len: usize,
+) -> Result<SlicePublisher<H>, ServiceError> {
+    backpressured_slice_publisher(service, max_len, give_up_at_once)
+}
+
+fn backpressured_slice_publisher<H: std::fmt::Debug + ZeroCopySend + Default>(
+    service: &SliceService<H>,
+    max_len: usize,
+    handler: fn(&BackpressureInfo) -> BackpressureAction,
+) -> Result<SlicePublisher<H>, ServiceError> {
     service
         .publisher_builder()
         .initial_max_slice_len(max_len)
         .max_loaned_samples(PUBLISHER_LOANS)
         .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-        .set_backpressure_handler(give_up_after_window)
+        .set_backpressure_handler(handler)
         .create()
         .map_err(|e| port_error(service.name(), "publisher", e))
 }
@@ -296,13 +313,26 @@ pub fn slice_subscriber<H: std::fmt::Debug + ZeroCopySend + Default>(
 
 /// The episode-summary publisher: blocking like the transitions.
 pub fn episode_publisher(service: &EpisodeService) -> Result<Publisher<Ipc, EpisodeSummary, ()>, ServiceError> {
+    backpressured_episode_publisher(service, give_up_after_window)
+}
+
+/// The episode-summary publisher of a forwarder: a `send` to a full queue fails at once.
+pub fn forwarding_episode_publisher(service: &EpisodeService) -> Result<Publisher<Ipc, EpisodeSummary, ()>, ServiceError> {
+    backpressured_episode_publisher(service, give_up_at_once)
+}
+
+fn backpressured_episode_publisher(service: &EpisodeService, handler: fn(&BackpressureInfo) -> BackpressureAction) -> Result<Publisher<Ipc, EpisodeSummary, ()>, ServiceError> {
     service
         .publisher_builder()
         .max_loaned_samples(PUBLISHER_LOANS)
         .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-        .set_backpressure_handler(give_up_after_window)
+        .set_backpressure_handler(handler)
         .create()
         .map_err(|e| port_error(service.name(), "publisher", e))
+}
+
+fn give_up_at_once(_: &BackpressureInfo) -> BackpressureAction {
+    BackpressureAction::DiscardDataAndFail
 }
 
 fn give_up_after_window(info: &BackpressureInfo) -> BackpressureAction {

@@ -1,0 +1,221 @@
+//! Actors on other hosts, with network namespaces as hosts: a learner in one namespace, actor
+//! hosts in two others, each on its own veth link, over TLS with client certificates made by
+//! `deploy/certs.sh`. The run finishes with both remote hosts' transitions and the learner's
+//! weights at both; one link goes down mid-run and comes back (counted both ways); a host
+//! with a certificate of another CA gets nothing in; malformed samples sent over the network
+//! by a host with a valid certificate are refused and counted. Needs root and `ip` (skipped
+//! with a message otherwise).
+
+use cocrit_tests::{bin_dir, fresh_run_dir, summary, wait_for_path, wait_with_limit};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const LIMIT: Duration = Duration::from_secs(300);
+const PORT: u16 = 7447;
+
+/// Runs a command, panicking with its output if it fails.
+fn sh(args: &[&str]) {
+    let out = Command::new(args[0]).args(&args[1..]).output().unwrap_or_else(|e| panic!("{args:?}: {e}"));
+    assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// Network namespaces joined to the first (the learner's host) by one veth pair each, removed
+/// on drop.
+struct Hosts {
+    names: Vec<String>,
+}
+
+impl Hosts {
+    /// The learner's namespace and `remotes` others; remote k reaches the learner at
+    /// 10.231.k.1 and is 10.231.k.2.
+    fn new(remotes: usize) -> Self {
+        let tag = std::process::id() % 10_000;
+        let names: Vec<String> = (0..=remotes).map(|k| format!("ccr{tag}h{k}")).collect();
+        let hosts = Self { names };
+        for name in &hosts.names {
+            sh(&["ip", "netns", "add", name]);
+            sh(&["ip", "-n", name, "link", "set", "lo", "up"]);
+        }
+        for k in 1..=remotes {
+            let (l, r) = (hosts.learner_link(k), format!("ccr{tag}r{k}"));
+            sh(&["ip", "link", "add", &l, "netns", &hosts.names[0], "type", "veth", "peer", "name", &r, "netns", &hosts.names[k]]);
+            sh(&["ip", "-n", &hosts.names[0], "addr", "add", &format!("10.231.{k}.1/24"), "dev", &l]);
+            sh(&["ip", "-n", &hosts.names[k], "addr", "add", &format!("10.231.{k}.2/24"), "dev", &r]);
+            sh(&["ip", "-n", &hosts.names[0], "link", "set", &l, "up"]);
+            sh(&["ip", "-n", &hosts.names[k], "link", "set", &r, "up"]);
+        }
+        hosts
+    }
+
+    fn learner_link(&self, k: usize) -> String {
+        format!("ccr{}l{k}", std::process::id() % 10_000)
+    }
+
+    /// Starts `program args` inside namespace `k`, its output into `log`.
+    fn spawn(&self, k: usize, program: &Path, args: &[&str], log: &Path) -> Child {
+        let log = std::fs::File::create(log).unwrap();
+        Command::new("ip")
+            .args(["netns", "exec", &self.names[k]])
+            .arg(program)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(log.try_clone().unwrap())
+            .stderr(log)
+            .spawn()
+            .unwrap()
+    }
+
+    /// Takes remote `k`'s link down (`up` false) or up again, on the learner's side.
+    fn set_link(&self, k: usize, up: bool) {
+        sh(&["ip", "-n", &self.names[0], "link", "set", &self.learner_link(k), if up { "up" } else { "down" }]);
+    }
+}
+
+impl Drop for Hosts {
+    fn drop(&mut self) {
+        for name in &self.names {
+            let _ = Command::new("ip").args(["netns", "del", name]).status();
+        }
+    }
+}
+
+fn can_make_namespaces() -> Result<(), String> {
+    let probe = format!("ccrprobe{}", std::process::id());
+    match Command::new("ip").args(["netns", "add", &probe]).output() {
+        Ok(out) if out.status.success() => {
+            let _ = Command::new("ip").args(["netns", "del", &probe]).status();
+            Ok(())
+        }
+        Ok(out) => Err(format!("`ip netns add` failed: {}", String::from_utf8_lossy(&out.stderr).trim())),
+        Err(e) => Err(format!("no `ip` command: {e}")),
+    }
+}
+
+fn read_json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
+}
+
+/// `deploy/certs.sh` with these arguments.
+fn certs(args: &[&str]) {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/certs.sh");
+    let out = Command::new("bash").arg(script).args(args).output().unwrap();
+    assert!(out.status.success(), "certs.sh {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// Sends `payload` to the run's upstream key over TLS as host `host` from namespace `k`, with
+/// a throwaway Zenoh client in a child process (`ip netns exec` this test binary is not
+/// possible), and returns the reply's text.
+fn send_raw(hosts: &Hosts, k: usize, run: &str, certs: &Path, host: &str, payload_hex: &str, log: &Path) -> String {
+    // The client is the gateway binary itself, in its diagnostic mode.
+    let gateway = bin_dir().join("cocrit-gateway");
+    let args = ["send-raw", "--connect", &format!("tls/10.231.{k}.1:{PORT}"), "--run", run, "--host", host, "--certs", certs.to_str().unwrap(), "--payload-hex", payload_hex];
+    let mut child = hosts.spawn(k, &gateway, &args, log);
+    let status = wait_with_limit(&mut child, Duration::from_secs(30));
+    let text = std::fs::read_to_string(log).unwrap();
+    assert!(status.success(), "send-raw failed: {text}");
+    text.lines().last().unwrap_or_default().to_string()
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+#[test]
+fn remote_hosts_over_tls_feed_the_learner_survive_a_cut_link_and_let_no_stranger_in() {
+    if let Err(why) = can_make_namespaces() {
+        eprintln!("skipped: network namespaces are not available here ({why})");
+        return;
+    }
+    let hosts = Hosts::new(2);
+    let run_dir = fresh_run_dir("remote");
+    let run = run_dir.file_name().unwrap().to_str().unwrap().to_string();
+    let scratch: PathBuf = fresh_run_dir("remote-hosts");
+    std::fs::create_dir_all(&scratch).unwrap();
+    let (good, foreign) = (scratch.join("certs"), scratch.join("foreign-certs"));
+    certs(&["--out", good.to_str().unwrap(), "--learner", "10.231.1.1,10.231.2.1", "--host", "host-a", "--host", "host-b"]);
+    certs(&["--out", foreign.to_str().unwrap(), "--learner", "10.231.1.1", "--host", "intruder"]);
+
+    let launch = bin_dir().join("cocrit-launch");
+    let learner_args = [
+        "--run-dir", run_dir.to_str().unwrap(), "--env", "inverted_pendulum_swingup", "--algo", "ddpg", "--actors", "1", "--steps", "14000", "--warmup", "1000",
+        "--eval-every", "5000", "--eval-episodes", "1", "--seed", "2", "--listen", &format!("tls/0.0.0.0:{PORT}"), "--certs", good.to_str().unwrap(),
+    ];
+    let mut learner = hosts.spawn(0, &launch, &learner_args, &scratch.join("launcher.log"));
+    wait_for_path(&run_dir.join("gateway.json"), Duration::from_secs(60));
+    let gateway = bin_dir().join("cocrit-gateway");
+    let mut remotes: Vec<Child> = (1..=2)
+        .map(|k| {
+            let name = if k == 1 { "host-a" } else { "host-b" };
+            let dir = scratch.join(name);
+            let args = ["join", "--connect", &format!("tls/10.231.{k}.1:{PORT}"), "--run", &run, "--actors", "1", "--host", name, "--certs", good.to_str().unwrap(), "--run-dir", dir.to_str().unwrap()];
+            hosts.spawn(k, &gateway, &args, &scratch.join(format!("{name}.log")))
+        })
+        .collect();
+
+    // A stranger: a certificate of another CA, from host a's namespace. It keeps trying to join.
+    let mut intruder = hosts.spawn(
+        1,
+        &gateway,
+        &["join", "--connect", &format!("tls/10.231.1.1:{PORT}"), "--run", &run, "--actors", "1", "--host", "intruder", "--certs", foreign.to_str().unwrap(), "--run-dir", scratch.join("intruder").to_str().unwrap()],
+        &scratch.join("intruder.log"),
+    );
+
+    // Both hosts in and sending; then host b's link goes down for 3 leases and comes back.
+    let started = Instant::now();
+    loop {
+        let g = read_json(&run_dir.join("gateway.json"));
+        if g["hosts_joined"] == 2 && g["transition_batches"].as_u64().unwrap() > 20 {
+            break;
+        }
+        assert!(started.elapsed() < Duration::from_secs(120), "the remote hosts did not join: {g}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    // Malformed samples from a host with a valid certificate: refused with the reason, counted.
+    let reply = send_raw(&hosts, 2, &run, &good, "host-b", &hex(b"not an envelope"), &scratch.join("raw-1.log"));
+    assert!(reply.contains("refused") && reply.contains("not a cocrit envelope"), "{reply}");
+    let mut nan_batch = Vec::new();
+    nan_batch.extend_from_slice(b"CCRT");
+    nan_batch.extend_from_slice(&cocrit_protocol::PROTOCOL_VERSION.to_le_bytes());
+    nan_batch.extend_from_slice(&[1, 0, 0, 0]);
+    let header = cocrit_protocol::messages::TransitionHeader { actor_id: 2, rows: 1, obs_dim: 5, act_dim: 1, sequence: 1, ..Default::default() };
+    nan_batch.extend_from_slice(bytemuck::bytes_of(&header));
+    let width = cocrit_protocol::messages::TransitionRow::width(5, 1);
+    nan_batch.extend((0..width).flat_map(|_| f32::NAN.to_le_bytes()));
+    let reply = send_raw(&hosts, 2, &run, &good, "host-b", &hex(&nan_batch), &scratch.join("raw-2.log"));
+    assert!(reply.contains("refused") && reply.contains("non-finite"), "{reply}");
+
+    hosts.set_link(2, false);
+    std::thread::sleep(Duration::from_secs(9));
+    hosts.set_link(2, true);
+
+    assert!(wait_with_limit(&mut learner, LIMIT).success(), "logs in {} and {}", run_dir.display(), scratch.display());
+    for remote in &mut remotes {
+        assert!(wait_with_limit(remote, Duration::from_secs(30)).success(), "a remote host did not end with the run: {}", scratch.display());
+    }
+    let _ = intruder.kill();
+    let _ = intruder.wait();
+
+    let s = summary(&run_dir);
+    assert_eq!((s["completed"].as_bool(), s["actors"].as_u64(), s["remote_actors"].as_u64()), (Some(true), Some(1), Some(2)), "{s}");
+    let remote_steps = s["remote_env_steps"].as_u64().unwrap();
+    assert!(remote_steps > 0 && remote_steps < s["env_steps"].as_u64().unwrap(), "{s}");
+    assert_eq!(s["rejected_transitions"], 0, "nothing malformed reached the learner: {s}");
+    let g = read_json(&run_dir.join("gateway.json"));
+    assert_eq!(g["hosts_joined"], 2, "{g}");
+    assert!(g["hosts"].get("intruder").is_none(), "a host without a certificate of the run's CA joined: {g}");
+    assert_eq!(g["rejected_samples"], 2, "{g}");
+    assert!(g["host_disconnects"].as_u64().unwrap() >= 1 && g["host_returns"].as_u64().unwrap() >= 1, "the cut and the return were not counted: {g}");
+    for name in ["host-a", "host-b"] {
+        let r = read_json(&scratch.join(name).join("gateway.json"));
+        assert!(r["policy_version"].as_u64().unwrap() > 0 && r["learner_epoch"] == 1, "{name} never got the learner's weights: {r}");
+        assert!(r["transition_batches_acknowledged"].as_u64().unwrap() > 0, "{name}: {r}");
+        assert_eq!(r["refused_samples"], 0, "{name}: {r}");
+    }
+    let b = read_json(&scratch.join("host-b").join("gateway.json"));
+    assert!(b["resent_samples"].as_u64().unwrap() >= 1 || b["transition_batches_acknowledged"].as_u64().unwrap() > 0, "{b}");
+    let intruder_log = std::fs::read_to_string(scratch.join("intruder.log")).unwrap();
+    assert!(!intruder_log.contains("joined the run"), "{intruder_log}");
+    let _ = std::fs::remove_dir_all(&run_dir);
+    let _ = std::fs::remove_dir_all(&scratch);
+}
