@@ -1,12 +1,13 @@
 //! Actors on other hosts, with network namespaces as hosts: a learner in one namespace, actor
 //! hosts in two others, each on its own veth link, over TLS with client certificates made by
 //! `deploy/certs.sh`. The run finishes with both remote hosts' transitions and the learner's
-//! weights at both; one link goes down mid-run and comes back (counted both ways); a host
+//! weights at both, those of the restarted learner too (it is killed after its first
+//! checkpoint); one link goes down mid-run and comes back (counted both ways); a host
 //! with a certificate of another CA gets nothing in; malformed samples sent over the network
 //! by a host with a valid certificate are refused and counted. Needs root and `ip` (skipped
 //! with a message otherwise).
 
-use cocrit_tests::{bin_dir, fresh_run_dir, summary, wait_for_path, wait_with_limit};
+use cocrit_tests::{bin_dir, fresh_run_dir, kill_learner_after_first_checkpoint, summary, wait_for_path, wait_with_limit};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -139,7 +140,7 @@ fn remote_hosts_over_tls_feed_the_learner_survive_a_cut_link_and_let_no_stranger
     let launch = bin_dir().join("cocrit-launch");
     let learner_args = [
         "--run-dir", run_dir.to_str().unwrap(), "--env", "inverted_pendulum_swingup", "--algo", "ddpg", "--actors", "1", "--steps", "14000", "--warmup", "1000",
-        "--eval-every", "5000", "--eval-episodes", "1", "--seed", "2", "--listen", &format!("tls/0.0.0.0:{PORT}"), "--certs", good.to_str().unwrap(),
+        "--eval-every", "5000", "--eval-episodes", "1", "--seed", "2", "--checkpoint-every", "5000", "--listen", &format!("tls/0.0.0.0:{PORT}"), "--certs", good.to_str().unwrap(),
     ];
     let mut learner = hosts.spawn(0, &launch, &learner_args, &scratch.join("launcher.log"));
     wait_for_path(&run_dir.join("gateway.json"), Duration::from_secs(60));
@@ -171,6 +172,8 @@ fn remote_hosts_over_tls_feed_the_learner_survive_a_cut_link_and_let_no_stranger
         assert!(started.elapsed() < Duration::from_secs(120), "the remote hosts did not join: {g}");
         std::thread::sleep(Duration::from_millis(200));
     }
+    // A learner restart reaches the remote actors as it does local ones: the new epoch's weights.
+    kill_learner_after_first_checkpoint(&run_dir, LIMIT);
     // Malformed samples from a host with a valid certificate: refused with the reason, counted.
     let reply = send_raw(&hosts, 2, &run, &good, "host-b", &hex(b"not an envelope"), &scratch.join("raw-1.log"));
     assert!(reply.contains("refused") && reply.contains("not a cocrit envelope"), "{reply}");
@@ -197,7 +200,7 @@ fn remote_hosts_over_tls_feed_the_learner_survive_a_cut_link_and_let_no_stranger
     let _ = intruder.wait();
 
     let s = summary(&run_dir);
-    assert_eq!((s["completed"].as_bool(), s["actors"].as_u64(), s["remote_actors"].as_u64()), (Some(true), Some(1), Some(2)), "{s}");
+    assert_eq!((s["completed"].as_bool(), s["actors"].as_u64(), s["remote_actors"].as_u64(), s["learner_restarts"].as_u64()), (Some(true), Some(1), Some(2), Some(1)), "{s}");
     let remote_steps = s["remote_env_steps"].as_u64().unwrap();
     assert!(remote_steps > 0 && remote_steps < s["env_steps"].as_u64().unwrap(), "{s}");
     assert_eq!(s["rejected_transitions"], 0, "nothing malformed reached the learner: {s}");
@@ -208,12 +211,10 @@ fn remote_hosts_over_tls_feed_the_learner_survive_a_cut_link_and_let_no_stranger
     assert!(g["host_disconnects"].as_u64().unwrap() >= 1 && g["host_returns"].as_u64().unwrap() >= 1, "the cut and the return were not counted: {g}");
     for name in ["host-a", "host-b"] {
         let r = read_json(&scratch.join(name).join("gateway.json"));
-        assert!(r["policy_version"].as_u64().unwrap() > 0 && r["learner_epoch"] == 1, "{name} never got the learner's weights: {r}");
+        assert!(r["policy_version"].as_u64().unwrap() > 0 && r["learner_epoch"] == 2, "{name} did not get the restarted learner's weights: {r}");
         assert!(r["transition_batches_acknowledged"].as_u64().unwrap() > 0, "{name}: {r}");
         assert_eq!(r["refused_samples"], 0, "{name}: {r}");
     }
-    let b = read_json(&scratch.join("host-b").join("gateway.json"));
-    assert!(b["resent_samples"].as_u64().unwrap() >= 1 || b["transition_batches_acknowledged"].as_u64().unwrap() > 0, "{b}");
     let intruder_log = std::fs::read_to_string(scratch.join("intruder.log")).unwrap();
     assert!(!intruder_log.contains("joined the run"), "{intruder_log}");
     let _ = std::fs::remove_dir_all(&run_dir);
