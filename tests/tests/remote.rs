@@ -181,6 +181,7 @@ fn remote_hosts_over_tls_feed_the_learner_survive_a_cut_link_and_let_no_stranger
     nan_batch.extend_from_slice(b"CCRT");
     nan_batch.extend_from_slice(&cocrit_protocol::PROTOCOL_VERSION.to_le_bytes());
     nan_batch.extend_from_slice(&[1, 0, 0, 0]);
+    nan_batch.extend_from_slice(&0u64.to_le_bytes());
     let header = cocrit_protocol::messages::TransitionHeader { actor_id: 2, rows: 1, obs_dim: 5, act_dim: 1, sequence: 1, ..Default::default() };
     nan_batch.extend_from_slice(bytemuck::bytes_of(&header));
     let width = cocrit_protocol::messages::TransitionRow::width(5, 1);

@@ -63,7 +63,32 @@ struct Counts {
     policy_version: u64,
     learner_epoch: u32,
     weights_refused: u64,
+    /// From the learner's host's gateway sending weights to this one receiving them, in ms
+    /// (the two hosts' clocks as they are: synchronize them, e.g. NTP): median and 99th
+    /// percentile over the newest `latency_samples`.
+    weights_latency_ms_median: f64,
+    weights_latency_ms_p99: f64,
+    latency_samples: usize,
     actor_restarts: u64,
+    /// Seconds since this host joined.
+    active_s: f64,
+}
+
+/// Weights latencies kept for the percentiles.
+const LATENCY_WINDOW: usize = 10_000;
+
+impl Counts {
+    fn record_latency(&mut self, latencies: &mut VecDeque<f64>, bytes: &[u8]) {
+        let Some(sent) = wire::sent_at_ns(bytes) else { return };
+        if latencies.len() == LATENCY_WINDOW {
+            latencies.pop_front();
+        }
+        latencies.push_back(wire::unix_ns().saturating_sub(sent) as f64 / 1e6);
+        let mut sorted: Vec<f64> = latencies.iter().copied().collect();
+        sorted.sort_by(f64::total_cmp);
+        let at = |q: f64| sorted[((sorted.len() - 1) as f64 * q).round() as usize];
+        (self.weights_latency_ms_median, self.weights_latency_ms_p99, self.latency_samples) = (at(0.5), at(0.99), sorted.len());
+    }
 }
 
 /// A sample sent and not yet acknowledged.
@@ -100,11 +125,13 @@ pub fn run(args: JoinArgs) -> Result<()> {
     let ended = session.declare_subscriber(keys.ended()).wait().map_err(zerr("end subscriber"))?;
     let mut newest = Some(session.get(keys.newest_weights()).wait().map_err(zerr("asking for the newest weights"))?);
 
+    let joined_at = Instant::now();
     let mut actors = Actors::start(&args, joined.first_actor_id)?;
     let mut counts = Counts { first_actor_id: joined.first_actor_id, actors: args.actors, ..Default::default() };
     let window = TRANSITION_QUEUE_DEPTH * args.actors as usize;
     let mut in_flight: VecDeque<InFlight> = VecDeque::new();
     let mut counts_written = Instant::now();
+    let mut latencies = VecDeque::new();
     let send = |bytes: &[u8]| session.get(keys.upstream()).payload(bytes.to_vec()).timeout(ACK_TIMEOUT).wait().map_err(zerr("sending a sample"));
     loop {
         if services.termination_requested() {
@@ -164,7 +191,9 @@ pub fn run(args: JoinArgs) -> Result<()> {
             }
         }
         while let Ok(Some(sample)) = weights_in.try_recv() {
-            publish_weights(&sample.payload().to_bytes(), &expected, &weights_out, &mut counts)?;
+            let bytes = sample.payload().to_bytes();
+            counts.record_latency(&mut latencies, &bytes);
+            publish_weights(&bytes, &expected, &weights_out, &mut counts)?;
             moved = true;
         }
         if let Some(replies) = &newest {
@@ -180,6 +209,7 @@ pub fn run(args: JoinArgs) -> Result<()> {
         }
         actors.restart_dead(&mut counts)?;
         if counts_written.elapsed() >= COUNTS_EVERY {
+            counts.active_s = joined_at.elapsed().as_secs_f64();
             std::fs::write(args.run_dir.join("gateway.json"), serde_json::to_string_pretty(&counts)?)?;
             counts_written = Instant::now();
         }
@@ -188,6 +218,7 @@ pub fn run(args: JoinArgs) -> Result<()> {
         }
     }
     actors.stop();
+    counts.active_s = joined_at.elapsed().as_secs_f64();
     std::fs::write(args.run_dir.join("gateway.json"), serde_json::to_string_pretty(&counts)?)?;
     Ok(())
 }

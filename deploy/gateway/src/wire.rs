@@ -1,6 +1,6 @@
 //! What crosses the network: the run's Zenoh key expressions and the envelope that carries one
 //! iceoryx2 sample (its `#[repr(C)]` header and its `[f32]` payload, little-endian, as in
-//! shared memory) with the protocol version. Decoding validates a sample exactly as a local
+//! shared memory) with the protocol version and the time it was sent. Decoding validates a sample exactly as a local
 //! receiver does, so nothing malformed from another host is ever published locally.
 
 use cocrit_protocol::PROTOCOL_VERSION;
@@ -71,8 +71,8 @@ impl Keys {
 
 /// The envelope's first bytes.
 const MAGIC: [u8; 4] = *b"CCRT";
-/// Magic, protocol version, kind and padding.
-const PREAMBLE: usize = 12;
+/// Magic, protocol version, kind, padding, and the send time (ns since the Unix epoch).
+const PREAMBLE: usize = 20;
 
 /// Which sample an envelope carries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -117,9 +117,20 @@ pub fn encode<H: bytemuck::Pod>(kind: Kind, header: &H, payload: &[f32]) -> Vec<
     out.extend_from_slice(&MAGIC);
     out.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
     out.extend_from_slice(&[kind as u8, 0, 0, 0]);
+    out.extend_from_slice(&unix_ns().to_le_bytes());
     out.extend_from_slice(bytemuck::bytes_of(header));
     out.extend_from_slice(bytemuck::cast_slice(payload));
     out
+}
+
+/// Now, in ns since the Unix epoch.
+pub fn unix_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// When a (decodable) envelope was sent, by its sender's clock.
+pub fn sent_at_ns(bytes: &[u8]) -> Option<u64> {
+    bytes.get(12..20).map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")))
 }
 
 /// Decodes and validates an envelope as the receiver of `expected` would a local sample.
@@ -190,7 +201,10 @@ mod tests {
         let episode = EpisodeSummary { episode_return: 12.5, max_discounted_return: 3.0, policy_version: 2, actor_id: 3, length: 40, truncated: 1, ..Default::default() };
         assert_eq!(decode(&encode(Kind::Episode, &episode, &[]), &EXPECTED), Ok(Message::Episode(episode)));
         let weights = WeightsHeader { version: 5, layout_hash: 0xfeed, learner_epoch: 2, param_count: 3, ..Default::default() };
-        assert_eq!(decode(&encode(Kind::Weights, &weights, &[0.1, -0.2, 0.3]), &EXPECTED), Ok(Message::Weights(weights, vec![0.1, -0.2, 0.3])));
+        let bytes = encode(Kind::Weights, &weights, &[0.1, -0.2, 0.3]);
+        assert_eq!(decode(&bytes, &EXPECTED), Ok(Message::Weights(weights, vec![0.1, -0.2, 0.3])));
+        let sent = sent_at_ns(&bytes).unwrap();
+        assert!(sent <= unix_ns() && unix_ns() - sent < 1_000_000_000, "the send time is now");
     }
 
     #[test]
