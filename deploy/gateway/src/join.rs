@@ -245,7 +245,7 @@ pub fn send_raw(connect: &str, run: &str, certificates: Option<&Certificates>, p
 /// Asks to join until the learner's host answers; its refusal ends this host's part.
 fn join(session: &zenoh::Session, keys: &Keys, args: &JoinArgs) -> Result<JoinReply> {
     let request = serde_json::to_vec(&JoinRequest { host: args.host.clone(), actors: args.actors, protocol_version: cocrit_protocol::PROTOCOL_VERSION })?;
-    let started = Instant::now();
+    let mut told = None::<Instant>;
     loop {
         let replies = session.get(keys.join()).payload(request.clone()).timeout(JOIN_TIMEOUT).wait().map_err(|e| anyhow::anyhow!("asking to join: {e}"))?;
         if let Ok(reply) = replies.recv() {
@@ -254,8 +254,9 @@ fn join(session: &zenoh::Session, keys: &Keys, args: &JoinArgs) -> Result<JoinRe
                 Err(e) => anyhow::bail!("the learner's host refused this host: {}", e.payload().try_to_string().unwrap_or_default()),
             };
         }
-        if started.elapsed().as_secs() % 30 < JOIN_TIMEOUT.as_secs() {
+        if told.is_none_or(|t| t.elapsed() >= Duration::from_secs(30)) {
             tracing::info!(connect = %args.connect, "waiting for the learner's host to answer");
+            told = Some(Instant::now());
         }
         std::thread::sleep(Duration::from_millis(500));
     }
