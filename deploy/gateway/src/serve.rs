@@ -37,8 +37,14 @@ pub struct JoinReply {
     pub first_actor_id: u32,
 }
 
+/// What remote actors send up.
+enum Upstream {
+    Transitions(TransitionHeader, Vec<f32>),
+    Episode(EpisodeSummary),
+}
+
 /// Remote hosts' samples not yet in shared memory, per actor, and the queries to acknowledge.
-type Pending = BTreeMap<u32, VecDeque<(Query, Message)>>;
+type Pending = BTreeMap<u32, VecDeque<(Query, Upstream)>>;
 
 /// The counts written to `gateway.json`.
 #[derive(Debug, Default, Serialize)]
@@ -119,28 +125,25 @@ pub fn run(args: ServeArgs) -> Result<()> {
         while let Ok(Some(query)) = joins.try_recv() {
             moved = true;
             let reply = admit(&query, &config_toml, &mut next_actor_id, &mut counts);
-            match reply {
+            answered(match reply {
                 Ok(reply) => query.reply(keys.join(), serde_json::to_vec(&reply)?).wait(),
                 Err(e) => query.reply_err(e.to_string()).wait(),
-            }
-            .map_err(zerr("replying to a join"))?;
+            });
         }
         while let Ok(Some(query)) = upstream.try_recv() {
             moved = true;
             let bytes = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
-            match wire::decode(&bytes, &expected) {
-                Ok(message) => match actor_of(&message) {
-                    Some(id) if counts.hosts.values().any(|&(first, n)| (first..first + n).contains(&id)) => pending.entry(id).or_default().push_back((query, message)),
-                    other => {
-                        counts.unknown_actor_samples += 1;
-                        query.reply_err(format!("actor id {other:?} was not given to any joined host")).wait().map_err(zerr("refusing a sample"))?;
-                    }
-                },
+            match upstream_sample(&bytes, &expected, config.actor.batch_rows) {
+                Ok((id, sample)) if counts.hosts.values().any(|&(first, n)| (first..first + n).contains(&id)) => pending.entry(id).or_default().push_back((query, sample)),
+                Ok((id, _)) => {
+                    counts.unknown_actor_samples += 1;
+                    answered(query.reply_err(format!("refused: actor id {id} was not given to any joined host")).wait());
+                }
                 Err(e) => {
                     counts.rejected_samples += 1;
                     tracing::warn!("refused a remote sample: {e}");
-                    counts.last_rejection = Some(e.to_string());
-                    query.reply_err(format!("refused: {e}")).wait().map_err(zerr("refusing a sample"))?;
+                    counts.last_rejection = Some(e.clone());
+                    answered(query.reply_err(format!("refused: {e}")).wait());
                 }
             }
         }
@@ -148,23 +151,22 @@ pub fn run(args: ServeArgs) -> Result<()> {
         for (&actor, queue) in pending.iter_mut() {
             while let Some((_, message)) = queue.front() {
                 let delivered = match message {
-                    Message::Transitions(header, rows) => {
+                    Upstream::Transitions(header, rows) => {
                         let port = match transition_ports.get(&actor) {
                             Some(port) => port,
-                            None => transition_ports.entry(actor).or_insert(services::forwarding_slice_publisher(&transitions, batch_floats.max(rows.len()))?),
+                            None => transition_ports.entry(actor).or_insert(services::forwarding_slice_publisher(&transitions, batch_floats)?),
                         };
                         let mut sample = port.loan_slice_uninit(rows.len()).map_err(|e| anyhow::anyhow!("loaning a transition sample: {e:?}"))?;
                         *sample.user_header_mut() = *header;
                         sent(sample.write_from_slice(rows).send())?
                     }
-                    Message::Episode(summary) => {
+                    Upstream::Episode(summary) => {
                         let port = match episode_ports.get(&actor) {
                             Some(port) => port,
                             None => episode_ports.entry(actor).or_insert(services::forwarding_episode_publisher(&episodes)?),
                         };
                         sent(port.send_copy(*summary))?
                     }
-                    Message::Weights(..) => false,
                 };
                 if !delivered {
                     break;
@@ -172,14 +174,14 @@ pub fn run(args: ServeArgs) -> Result<()> {
                 moved = true;
                 let (query, message) = queue.pop_front().expect("looked at above");
                 match message {
-                    Message::Transitions(header, _) => {
+                    Upstream::Transitions(header, _) => {
                         counts.transition_batches += 1;
                         counts.transition_rows += u64::from(header.rows);
                     }
-                    _ => counts.episodes += 1,
+                    Upstream::Episode(_) => counts.episodes += 1,
                 }
                 let _ = wakeup.notify();
-                query.reply(keys.upstream(), "ok").wait().map_err(zerr("acknowledging a sample"))?;
+                answered(query.reply(keys.upstream(), "ok").wait());
             }
         }
         // The latest-value service holds only the newest weights: one receive is all there is.
@@ -195,11 +197,10 @@ pub fn run(args: ServeArgs) -> Result<()> {
             moved = true;
         }
         while let Ok(Some(query)) = newest.try_recv() {
-            match &newest_weights {
+            answered(match &newest_weights {
                 Some(bytes) => query.reply(keys.newest_weights(), bytes.clone()).wait(),
                 None => query.reply_err("no weights yet").wait(),
-            }
-            .map_err(zerr("replying with the newest weights"))?;
+            });
         }
         while let Ok(Some(sample)) = hosts.try_recv() {
             let host = sample.key_expr().as_str().rsplit('/').next().unwrap_or_default().to_string();
@@ -270,12 +271,21 @@ fn admit(query: &Query, config_toml: &str, next_actor_id: &mut u32, counts: &mut
     Ok(JoinReply { config_toml: config_toml.to_string(), first_actor_id })
 }
 
-/// The actor a sample comes from.
-fn actor_of(message: &Message) -> Option<u32> {
-    match message {
-        Message::Transitions(h, _) => Some(h.actor_id),
-        Message::Episode(e) => Some(e.actor_id),
-        Message::Weights(..) => None,
+/// A sample from a remote actor, validated, with that actor's id: transitions of at most the
+/// run's `batch_rows` (what the actors' ports are sized for) or an episode summary.
+fn upstream_sample(bytes: &[u8], expected: &Expected, batch_rows: usize) -> Result<(u32, Upstream), String> {
+    match wire::decode(bytes, expected).map_err(|e| e.to_string())? {
+        Message::Transitions(header, _) if header.rows as usize > batch_rows => Err(format!("a batch of {} rows; this run's batches hold at most {batch_rows} (actor.batch_rows)", header.rows)),
+        Message::Transitions(header, rows) => Ok((header.actor_id, Upstream::Transitions(header, rows))),
+        Message::Episode(summary) => Ok((summary.actor_id, Upstream::Episode(summary))),
+        Message::Weights(..) => Err("weights go from the learner's host, not to it".into()),
+    }
+}
+
+/// A reply that could not go out: its host is gone (it sends the sample again when it is back).
+fn answered(result: zenoh::Result<()>) {
+    if let Err(e) = result {
+        tracing::debug!("a reply did not go out: {e}");
     }
 }
 
