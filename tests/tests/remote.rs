@@ -2,12 +2,13 @@
 //! hosts in two others, each on its own veth link, over TLS with client certificates made by
 //! `deploy/certs.sh`. The run finishes with both remote hosts' transitions and the learner's
 //! weights at both, those of the restarted learner too (it is killed after its first
-//! checkpoint); one link goes down mid-run and comes back (counted both ways); a host
+//! checkpoint); one link goes down mid-run and comes back (counted both ways); the gateway is
+//! killed and restarted with the hosts it had admitted; a host
 //! with a certificate of another CA gets nothing in; malformed samples sent over the network
 //! by a host with a valid certificate are refused and counted. Needs root and `ip` (skipped
 //! with a message otherwise).
 
-use cocrit_tests::{bin_dir, fresh_run_dir, kill_learner_after_first_checkpoint, summary, wait_for_path, wait_with_limit};
+use cocrit_tests::{bin_dir, fresh_run_dir, kill_learner_after_first_checkpoint, pids_matching, summary, wait_for_path, wait_with_limit};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -193,6 +194,11 @@ fn remote_hosts_over_tls_feed_the_learner_survive_a_cut_link_and_let_no_stranger
     std::thread::sleep(Duration::from_secs(9));
     hosts.set_link(2, true);
 
+    // The gateway dies: the launcher restarts it, and it keeps the hosts it had admitted.
+    let gateway_pids = pids_matching(&["cocrit-gateway", "serve", run_dir.to_str().unwrap()]);
+    assert_eq!(gateway_pids.len(), 1, "one gateway of the run");
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(gateway_pids[0]), nix::sys::signal::Signal::SIGKILL).unwrap();
+
     assert!(wait_with_limit(&mut learner, LIMIT).success(), "logs in {} and {}", run_dir.display(), scratch.display());
     for remote in &mut remotes {
         assert!(wait_with_limit(remote, Duration::from_secs(30)).success(), "a remote host did not end with the run: {}", scratch.display());
@@ -209,6 +215,8 @@ fn remote_hosts_over_tls_feed_the_learner_survive_a_cut_link_and_let_no_stranger
     assert_eq!(g["hosts_joined"], 2, "{g}");
     assert!(g["hosts"].get("intruder").is_none(), "a host without a certificate of the run's CA joined: {g}");
     assert_eq!(g["rejected_samples"], 2, "{g}");
+    assert_eq!(g["unknown_actor_samples"], 0, "the restarted gateway forgot an admitted host: {g}");
+    assert_eq!(read_json(&run_dir.join("supervisor.json"))["gateway_restarts"], 1);
     assert!(g["host_disconnects"].as_u64().unwrap() >= 1 && g["host_returns"].as_u64().unwrap() >= 1, "the cut and the return were not counted: {g}");
     for name in ["host-a", "host-b"] {
         let r = read_json(&scratch.join(name).join("gateway.json"));

@@ -46,8 +46,10 @@ enum Upstream {
 /// Remote hosts' samples not yet in shared memory, per actor, and the queries to acknowledge.
 type Pending = BTreeMap<u32, VecDeque<(Query, Upstream)>>;
 
-/// The counts written to `gateway.json`.
-#[derive(Debug, Default, Serialize)]
+/// The counts written to `gateway.json`; a restarted gateway (or a resumed run's) reads them
+/// back, so the admitted hosts keep their actor ids and the counts go on.
+#[derive(Debug, Default, Serialize, Deserialize)]
+#[serde(default)]
 struct Counts {
     hosts_joined: u64,
     host_disconnects: u64,
@@ -109,9 +111,10 @@ pub fn run(args: ServeArgs) -> Result<()> {
     let hosts = session.liveliness().declare_subscriber(keys.hosts()).history(true).wait().map_err(zerr("host liveliness"))?;
     tracing::info!(run = %keys.all(), listen = %args.listen, secure = args.certificates.is_some(), "gateway listening for remote actor hosts");
 
-    let mut counts = Counts::default();
+    let mut counts = read_counts(&args.run_dir)?;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let mut next_actor_id = config.run.actors.resolve(cores) as u32;
+    let local_actors = config.run.actors.resolve(cores) as u32;
+    let mut next_actor_id = counts.hosts.values().map(|&(first, n)| first + n).max().unwrap_or(0).max(local_actors);
     let mut gone: HashMap<String, bool> = HashMap::new();
     let mut transition_ports: HashMap<u32, SlicePublisher<TransitionHeader>> = HashMap::new();
     let mut episode_ports: HashMap<u32, Publisher<Ipc, EpisodeSummary, ()>> = HashMap::new();
@@ -296,6 +299,20 @@ fn sent(result: Result<usize, SendError>) -> Result<bool> {
         Ok(0) | Err(SendError::UnableToDeliver) => Ok(false),
         Ok(_) => Ok(true),
         Err(e) => Err(anyhow::anyhow!("publishing a remote sample: {e:?}")),
+    }
+}
+
+/// The counts of an earlier gateway of this run, or none.
+fn read_counts(run_dir: &Path) -> Result<Counts> {
+    let path = run_dir.join("gateway.json");
+    match std::fs::read_to_string(&path) {
+        Ok(text) => {
+            let counts: Counts = serde_json::from_str(&text).with_context(|| format!("{} is not a gateway's counts", path.display()))?;
+            tracing::info!(hosts = counts.hosts.len(), "continuing the counts and admitted hosts of an earlier gateway of this run");
+            Ok(counts)
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Counts::default()),
+        Err(e) => Err(anyhow::anyhow!("reading {}: {e}", path.display())),
     }
 }
 
