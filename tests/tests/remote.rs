@@ -5,8 +5,8 @@
 //! checkpoint); one link goes down mid-run and comes back (counted both ways); the gateway is
 //! killed and restarted with the hosts it had admitted; a host
 //! with a certificate of another CA gets nothing in; malformed samples sent over the network
-//! by a host with a valid certificate are refused and counted. Needs root and `ip` (skipped
-//! with a message otherwise).
+//! by a host with a valid certificate are refused and counted. Needs root, `ip` and `openssl`
+//! (skipped with a message otherwise).
 
 use cocrit_tests::{bin_dir, fresh_run_dir, kill_learner_after_first_checkpoint, pids_matching, summary, wait_for_path, wait_with_limit};
 use std::path::{Path, PathBuf};
@@ -83,6 +83,9 @@ impl Drop for Hosts {
 }
 
 fn can_make_namespaces() -> Result<(), String> {
+    if !Command::new("openssl").arg("version").output().is_ok_and(|o| o.status.success()) {
+        return Err("no `openssl` command for deploy/certs.sh (apt-get install openssl)".into());
+    }
     let probe = format!("ccrprobe{}", std::process::id());
     match Command::new("ip").args(["netns", "add", &probe]).output() {
         Ok(out) if out.status.success() => {
