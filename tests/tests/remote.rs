@@ -193,9 +193,23 @@ fn remote_hosts_over_tls_feed_the_learner_survive_a_cut_link_and_let_no_stranger
     let reply = send_raw(&hosts, 2, &run, &good, "host-b", &hex(&nan_batch), &scratch.join("raw-2.log"));
     assert!(reply.contains("refused") && reply.contains("non-finite"), "{reply}");
 
+    // Host b's link goes down: noticed within a few leases; it comes back once the link is up.
+    let wait_for = |what: &str, field: &str, limit: Duration| {
+        let t0 = Instant::now();
+        loop {
+            let g = read_json(&run_dir.join("gateway.json"));
+            if g[field].as_u64().unwrap() >= 1 {
+                eprintln!("{what} after {:.1} s", t0.elapsed().as_secs_f64());
+                return;
+            }
+            assert!(t0.elapsed() < limit, "{what}: not within {limit:?}: {g}");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    };
     hosts.set_link(2, false);
-    std::thread::sleep(Duration::from_secs(9));
+    wait_for("the cut link was noticed", "host_disconnects", Duration::from_secs(20));
     hosts.set_link(2, true);
+    wait_for("the host came back", "host_returns", Duration::from_secs(30));
 
     // The gateway dies: the launcher restarts it, and it keeps the hosts it had admitted.
     let gateway_pids = pids_matching(&["cocrit-gateway", "serve", run_dir.to_str().unwrap()]);
@@ -220,7 +234,7 @@ fn remote_hosts_over_tls_feed_the_learner_survive_a_cut_link_and_let_no_stranger
     assert_eq!(g["rejected_samples"], 2, "{g}");
     assert_eq!(g["unknown_actor_samples"], 0, "the restarted gateway forgot an admitted host: {g}");
     assert_eq!(read_json(&run_dir.join("supervisor.json"))["gateway_restarts"], 1);
-    assert!(g["host_disconnects"].as_u64().unwrap() >= 1 && g["host_returns"].as_u64().unwrap() >= 1, "the cut and the return were not counted: {g}");
+    assert!(g["host_disconnects"].as_u64().unwrap() >= 1 && g["host_returns"].as_u64().unwrap() >= 1, "the restarted gateway lost the cut and the return: {g}");
     for name in ["host-a", "host-b"] {
         let r = read_json(&scratch.join(name).join("gateway.json"));
         assert!(r["policy_version"].as_u64().unwrap() > 0 && r["learner_epoch"] == 2, "{name} did not get the restarted learner's weights: {r}");

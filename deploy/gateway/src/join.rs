@@ -120,7 +120,8 @@ pub fn run(args: JoinArgs) -> Result<()> {
     let episodes_in = episodes.subscriber_builder().create().map_err(|e| anyhow::anyhow!("episode subscriber: {e:?}"))?;
     let weights = services.weights()?;
     let weights_out = services::latest_slice_publisher(&weights, expected.param_count)?;
-    let _token = session.liveliness().declare_token(keys.host(&args.host)).wait().map_err(zerr("liveliness token"))?;
+    let heartbeat = session.declare_publisher(keys.host(&args.host)).congestion_control(zenoh::qos::CongestionControl::Drop).wait().map_err(zerr("heartbeat publisher"))?;
+    let mut heartbeat_at = Instant::now();
     let weights_in = session.declare_subscriber(keys.weights()).wait().map_err(zerr("weights subscriber"))?;
     let ended = session.declare_subscriber(keys.ended()).wait().map_err(zerr("end subscriber"))?;
     let mut newest = Some(session.get(keys.newest_weights()).wait().map_err(zerr("asking for the newest weights"))?);
@@ -142,6 +143,10 @@ pub fn run(args: JoinArgs) -> Result<()> {
             break;
         }
         let mut moved = false;
+        if heartbeat_at.elapsed() >= session::HEARTBEAT_EVERY {
+            let _ = heartbeat.put(Vec::<u8>::new()).wait();
+            heartbeat_at = Instant::now();
+        }
         // Take local samples while the window has room: the actors wait on a full queue.
         while in_flight.len() < window {
             let (bytes, episode) = if let Some(s) = episodes_in.receive().map_err(|e| anyhow::anyhow!("receiving episodes: {e:?}"))? {

@@ -108,17 +108,19 @@ pub fn run(args: ServeArgs) -> Result<()> {
     let upstream = session.declare_queryable(keys.upstream()).wait().map_err(zerr("upstream queryable"))?;
     let newest = session.declare_queryable(keys.newest_weights()).wait().map_err(zerr("weights queryable"))?;
     let weights_out = session.declare_publisher(keys.weights()).congestion_control(zenoh::qos::CongestionControl::Drop).wait().map_err(zerr("weights publisher"))?;
-    let hosts = session.liveliness().declare_subscriber(keys.hosts()).history(true).wait().map_err(zerr("host liveliness"))?;
+    let heartbeats = session.declare_subscriber(keys.hosts()).wait().map_err(zerr("heartbeat subscriber"))?;
     tracing::info!(run = %keys.all(), listen = %args.listen, secure = args.certificates.is_some(), "gateway listening for remote actor hosts");
 
     let mut counts = read_counts(&args.run_dir)?;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let local_actors = config.run.actors.resolve(cores) as u32;
     let mut next_actor_id = counts.hosts.values().map(|&(first, n)| first + n).max().unwrap_or(0).max(local_actors);
-    let mut gone: HashMap<String, bool> = HashMap::new();
+    // Each host's last heartbeat, and whether it was counted as gone since.
+    let mut heard: HashMap<String, (Instant, bool)> = HashMap::new();
     let mut transition_ports: HashMap<u32, SlicePublisher<TransitionHeader>> = HashMap::new();
     let mut episode_ports: HashMap<u32, Publisher<Ipc, EpisodeSummary, ()>> = HashMap::new();
     let mut pending = Pending::new();
+    let mut replies = Replies::default();
     let mut newest_weights: Option<Vec<u8>> = None;
     let mut weights_due = false;
     let mut weights_sent = Instant::now() - WEIGHTS_EVERY;
@@ -127,26 +129,27 @@ pub fn run(args: ServeArgs) -> Result<()> {
         let mut moved = false;
         while let Ok(Some(query)) = joins.try_recv() {
             moved = true;
-            let reply = admit(&query, &config_toml, &mut next_actor_id, &mut counts);
-            answered(match reply {
-                Ok(reply) => query.reply(keys.join(), serde_json::to_vec(&reply)?).wait(),
-                Err(e) => query.reply_err(e.to_string()).wait(),
-            });
+            let (host, reply) = admit(&query, &config_toml, &mut next_actor_id, &mut counts);
+            let answer = match reply {
+                Ok(reply) => Ok(serde_json::to_vec(&reply)?),
+                Err(e) => Err(e.to_string()),
+            };
+            replies.send(&host, query, keys.join(), answer);
         }
         while let Ok(Some(query)) = upstream.try_recv() {
             moved = true;
             let bytes = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
             match upstream_sample(&bytes, &expected, config.actor.batch_rows) {
-                Ok((id, sample)) if counts.hosts.values().any(|&(first, n)| (first..first + n).contains(&id)) => pending.entry(id).or_default().push_back((query, sample)),
+                Ok((id, sample)) if host_of(&counts, id).is_some() => pending.entry(id).or_default().push_back((query, sample)),
                 Ok((id, _)) => {
                     counts.unknown_actor_samples += 1;
-                    answered(query.reply_err(format!("refused: actor id {id} was not given to any joined host")).wait());
+                    replies.send(UNKNOWN_HOST, query, keys.upstream(), Err(format!("refused: actor id {id} was not given to any joined host")));
                 }
                 Err(e) => {
                     counts.rejected_samples += 1;
                     tracing::warn!("refused a remote sample: {e}");
                     counts.last_rejection = Some(e.clone());
-                    answered(query.reply_err(format!("refused: {e}")).wait());
+                    replies.send(UNKNOWN_HOST, query, keys.upstream(), Err(format!("refused: {e}")));
                 }
             }
         }
@@ -184,7 +187,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
                     Upstream::Episode(_) => counts.episodes += 1,
                 }
                 let _ = wakeup.notify();
-                answered(query.reply(keys.upstream(), "ok").wait());
+                replies.send(host_of(&counts, actor).unwrap_or(UNKNOWN_HOST), query, keys.upstream(), Ok(b"ok".to_vec()));
             }
         }
         // The latest-value service holds only the newest weights: one receive is all there is.
@@ -200,25 +203,21 @@ pub fn run(args: ServeArgs) -> Result<()> {
             moved = true;
         }
         while let Ok(Some(query)) = newest.try_recv() {
-            answered(match &newest_weights {
-                Some(bytes) => query.reply(keys.newest_weights(), bytes.clone()).wait(),
-                None => query.reply_err("no weights yet").wait(),
-            });
+            let answer = newest_weights.clone().ok_or_else(|| "no weights yet".to_string());
+            replies.send(UNKNOWN_HOST, query, keys.newest_weights(), answer);
         }
-        while let Ok(Some(sample)) = hosts.try_recv() {
+        while let Ok(Some(sample)) = heartbeats.try_recv() {
             let host = sample.key_expr().as_str().rsplit('/').next().unwrap_or_default().to_string();
-            match sample.kind() {
-                zenoh::sample::SampleKind::Put => {
-                    if gone.insert(host.clone(), false) == Some(true) {
-                        counts.host_returns += 1;
-                        tracing::info!(%host, "a remote host is back");
-                    }
-                }
-                zenoh::sample::SampleKind::Delete => {
-                    gone.insert(host.clone(), true);
-                    counts.host_disconnects += 1;
-                    tracing::warn!(%host, "a remote host is gone (link cut or process ended); the run goes on");
-                }
+            if let Some((_, true)) = heard.insert(host.clone(), (Instant::now(), false)) {
+                counts.host_returns += 1;
+                tracing::info!(%host, "a remote host is back");
+            }
+        }
+        for (host, (last, gone)) in heard.iter_mut() {
+            if !*gone && last.elapsed() > session::HOST_SILENCE {
+                *gone = true;
+                counts.host_disconnects += 1;
+                tracing::warn!(%host, silent_s = last.elapsed().as_secs_f64(), "a remote host is gone (link cut or process ended); the run goes on");
             }
         }
         if counts_written.elapsed() >= COUNTS_EVERY {
@@ -252,9 +251,15 @@ pub fn expected(config: &RunConfig) -> Result<Expected> {
 }
 
 /// Admits a host: the same range of ids again for a host that rejoins under its name.
-fn admit(query: &Query, config_toml: &str, next_actor_id: &mut u32, counts: &mut Counts) -> Result<JoinReply> {
+fn admit(query: &Query, config_toml: &str, next_actor_id: &mut u32, counts: &mut Counts) -> (String, Result<JoinReply>) {
     let bytes = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
-    let request: JoinRequest = serde_json::from_slice(&bytes).context("a join request that is not JSON {host, actors, protocol_version}")?;
+    match serde_json::from_slice::<JoinRequest>(&bytes) {
+        Ok(request) => (request.host.clone(), admit_request(request, config_toml, next_actor_id, counts)),
+        Err(_) => (UNKNOWN_HOST.to_string(), Err(anyhow::anyhow!("a join request that is not JSON {{host, actors, protocol_version}}"))),
+    }
+}
+
+fn admit_request(request: JoinRequest, config_toml: &str, next_actor_id: &mut u32, counts: &mut Counts) -> Result<JoinReply> {
     anyhow::ensure!(request.protocol_version == cocrit_protocol::PROTOCOL_VERSION, "host '{}' speaks cocrit protocol version {}, the learner's host {}: build both from the same source", request.host, request.protocol_version, cocrit_protocol::PROTOCOL_VERSION);
     anyhow::ensure!((1..=cocrit_protocol::MAX_ACTORS as u32).contains(&request.actors), "host '{}' asks for {} actors; allowed: 1..={}", request.host, request.actors, cocrit_protocol::MAX_ACTORS);
     let first_actor_id = match counts.hosts.get(&request.host) {
@@ -285,10 +290,41 @@ fn upstream_sample(bytes: &[u8], expected: &Expected, batch_rows: usize) -> Resu
     }
 }
 
-/// A reply that could not go out: its host is gone (it sends the sample again when it is back).
-fn answered(result: zenoh::Result<()>) {
-    if let Err(e) = result {
-        tracing::debug!("a reply did not go out: {e}");
+/// The host an admitted actor id belongs to.
+fn host_of(counts: &Counts, actor: u32) -> Option<&str> {
+    counts.hosts.iter().find(|(_, range)| (range.0..range.0 + range.1).contains(&actor)).map(|(host, _)| host.as_str())
+}
+
+/// Where replies go that no admitted host can be told from (refusals, weights on request).
+const UNKNOWN_HOST: &str = "";
+
+/// Replies go out from a thread per host: Zenoh blocks a reply to a host whose link is down
+/// (until its transport gives up), and that must hold up neither the gateway's loop (which has
+/// to notice the cut) nor the other hosts' acknowledgements.
+#[derive(Default)]
+struct Replies {
+    threads: HashMap<String, std::sync::mpsc::Sender<(Query, String, Result<Vec<u8>, String>)>>,
+}
+
+impl Replies {
+    fn send(&mut self, host: &str, query: Query, key: String, answer: Result<Vec<u8>, String>) {
+        let tx = self.threads.entry(host.to_string()).or_insert_with(|| {
+            let (tx, rx) = std::sync::mpsc::channel::<(Query, String, Result<Vec<u8>, String>)>();
+            std::thread::spawn(move || {
+                for (query, key, answer) in rx {
+                    let result = match answer {
+                        Ok(bytes) => query.reply(key, bytes).wait(),
+                        Err(reason) => query.reply_err(reason).wait(),
+                    };
+                    if let Err(e) = result {
+                        tracing::debug!("a reply did not go out (its host is gone and sends again when back): {e}");
+                    }
+                }
+            });
+            tx
+        });
+        // The thread ends only with the gateway.
+        let _ = tx.send((query, key, answer));
     }
 }
 

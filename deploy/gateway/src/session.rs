@@ -9,6 +9,11 @@ use std::path::{Path, PathBuf};
 /// Zenoh's link lease: a peer that sends nothing for this long (keep-alives go 4 times per
 /// lease) is taken as gone.
 pub const LEASE_MS: u64 = 3000;
+/// How often a remote host says it is there, and how long the learner's host waits without a
+/// word before it counts the host as gone: our own liveness signal, since Zenoh's transport
+/// does not always close within its lease while a link is down.
+pub const HEARTBEAT_EVERY: std::time::Duration = std::time::Duration::from_millis(500);
+pub const HOST_SILENCE: std::time::Duration = std::time::Duration::from_millis(LEASE_MS);
 
 /// How this side reaches the other.
 #[derive(Debug, Clone)]
@@ -102,7 +107,7 @@ pub fn config(side: &Side, certificates: Option<&Certificates>, allowed_keys: &s
                 "default_permission": "deny",
                 "rules": [{
                     "id": "the-run",
-                    "messages": ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable", "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"],
+                    "messages": ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable"],
                     "flows": ["egress", "ingress"],
                     "permission": "allow",
                     "key_exprs": [allowed_keys],

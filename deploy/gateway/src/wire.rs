@@ -53,12 +53,12 @@ impl Keys {
         self.key("weights/newest")
     }
 
-    /// A remote host's liveliness token.
+    /// A remote host's heartbeat.
     pub fn host(&self, host: &str) -> String {
         self.key(&format!("hosts/{host}"))
     }
 
-    /// Every remote host's liveliness token.
+    /// Every remote host's heartbeat.
     pub fn hosts(&self) -> String {
         self.key("hosts/*")
     }
