@@ -6,7 +6,8 @@
 //! host says the run ended. Counts go to `gateway.json` in this host's run dir.
 
 use crate::serve::{self, JoinReply, JoinRequest};
-use crate::session::{self, Certificates, Side};
+use crate::counts;
+use crate::session::{self, zenoh_error, Certificates, Side};
 use crate::wire::{self, Keys, Message};
 use anyhow::{Context, Result};
 use cocrit_protocol::messages::WeightsHeader;
@@ -103,10 +104,6 @@ pub fn run(args: JoinArgs) -> Result<()> {
     let keys = Keys::new(&args.run)?;
     std::fs::create_dir_all(args.run_dir.join("logs")).with_context(|| format!("creating {}", args.run_dir.display()))?;
     let session = session::open(session::config(&Side::Connect(args.connect.clone()), args.certificates.as_ref(), &keys.all())?)?;
-    let zerr = |what: &str| {
-        let what = what.to_string();
-        move |e: zenoh::Error| anyhow::anyhow!("{what}: {e}")
-    };
     let joined = join(&session, &keys, &args)?;
     std::fs::write(args.run_dir.join("config.toml"), &joined.config_toml)?;
     let config = RunConfig::from_file(&args.run_dir.join("config.toml"))?;
@@ -120,11 +117,11 @@ pub fn run(args: JoinArgs) -> Result<()> {
     let episodes_in = episodes.subscriber_builder().create().map_err(|e| anyhow::anyhow!("episode subscriber: {e:?}"))?;
     let weights = services.weights()?;
     let weights_out = services::latest_slice_publisher(&weights, expected.param_count)?;
-    let heartbeat = session.declare_publisher(keys.host(&args.host)).congestion_control(zenoh::qos::CongestionControl::Drop).wait().map_err(zerr("heartbeat publisher"))?;
+    let heartbeat = session.declare_publisher(keys.host(&args.host)).congestion_control(zenoh::qos::CongestionControl::Drop).wait().map_err(zenoh_error("heartbeat publisher"))?;
     let mut heartbeat_at = Instant::now();
-    let weights_in = session.declare_subscriber(keys.weights()).wait().map_err(zerr("weights subscriber"))?;
-    let ended = session.declare_subscriber(keys.ended()).wait().map_err(zerr("end subscriber"))?;
-    let mut newest = Some(session.get(keys.newest_weights()).wait().map_err(zerr("asking for the newest weights"))?);
+    let weights_in = session.declare_subscriber(keys.weights()).wait().map_err(zenoh_error("weights subscriber"))?;
+    let ended = session.declare_subscriber(keys.ended()).wait().map_err(zenoh_error("end subscriber"))?;
+    let mut newest = Some(session.get(keys.newest_weights()).wait().map_err(zenoh_error("asking for the newest weights"))?);
 
     let joined_at = Instant::now();
     let mut actors = Actors::start(&args, joined.first_actor_id)?;
@@ -133,7 +130,7 @@ pub fn run(args: JoinArgs) -> Result<()> {
     let mut in_flight: VecDeque<InFlight> = VecDeque::new();
     let mut counts_written = Instant::now();
     let mut latencies = VecDeque::new();
-    let send = |bytes: &[u8]| session.get(keys.upstream()).payload(bytes.to_vec()).timeout(ACK_TIMEOUT).wait().map_err(zerr("sending a sample"));
+    let send = |bytes: &[u8]| session.get(keys.upstream()).payload(bytes.to_vec()).timeout(ACK_TIMEOUT).wait().map_err(zenoh_error("sending a sample"));
     loop {
         if services.termination_requested() {
             break;
@@ -215,7 +212,7 @@ pub fn run(args: JoinArgs) -> Result<()> {
         actors.restart_dead(&mut counts)?;
         if counts_written.elapsed() >= COUNTS_EVERY {
             counts.active_s = joined_at.elapsed().as_secs_f64();
-            std::fs::write(args.run_dir.join("gateway.json"), serde_json::to_string_pretty(&counts)?)?;
+            counts::write(&args.run_dir, &counts)?;
             counts_written = Instant::now();
         }
         if !moved {
@@ -224,7 +221,7 @@ pub fn run(args: JoinArgs) -> Result<()> {
     }
     actors.stop();
     counts.active_s = joined_at.elapsed().as_secs_f64();
-    std::fs::write(args.run_dir.join("gateway.json"), serde_json::to_string_pretty(&counts)?)?;
+    counts::write(&args.run_dir, &counts)?;
     Ok(())
 }
 
@@ -235,7 +232,7 @@ pub fn send_raw(connect: &str, run: &str, certificates: Option<&Certificates>, p
     let session = session::open(session::config(&Side::Connect(connect.to_string()), certificates, &keys.all())?)?;
     let deadline = Instant::now() + Duration::from_secs(20);
     while Instant::now() < deadline {
-        let replies = session.get(keys.upstream()).payload(payload.clone()).timeout(JOIN_TIMEOUT).wait().map_err(|e| anyhow::anyhow!("sending: {e}"))?;
+        let replies = session.get(keys.upstream()).payload(payload.clone()).timeout(JOIN_TIMEOUT).wait().map_err(zenoh_error("sending"))?;
         if let Ok(reply) = replies.recv() {
             return Ok(match reply.result() {
                 Ok(sample) => sample.payload().try_to_string().map(|s| s.into_owned()).unwrap_or_default(),
@@ -252,7 +249,7 @@ fn join(session: &zenoh::Session, keys: &Keys, args: &JoinArgs) -> Result<JoinRe
     let request = serde_json::to_vec(&JoinRequest { host: args.host.clone(), actors: args.actors, protocol_version: cocrit_protocol::PROTOCOL_VERSION })?;
     let mut told = None::<Instant>;
     loop {
-        let replies = session.get(keys.join()).payload(request.clone()).timeout(JOIN_TIMEOUT).wait().map_err(|e| anyhow::anyhow!("asking to join: {e}"))?;
+        let replies = session.get(keys.join()).payload(request.clone()).timeout(JOIN_TIMEOUT).wait().map_err(zenoh_error("asking to join"))?;
         if let Ok(reply) = replies.recv() {
             return match reply.result() {
                 Ok(sample) => serde_json::from_slice(&sample.payload().to_bytes()).context("the learner's host answered the join with something other than a join reply"),

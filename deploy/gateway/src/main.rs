@@ -5,6 +5,7 @@
 //! started by `deploy/actors.sh`) it joins a run, starts that host's actors and bridges their
 //! samples out and the weights in. TLS with client certificates unless `--insecure`.
 
+mod counts;
 mod join;
 mod serve;
 mod session;

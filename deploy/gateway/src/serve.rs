@@ -4,7 +4,8 @@
 //! ratio), and forwards the learner's weights to them. Counts go to `gateway.json` in the run
 //! dir.
 
-use crate::session::{self, Certificates, Side};
+use crate::counts;
+use crate::session::{self, zenoh_error, Certificates, Side};
 use crate::wire::{self, Expected, Keys, Message};
 use anyhow::{Context, Result};
 use cocrit_protocol::messages::{EpisodeSummary, TransitionHeader, TransitionRow};
@@ -103,15 +104,20 @@ pub fn run(args: ServeArgs) -> Result<()> {
     let batch_floats = config.actor.batch_rows * TransitionRow::width(expected.obs_dim, expected.act_dim);
 
     let session = session::open(session::config(&Side::Listen(args.listen.clone()), args.certificates.as_ref(), &keys.all())?)?;
-    let zerr = |what: &str| { let what = what.to_string(); move |e: zenoh::Error| anyhow::anyhow!("{what}: {e}") };
-    let joins = session.declare_queryable(keys.join()).wait().map_err(zerr("join queryable"))?;
-    let upstream = session.declare_queryable(keys.upstream()).wait().map_err(zerr("upstream queryable"))?;
-    let newest = session.declare_queryable(keys.newest_weights()).wait().map_err(zerr("weights queryable"))?;
-    let weights_out = session.declare_publisher(keys.weights()).congestion_control(zenoh::qos::CongestionControl::Drop).wait().map_err(zerr("weights publisher"))?;
-    let heartbeats = session.declare_subscriber(keys.hosts()).wait().map_err(zerr("heartbeat subscriber"))?;
+    let joins = session.declare_queryable(keys.join()).wait().map_err(zenoh_error("join queryable"))?;
+    let upstream = session.declare_queryable(keys.upstream()).wait().map_err(zenoh_error("upstream queryable"))?;
+    let newest = session.declare_queryable(keys.newest_weights()).wait().map_err(zenoh_error("weights queryable"))?;
+    let weights_out = session.declare_publisher(keys.weights()).congestion_control(zenoh::qos::CongestionControl::Drop).wait().map_err(zenoh_error("weights publisher"))?;
+    let heartbeats = session.declare_subscriber(keys.hosts()).wait().map_err(zenoh_error("heartbeat subscriber"))?;
     tracing::info!(run = %keys.all(), listen = %args.listen, secure = args.certificates.is_some(), "gateway listening for remote actor hosts");
 
-    let mut counts = read_counts(&args.run_dir)?;
+    let mut counts = match counts::read::<Counts>(&args.run_dir)? {
+        Some(earlier) => {
+            tracing::info!(hosts = earlier.hosts.len(), "continuing the counts and admitted hosts of an earlier gateway of this run");
+            earlier
+        }
+        None => Counts::default(),
+    };
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let local_actors = config.run.actors.resolve(cores) as u32;
     let mut next_actor_id = counts.hosts.values().map(|&(first, n)| first + n).max().unwrap_or(0).max(local_actors);
@@ -197,7 +203,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
         }
         if weights_due && weights_sent.elapsed() >= WEIGHTS_EVERY {
             let bytes = newest_weights.as_ref().expect("due weights are kept");
-            weights_out.put(bytes.clone()).wait().map_err(zerr("forwarding weights"))?;
+            weights_out.put(bytes.clone()).wait().map_err(zenoh_error("forwarding weights"))?;
             (weights_due, weights_sent) = (false, Instant::now());
             counts.weights_forwarded += 1;
             moved = true;
@@ -221,7 +227,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
             }
         }
         if counts_written.elapsed() >= COUNTS_EVERY {
-            write_counts(&args.run_dir, &counts)?;
+            counts::write(&args.run_dir, &counts)?;
             counts_written = Instant::now();
         }
         if !moved {
@@ -231,7 +237,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
     // Tell the remote hosts that the run is over, then let the message go out.
     let _ = session.put(keys.ended(), "ended").wait();
     std::thread::sleep(Duration::from_millis(200));
-    write_counts(&args.run_dir, &counts)?;
+    counts::write(&args.run_dir, &counts)?;
     Ok(())
 }
 
@@ -336,25 +342,4 @@ fn sent(result: Result<usize, SendError>) -> Result<bool> {
         Ok(_) => Ok(true),
         Err(e) => Err(anyhow::anyhow!("publishing a remote sample: {e:?}")),
     }
-}
-
-/// The counts of an earlier gateway of this run, or none.
-fn read_counts(run_dir: &Path) -> Result<Counts> {
-    let path = run_dir.join("gateway.json");
-    match std::fs::read_to_string(&path) {
-        Ok(text) => {
-            let counts: Counts = serde_json::from_str(&text).with_context(|| format!("{} is not a gateway's counts", path.display()))?;
-            tracing::info!(hosts = counts.hosts.len(), "continuing the counts and admitted hosts of an earlier gateway of this run");
-            Ok(counts)
-        }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Counts::default()),
-        Err(e) => Err(anyhow::anyhow!("reading {}: {e}", path.display())),
-    }
-}
-
-fn write_counts(run_dir: &Path, counts: &Counts) -> Result<()> {
-    let tmp = run_dir.join("gateway.json.tmp");
-    std::fs::write(&tmp, serde_json::to_string_pretty(counts)?)?;
-    std::fs::rename(&tmp, run_dir.join("gateway.json"))?;
-    Ok(())
 }

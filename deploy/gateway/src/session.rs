@@ -120,10 +120,17 @@ pub fn config(side: &Side, certificates: Option<&Certificates>, allowed_keys: &s
     Ok(c)
 }
 
+/// Turns a Zenoh error into one that says what was being done (`zenoh::Error` is a boxed
+/// error that `?` does not convert by itself).
+pub fn zenoh_error(what: &str) -> impl Fn(zenoh::Error) -> anyhow::Error {
+    let what = what.to_string();
+    move |e| anyhow::anyhow!("{what}: {e}")
+}
+
 /// Opens the session.
 pub fn open(config: zenoh::Config) -> Result<zenoh::Session> {
     use zenoh::Wait;
-    zenoh::open(config).wait().map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))
+    zenoh::open(config).wait().map_err(zenoh_error("opening the Zenoh session"))
 }
 
 #[cfg(test)]
