@@ -14,15 +14,12 @@ use crate::seeds::{actor_rng_seed, training_episode_seed};
 use crate::segments::SegmentRecorder;
 use crate::training::{ActorIdentity, ActorReport, WeightsInbox, send_batch, send_summary};
 use anyhow::{Context, Result};
-use cocrit_protocol::messages::{SegmentHeader, SegmentStep, WeightsHeader};
-use cocrit_protocol::services::{self, RunServices, SliceSubscriber};
+use cocrit_protocol::messages::{SegmentHeader, SegmentStep};
+use cocrit_protocol::services::{self, RunServices};
 use cocrit_protocol::{RunConfig, RunNamespace};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::time::{Duration, Instant};
-
-/// How often a waiting actor looks for new weights.
-const WEIGHTS_POLL: Duration = Duration::from_micros(100);
 
 /// Runs the on-policy training actor until SIGTERM/SIGINT.
 pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Result<ActorReport> {
@@ -52,7 +49,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
     tracing::info!(env = spec.name, obs_dim, act_dim, segment_steps, max_policy_lag, "on-policy actor started");
 
     // The first weights: the learner's initial networks (a wait for its start, not counted).
-    if !wait_for_weights(&mut inbox, |inbox, _| inbox.have_weights, &weights_rx, &mut policy, &mut report, &services)? {
+    if !inbox.wait_until(|inbox, _| inbox.have_weights, &weights_rx, &mut policy, &mut report, &services)? {
         return Ok(report);
     }
     let mut waited = Duration::ZERO;
@@ -100,32 +97,11 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
         // learner's next one, or the weights of a learner that replaced this one's.
         let t0 = Instant::now();
         let fresh = |_: &WeightsInbox, policy: &Policy| policy.epoch > epoch || policy.version + max_policy_lag > version;
-        if !wait_for_weights(&mut inbox, fresh, &weights_rx, &mut policy, &mut report, &services)? {
+        if !inbox.wait_until(fresh, &weights_rx, &mut policy, &mut report, &services)? {
             break;
         }
         waited = t0.elapsed();
     }
     tracing::info!(?report, "actor stopping");
     Ok(report)
-}
-
-/// Takes weights until `ready` holds; returns false if termination was requested first.
-fn wait_for_weights(
-    inbox: &mut WeightsInbox,
-    ready: impl Fn(&WeightsInbox, &Policy) -> bool,
-    rx: &SliceSubscriber<WeightsHeader>,
-    policy: &mut Policy,
-    report: &mut ActorReport,
-    services: &RunServices,
-) -> Result<bool> {
-    loop {
-        inbox.receive(rx, policy, report)?;
-        if ready(inbox, policy) {
-            return Ok(true);
-        }
-        if services.termination_requested() {
-            return Ok(false);
-        }
-        std::thread::sleep(WEIGHTS_POLL);
-    }
 }

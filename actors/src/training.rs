@@ -279,21 +279,46 @@ impl WeightsInbox {
     /// learner acknowledges everything before it, so a lost batch never blocks the actor.
     /// Returns false if termination was requested first.
     fn wait_for_ack(&mut self, sequence: u32, rx: &SliceSubscriber<WeightsHeader>, policy: &mut Policy, report: &mut ActorReport, services: &RunServices) -> Result<bool> {
+        self.wait_until(|inbox, _| inbox.acked_sequence >= sequence, rx, policy, report, services)
+    }
+
+    /// Takes weights until `ready` holds; returns false if termination was requested first.
+    /// It looks again after 50 us, then twice as long each time up to 1 ms: an answer that
+    /// comes at once is seen at once, and a long wait (a lockstep actor waits for all of the
+    /// learner's updates) wakes this process at most 1000 times a second. Waking every 50 us,
+    /// it took a quarter of the updates of a learner on the same core (`cocrit-bench-updates`
+    /// beside a 50 us sleeper on its core: ~110 against ~150 updates/s; beside a 1 ms one: no
+    /// change).
+    pub(crate) fn wait_until(
+        &mut self,
+        ready: impl Fn(&Self, &Policy) -> bool,
+        rx: &SliceSubscriber<WeightsHeader>,
+        policy: &mut Policy,
+        report: &mut ActorReport,
+        services: &RunServices,
+    ) -> Result<bool> {
+        let mut attempt = 0u32;
         loop {
             self.receive(rx, policy, report)?;
-            if self.acked_sequence >= sequence {
+            if ready(self, policy) {
                 return Ok(true);
             }
             if services.termination_requested() {
                 return Ok(false);
             }
-            std::thread::sleep(ACK_POLL);
+            std::thread::sleep(poll_interval(attempt));
+            attempt = attempt.saturating_add(1);
         }
     }
 }
 
-/// How often a lockstep actor looks for the learner's acknowledgement.
-const ACK_POLL: Duration = Duration::from_micros(50);
+/// How long a waiting actor sleeps before it looks for weights again the `attempt`-th time:
+/// 50 us, doubling, at most 1 ms.
+fn poll_interval(attempt: u32) -> Duration {
+    const FIRST: Duration = Duration::from_micros(50);
+    const LONGEST: Duration = Duration::from_millis(1);
+    FIRST.saturating_mul(1u32.checked_shl(attempt).unwrap_or(u32::MAX)).min(LONGEST)
+}
 
 /// Sends one batch (or segment), retrying while the learner's queue is full or no learner is
 /// connected. Returns false if termination was requested before it was delivered.
@@ -340,6 +365,15 @@ fn delivered(result: Result<usize, SendError>) -> Result<bool> {
 mod tests {
     use super::*;
     use cocrit_envs::{EnvError, EnvSpec, StepOutcome};
+
+    #[test]
+    fn a_waiting_actor_looks_again_soon_at_first_and_at_most_every_millisecond_later() {
+        let us = |attempt| poll_interval(attempt).as_micros();
+        assert_eq!((0..6).map(us).collect::<Vec<_>>(), [50, 100, 200, 400, 800, 1000]);
+        assert_eq!(us(31), 1000);
+        assert_eq!(us(32), 1000, "no overflow however long the wait");
+        assert_eq!(us(u32::MAX), 1000);
+    }
 
     /// A one-dimensional walk that blows up at step `blow_up_at` (as the rapier envs do: zeros
     /// for the observation, reward 0, terminated) or reaches its goal at step `goal_at`.
