@@ -80,9 +80,16 @@ impl Sac {
         (self.settings.log_std_min, self.settings.log_std_max)
     }
 
-    /// The temperature as it stands.
+    /// The temperature as it stands, read to the host (logs and tests; the update uses
+    /// [`Self::alpha_now`]).
     pub fn alpha(&self) -> f64 {
         self.log_alpha.values().double_value(&[0]).exp()
+    }
+
+    /// The temperature as it stands, as a one-element tensor on the networks' device that the
+    /// temperature step does not change: the update reads nothing back to the host.
+    fn alpha_now(&self) -> Tensor {
+        self.log_alpha.values().detach().exp()
     }
 
     /// L_alpha of a batch's log pi (no gradient flows into the actor).
@@ -91,7 +98,7 @@ impl Sac {
     }
 
     /// The soft TD targets of a batch with the next actions' noise `eps` (no gradient).
-    pub fn targets(&self, batch: &Batch, eps: &Tensor, alpha: f64) -> Tensor {
+    pub fn targets(&self, batch: &Batch, eps: &Tensor, alpha: &Tensor) -> Tensor {
         tch::no_grad(|| {
             let (next_action, next_log_prob) = sample_with_log_prob(&self.actor, &batch.next_obs, eps, self.log_std_range());
             let q_next = self.twins.target_min(&batch.next_obs, &next_action) - next_log_prob * alpha;
@@ -100,7 +107,7 @@ impl Sac {
     }
 
     /// One step of both critics on `batch`; returns the first critic's loss and mean Q.
-    fn critic_step(&mut self, batch: &Batch, alpha: f64, rng: &mut dyn rand::RngCore) -> (Tensor, Tensor) {
+    fn critic_step(&mut self, batch: &Batch, alpha: &Tensor, rng: &mut dyn rand::RngCore) -> (Tensor, Tensor) {
         let eps = standard_normal(rng, batch.size() as i64, batch.action.size()[1], batch.action.device());
         let y = self.targets(batch, &eps, alpha);
         self.twins.step(batch, &y)
@@ -113,18 +120,19 @@ impl Algorithm for Sac {
     fn update(&mut self, critic_batches: &[Batch], _q_max: &QMax, rng: &mut dyn rand::RngCore) -> UpdateFigures {
         let (last, earlier) = critic_batches.split_last().expect("at least one batch per update");
         for batch in earlier {
-            let _ = self.critic_step(batch, self.alpha(), rng);
+            let alpha = self.alpha_now();
+            let _ = self.critic_step(batch, &alpha, rng);
         }
         let eps = standard_normal(rng, last.size() as i64, last.action.size()[1], last.action.device());
         let (action, log_prob) = sample_with_log_prob(&self.actor, &last.obs, &eps, self.log_std_range());
-        let alpha = self.alpha();
+        let alpha = self.alpha_now();
         if self.settings.alpha_lr > 0.0 {
             let loss = self.temperature_loss(&log_prob);
             self.log_alpha.compute_gradients(&loss);
             self.alpha_opt.step(&mut self.log_alpha);
         }
-        let (critic_loss, mean_q) = self.critic_step(last, alpha, rng);
-        let actor_loss = (&log_prob * alpha - self.twins.min(&last.obs, &action)).mean(Kind::Float);
+        let (critic_loss, mean_q) = self.critic_step(last, &alpha, rng);
+        let actor_loss = (&log_prob * &alpha - self.twins.min(&last.obs, &action)).mean(Kind::Float);
         descend(&mut self.actor.mlp, &mut self.actor_opt, &actor_loss);
         self.twins.soft_update(self.tau);
         UpdateFigures { critic_loss, actor_loss: actor_loss.detach(), mean_q, target_clipped_share: None, rates: None, warmup_share: last.warmup_share() }
@@ -257,7 +265,7 @@ mod tests {
         let buf = random_buffer(64, 4, 2, 3);
         let batch = buf.gather(&(0..64).collect::<Vec<_>>(), Device::Cpu);
         let eps = standard_normal(&mut ChaCha8Rng::seed_from_u64(4), 64, 2, Device::Cpu);
-        let y = s.targets(&batch, &eps, 0.3);
+        let y = s.targets(&batch, &eps, &Tensor::from(0.3f32));
         let (a, lp) = sample_with_log_prob(&s.actor, &batch.next_obs, &eps, (-20.0, 2.0));
         let [q1, q2] = &s.twins.targets;
         let soft = q1.forward(&batch.next_obs, &a).minimum(&q2.forward(&batch.next_obs, &a)) - lp * 0.3;
