@@ -33,8 +33,8 @@ struct Args {
     /// Where the grid's run dirs go: RUNS_ROOT/<grid name>/<cell>
     #[arg(long, default_value = "runs")]
     runs_root: PathBuf,
-    /// Cells at a time [default: cores / (actors per cell + 1), at least 1: a core for the
-    /// learner and one for each actor of a cell]
+    /// Cells at a time [default: a core for each cell of one actor; a core for each actor and
+    /// one for the learner of a larger cell; at least 1]
     #[arg(long)]
     parallel: Option<usize>,
 }
@@ -58,9 +58,16 @@ struct Running {
     resumed: bool,
 }
 
-/// Cells at a time when none is asked for: a core for each cell's learner and actors.
+/// Cells at a time when none is asked for: a core for a cell of one actor (its learner is the
+/// load: the actor steps once per update, or waits while an on-policy learner updates; two
+/// one-actor half_cheetah DDPG cells at once on 2 cores make 1.8x the env steps of one), else a
+/// core for each of the cell's actors and one for its learner.
 fn default_parallel(cells: &[Cell], cores: usize) -> usize {
-    let per_cell = cells.iter().map(|c| c.config.run.actors.resolve(cores) + 1).max().unwrap_or(1);
+    let cores_of = |cell: &Cell| match cell.config.run.actors.resolve(cores) {
+        1 => 1,
+        actors => actors + 1,
+    };
+    let per_cell = cells.iter().map(cores_of).max().unwrap_or(1);
     (cores / per_cell).max(1)
 }
 
@@ -258,10 +265,12 @@ echo '{}' > "$run/summary.json"
     }
 
     #[test]
-    fn the_default_parallelism_gives_each_cells_learner_and_actors_a_core() {
-        let mut grid = Grid::parse("name = \"t\"\nenvs = [\"hopper\"]\nalgos = [\"ddpg\"]\nseeds = [0]\n[config.run]\nactors = 1\n", "t").unwrap();
-        assert_eq!((default_parallel(&grid.cells, 2), default_parallel(&grid.cells, 16)), (1, 8));
-        grid.cells[0].config.run.actors = cocrit_protocol::config::ActorCount::Auto;
+    fn the_default_parallelism_gives_a_one_actor_cell_a_core_and_a_larger_one_a_core_per_process() {
+        let mut grid = Grid::parse("name = \"t\"\nenvs = [\"hopper\"]\nalgos = [\"ddpg\", \"ppo\"]\nseeds = [0]\n[config.run]\nactors = 1\n", "t").unwrap();
+        assert_eq!((default_parallel(&grid.cells, 1), default_parallel(&grid.cells, 2), default_parallel(&grid.cells, 16)), (1, 2, 16));
+        grid.cells[1].config.run.actors = cocrit_protocol::config::ActorCount::Fixed(3);
+        assert_eq!((default_parallel(&grid.cells, 2), default_parallel(&grid.cells, 16)), (1, 4), "the largest cell sets the pace");
+        grid.cells[1].config.run.actors = cocrit_protocol::config::ActorCount::Auto;
         assert_eq!(default_parallel(&grid.cells, 16), 1, "auto takes every core");
     }
 }
