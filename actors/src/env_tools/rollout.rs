@@ -278,7 +278,8 @@ mod tests {
         assert_eq!(q.len(), 6);
         assert!(q.iter().all(|angle| angle.abs() <= 0.1), "{q:?}");
         // A pybullet.json-style file: the second episode starts where seed 9 started.
-        let file = std::env::temp_dir().join(format!("cocrit-starts-{}.json", std::process::id()));
+        let dir = tempfile::tempdir().expect("a temporary dir");
+        let file = dir.path().join("starts.json");
         let starts = serde_json::json!({"episodes": [
             {"seed": 9, "initial_joint_positions": q, "return": 1.0},
             {"seed": 1, "initial_joint_positions": [0.05, 0.0, -0.05, 0.0, 0.0, 0.0]},
@@ -293,7 +294,7 @@ mod tests {
         assert_eq!(replayed[1].initial_joint_positions, Some(vec![0.05, 0.0, -0.05, 0.0, 0.0, 0.0]));
 
         // Our own JSON lines read back as starts too.
-        let lines = std::env::temp_dir().join(format!("cocrit-starts-{}.jsonl", std::process::id()));
+        let lines = dir.path().join("starts.jsonl");
         let text: Vec<String> = seeded.iter().map(|r| serde_json::to_string(r).expect("json")).collect();
         std::fs::write(&lines, text.join("\n")).expect("write");
         assert_eq!(read_episode_starts(&lines).expect("lines")[1].initial_joint_positions.as_ref(), Some(&q));
@@ -301,7 +302,8 @@ mod tests {
 
     #[test]
     fn initial_states_are_refused_where_they_cannot_apply() {
-        let file = std::env::temp_dir().join(format!("cocrit-starts-bad-{}.json", std::process::id()));
+        let dir = tempfile::tempdir().expect("a temporary dir");
+        let file = dir.path().join("starts.json");
         std::fs::write(&file, r#"{"episodes": [{"seed": 0}]}"#).expect("write");
         let error = read_episode_starts(&file).expect_err("no angles");
         assert!(error.to_string().contains("episode 1 has no initial_joint_positions"), "{error}");

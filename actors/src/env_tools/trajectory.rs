@@ -303,17 +303,18 @@ mod tests {
         RecordedTrajectory { env: env_name.into(), seed, initial_joint_positions, initial_obs, steps: recorded }
     }
 
-    fn write(trajectory: &RecordedTrajectory, name: &str) -> std::path::PathBuf {
-        let path = std::env::temp_dir().join(format!("cocrit-trajectory-{}-{name}.json", std::process::id()));
+    fn write(dir: &tempfile::TempDir, trajectory: &RecordedTrajectory, name: &str) -> std::path::PathBuf {
+        let path = dir.path().join(format!("{name}.json"));
         std::fs::write(&path, serde_json::to_string(trajectory).expect("json")).expect("write");
         path
     }
 
     #[test]
     fn our_own_episode_replays_within_tolerance_at_every_step() {
+        let dir = tempfile::tempdir().expect("a temporary dir");
         for env in ["half_cheetah", "ant"] {
             let recorded = record_ours(env, 3, 150);
-            let read = RecordedTrajectory::from_file(&write(&recorded, env)).expect("read back");
+            let read = RecordedTrajectory::from_file(&write(&dir, &recorded, env)).expect("read back");
             let report = replay(&read, true).expect("replay");
             assert_eq!(report.steps, 150, "{env}");
             assert_eq!(report.initial_obs_max_abs_diff, 0.0, "{env}");
@@ -363,18 +364,19 @@ mod tests {
 
     #[test]
     fn bad_files_are_refused_with_the_reason() {
+        let dir = tempfile::tempdir().expect("a temporary dir");
         let mut recorded = record_ours("hopper", 6, 3);
         recorded.steps[1].readings.joint_positions.pop();
-        let error = RecordedTrajectory::from_file(&write(&recorded, "short")).expect_err("short joints");
+        let error = RecordedTrajectory::from_file(&write(&dir, &recorded, "short")).expect_err("short joints");
         let message = format!("{error:#}");
         assert!(message.contains("joint_positions has 2 entries at step 2, hopper needs 3"), "{message}");
 
         let mut pendulum = record_ours("hopper", 6, 3);
         pendulum.env = "inverted_double_pendulum".into();
-        let error = RecordedTrajectory::from_file(&write(&pendulum, "pendulum")).expect_err("no walker");
+        let error = RecordedTrajectory::from_file(&write(&dir, &pendulum, "pendulum")).expect_err("no walker");
         assert!(format!("{error:#}").contains("no walker"), "{error:#}");
 
-        let path = std::env::temp_dir().join(format!("cocrit-trajectory-{}-garbage.json", std::process::id()));
+        let path = dir.path().join("garbage.json");
         std::fs::write(&path, "{\"env\": 3}").expect("write");
         let error = RecordedTrajectory::from_file(&path).expect_err("garbage");
         assert!(format!("{error:#}").contains("is not a trajectory file"), "{error:#}");
