@@ -12,7 +12,7 @@ use crate::policy::Policy;
 use crate::returns::EpisodeRewards;
 use crate::seeds::{actor_rng_seed, training_episode_seed};
 use crate::segments::SegmentRecorder;
-use crate::training::{ActorIdentity, ActorReport, WeightsInbox, send_batch, send_summary};
+use crate::training::{ActorIdentity, ActorReport, WeightsInbox, WeightsPorts, send_batch, send_summary};
 use anyhow::{Context, Result};
 use cocrit_protocol::messages::{SegmentHeader, SegmentStep};
 use cocrit_protocol::services::{self, RunServices};
@@ -31,7 +31,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
     let services = RunServices::new(namespace, &format!("actor-{}", id.actor_id))?;
     let tx = services::blocking_slice_publisher(&services.segments()?, segment_steps * SegmentStep::width(obs_dim, act_dim))?;
     let episode_tx = services::episode_publisher(&services.episodes()?)?;
-    let weights_rx = services::slice_subscriber(&services.weights()?)?;
+    let weights_rx = WeightsPorts::open(&services)?;
     let wakeup = services.learner_wakeup()?;
     let notifier = wakeup.notifier_builder().create().map_err(|e| anyhow::anyhow!("learner wake-up notifier: {e:?}"))?;
 

@@ -23,6 +23,7 @@ use cocrit_envs::Env;
 use cocrit_protocol::messages::{EpisodeSummary, TransitionHeader, TransitionRow, WeightsHeader};
 use cocrit_protocol::services::{self, Ipc, RunServices, SlicePublisher, SliceSubscriber};
 use cocrit_protocol::{PolicyHead, RunConfig, RunNamespace};
+use iceoryx2::port::listener::Listener;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::SendError;
 use rand::{Rng, SeedableRng};
@@ -63,8 +64,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
     let tx = services::blocking_slice_publisher(&transitions, rows_per_batch * width)?;
     let episodes = services.episodes()?;
     let episode_tx = services::episode_publisher(&episodes)?;
-    let weights = services.weights()?;
-    let weights_rx = services::slice_subscriber(&weights)?;
+    let weights_rx = WeightsPorts::open(&services)?;
     let wakeup = services.learner_wakeup()?;
     let notifier = wakeup.notifier_builder().create().map_err(|e| anyhow::anyhow!("learner wake-up notifier: {e:?}"))?;
 
@@ -230,6 +230,21 @@ pub fn record_step(env: &mut dyn Env, obs: &[f32], action: &[f32], from_warmup: 
     Ok(RecordedStep { stored: true, end })
 }
 
+/// The actor's side of the weights: the subscriber, and the wake-up listener the learner
+/// notifies when weights that an actor waits for are out.
+pub(crate) struct WeightsPorts {
+    rx: SliceSubscriber<WeightsHeader>,
+    wakeup: Listener<Ipc>,
+}
+
+impl WeightsPorts {
+    pub fn open(services: &RunServices) -> Result<Self> {
+        let rx = services::slice_subscriber(&services.weights()?)?;
+        let wakeup = services.actor_wakeup()?.listener_builder().create().map_err(|e| anyhow::anyhow!("actor wake-up listener: {e:?}"))?;
+        Ok(Self { rx, wakeup })
+    }
+}
+
 /// What the actor has taken from the weights service: whether it holds trained weights, the
 /// newest learner epoch it has heard from, and the newest lockstep acknowledgement.
 #[derive(Debug, Default)]
@@ -243,8 +258,8 @@ impl WeightsInbox {
     /// Takes every queued weights sample: weights from a learner epoch older than one already
     /// heard from are rejected (a replaced learner's weights are never acted with again), and
     /// version 0 is only an acknowledgement (no update yet: keep acting at random).
-    pub fn receive(&mut self, rx: &SliceSubscriber<WeightsHeader>, policy: &mut Policy, report: &mut ActorReport) -> Result<()> {
-        while let Some(sample) = rx.receive().context("receiving weights")? {
+    pub fn receive(&mut self, ports: &WeightsPorts, policy: &mut Policy, report: &mut ActorReport) -> Result<()> {
+        while let Some(sample) = ports.rx.receive().context("receiving weights")? {
             let header = *sample.user_header();
             if header.learner_epoch < self.newest_epoch {
                 report.weights_rejected += 1;
@@ -278,42 +293,41 @@ impl WeightsInbox {
     /// its updates), loading the weights that come with the acknowledgement. A restarted
     /// learner acknowledges everything before it, so a lost batch never blocks the actor.
     /// Returns false if termination was requested first.
-    fn wait_for_ack(&mut self, sequence: u32, rx: &SliceSubscriber<WeightsHeader>, policy: &mut Policy, report: &mut ActorReport, services: &RunServices) -> Result<bool> {
-        self.wait_until(|inbox, _| inbox.acked_sequence >= sequence, rx, policy, report, services)
+    fn wait_for_ack(&mut self, sequence: u32, ports: &WeightsPorts, policy: &mut Policy, report: &mut ActorReport, services: &RunServices) -> Result<bool> {
+        self.wait_until(|inbox, _| inbox.acked_sequence >= sequence, ports, policy, report, services)
     }
 
     /// Takes weights until `ready` holds; returns false if termination was requested first.
-    /// It looks again after 50 us, then twice as long each time up to 1 ms: an answer that
-    /// comes at once is seen at once, and a long wait (a lockstep actor waits for all of the
-    /// learner's updates) wakes this process at most 1000 times a second. Waking every 50 us,
-    /// it took a quarter of the updates of a learner on the same core (`cocrit-bench-updates`
-    /// beside a 50 us sleeper on its core: ~110 against ~150 updates/s; beside a 1 ms one: no
-    /// change).
+    /// Between looks it sleeps on the wake-up listener, which the learner notifies when the
+    /// weights are out, for at most [`poll_interval`] (a host's gateway publishes weights
+    /// without notifying, and termination is only seen by looking). Looking every 50 us
+    /// instead, a lockstep actor took a quarter of the updates of a learner on the same core
+    /// (`cocrit-bench-updates` beside a 50 us sleeper on its core: ~110 against ~150 updates/s).
     pub(crate) fn wait_until(
         &mut self,
         ready: impl Fn(&Self, &Policy) -> bool,
-        rx: &SliceSubscriber<WeightsHeader>,
+        ports: &WeightsPorts,
         policy: &mut Policy,
         report: &mut ActorReport,
         services: &RunServices,
     ) -> Result<bool> {
         let mut attempt = 0u32;
         loop {
-            self.receive(rx, policy, report)?;
+            self.receive(ports, policy, report)?;
             if ready(self, policy) {
                 return Ok(true);
             }
             if services.termination_requested() {
                 return Ok(false);
             }
-            std::thread::sleep(poll_interval(attempt));
+            ports.wakeup.timed_wait(|_| {}, poll_interval(attempt)).map_err(|e| anyhow::anyhow!("waiting for weights: {e:?}"))?;
             attempt = attempt.saturating_add(1);
         }
     }
 }
 
-/// How long a waiting actor sleeps before it looks for weights again the `attempt`-th time:
-/// 50 us, doubling, at most 1 ms.
+/// How long a waiting actor sleeps at most before it looks for weights again the `attempt`-th
+/// time, unless woken: 50 us, doubling, at most 1 ms.
 fn poll_interval(attempt: u32) -> Duration {
     const FIRST: Duration = Duration::from_micros(50);
     const LONGEST: Duration = Duration::from_millis(1);

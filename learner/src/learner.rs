@@ -152,6 +152,7 @@ pub(crate) struct Ports<H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + D
     pub eval_requests: SlicePublisher<EvalRequestHeader>,
     pub eval_results: services::SliceSubscriber<EvalResultHeader>,
     pub wakeup: iceoryx2::port::listener::Listener<services::Ipc>,
+    pub actor_wakeup: iceoryx2::port::notifier::Notifier<services::Ipc>,
     pub services: RunServices,
 }
 
@@ -168,6 +169,7 @@ impl<H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Default> Ports<H> {
             eval_requests: services::latest_slice_publisher(&services.eval_requests()?, param_count)?,
             eval_results: services::slice_subscriber(&services.eval_results()?)?,
             wakeup: wakeup.listener_builder().create().map_err(|e| anyhow::anyhow!("wake-up listener: {e:?}"))?,
+            actor_wakeup: services.actor_wakeup()?.notifier_builder().create().map_err(|e| anyhow::anyhow!("actor wake-up notifier: {e:?}"))?,
             services,
         })
     }
@@ -176,6 +178,12 @@ impl<H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Default> Ports<H> {
     pub fn wait(&self, limit: Duration) -> Result<()> {
         self.wakeup.timed_wait(|_| {}, limit).map_err(|e| anyhow::anyhow!("waiting for actors: {e:?}"))?;
         Ok(())
+    }
+
+    /// Wakes the actors that wait for the weights just sent. A lost wake-up costs a waiting
+    /// actor at most its next look (1 ms), never the weights, so its error is not one.
+    pub fn wake_actors(&self) {
+        let _ = self.actor_wakeup.notify();
     }
 }
 
@@ -416,6 +424,9 @@ impl<'a> Learner<'a> {
         let t0 = Instant::now();
         let header = self.weights_header(acked_sequence);
         publish(&self.ports.weights, header, self.algo.policy_mut().broadcast_values())?;
+        if self.config.run.lockstep {
+            self.ports.wake_actors();
+        }
         self.totals.broadcast_time += t0.elapsed();
         self.totals.broadcasts += 1;
         Ok(())

@@ -340,6 +340,7 @@ impl<'a> SegmentLearner<'a> {
         let t0 = Instant::now();
         let header = self.weights_header();
         publish(&self.ports.weights, header, self.algo.nets_mut().broadcast_values())?;
+        self.ports.wake_actors();
         self.totals.broadcast_time += t0.elapsed();
         self.totals.broadcasts += 1;
         Ok(())

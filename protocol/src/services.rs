@@ -227,21 +227,23 @@ impl RunServices {
     /// Wake-up events for the learner: an actor notifies after every batch and summary, so an
     /// idle learner sleeps instead of spinning.
     pub fn learner_wakeup(&self) -> Result<EventService, ServiceError> {
-        self.event("learner_wakeup")
+        self.event("learner_wakeup", MAX_PUBLISHERS, 2)
     }
 
-    /// Wake-up events for the evaluator, notified with every request.
-    pub fn evaluator_wakeup(&self) -> Result<EventService, ServiceError> {
-        self.event("evaluator_wakeup")
+    /// Wake-up events for the actors: the learner notifies after the weights that a waiting
+    /// actor waits for (a lockstep acknowledgement, an on-policy iteration's weights), so it
+    /// sleeps until they are there instead of looking again and again.
+    pub fn actor_wakeup(&self) -> Result<EventService, ServiceError> {
+        self.event("actor_wakeup", 4, MAX_ACTORS + 2)
     }
 
-    fn event(&self, service: &str) -> Result<EventService, ServiceError> {
+    fn event(&self, service: &str, max_notifiers: usize, max_listeners: usize) -> Result<EventService, ServiceError> {
         let name = self.name(service)?;
         self.node
             .service_builder(&name)
             .event()
-            .max_notifiers(MAX_PUBLISHERS)
-            .max_listeners(2)
+            .max_notifiers(max_notifiers)
+            .max_listeners(max_listeners)
             .max_nodes(MAX_NODES)
             .open_or_create_with_attributes(&verifier())
             .map_err(|e| {
