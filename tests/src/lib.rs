@@ -54,17 +54,26 @@ pub fn wait_with_limit(child: &mut Child, limit: Duration) -> std::process::Exit
     }
 }
 
-/// Waits until the run has written a checkpoint (at most `limit`), then SIGKILLs its learner
-/// (the one process of the run's learner; the supervisor restarts it, resuming the checkpoint).
-pub fn kill_learner_after_first_checkpoint(run_dir: &Path, limit: Duration) {
+/// Waits until each run has written a checkpoint (at most `limit` in all), then SIGKILLs its
+/// learner (the one process of the run's learner; the supervisor restarts it, resuming the
+/// checkpoint). The runs are watched together, so a run that checkpoints while another is
+/// still waited for is not left to finish before its learner is killed.
+pub fn kill_learners_after_first_checkpoint<P: AsRef<Path>>(run_dirs: &[P], limit: Duration) {
     let start = Instant::now();
-    while !std::fs::read_dir(run_dir.join("checkpoints")).is_ok_and(|d| d.filter_map(|e| e.ok()).any(|e| e.file_name().to_string_lossy().starts_with("ckpt-"))) {
-        assert!(start.elapsed() < limit, "no checkpoint in {} within {limit:?}", run_dir.display());
+    let mut waiting: Vec<&Path> = run_dirs.iter().map(AsRef::as_ref).collect();
+    while !waiting.is_empty() {
+        waiting.retain(|run_dir| {
+            let checkpointed = std::fs::read_dir(run_dir.join("checkpoints")).is_ok_and(|d| d.filter_map(|e| e.ok()).any(|e| e.file_name().to_string_lossy().starts_with("ckpt-")));
+            if checkpointed {
+                let learner = pids_matching(&["cocrit-learner", run_dir.to_str().expect("utf-8 path")]);
+                assert_eq!(learner.len(), 1, "one learner of {}", run_dir.display());
+                nix::sys::signal::kill(nix::unistd::Pid::from_raw(learner[0]), nix::sys::signal::Signal::SIGKILL).expect("killing the learner");
+            }
+            !checkpointed
+        });
+        assert!(start.elapsed() < limit, "no checkpoint within {limit:?} in {waiting:?}");
         std::thread::sleep(Duration::from_millis(50));
     }
-    let learner = pids_matching(&["cocrit-learner", run_dir.to_str().expect("utf-8 path")]);
-    assert_eq!(learner.len(), 1, "one learner of {}", run_dir.display());
-    nix::sys::signal::kill(nix::unistd::Pid::from_raw(learner[0]), nix::sys::signal::Signal::SIGKILL).expect("killing the learner");
 }
 
 /// `summary.json` of a finished run.

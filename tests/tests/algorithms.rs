@@ -3,7 +3,7 @@
 //! checkpoint, restarted by the supervisor and resumed from the checkpoint (the algorithm's
 //! named networks, optimizers and scalars).
 
-use cocrit_tests::{csv_rows, fresh_run_dir, kill_learner_after_first_checkpoint, launch, summary, wait_with_limit};
+use cocrit_tests::{csv_rows, fresh_run_dir, kill_learners_after_first_checkpoint, launch, summary, wait_with_limit};
 use std::time::Duration;
 
 const LIMIT: Duration = Duration::from_secs(300);
@@ -24,9 +24,7 @@ fn td3_sac_and_d4pg_train_checkpoint_and_resume_after_their_learner_is_killed() 
             launch(dir, &args)
         })
         .collect();
-    for dir in &dirs {
-        kill_learner_after_first_checkpoint(dir, LIMIT);
-    }
+    kill_learners_after_first_checkpoint(&dirs, LIMIT);
     for ((launcher, dir), (algo, networks)) in launchers.iter_mut().zip(&dirs).zip(algos) {
         assert!(wait_with_limit(launcher, LIMIT).success(), "{algo}: logs in {}", dir.display());
         let s = summary(dir);

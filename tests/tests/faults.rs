@@ -4,7 +4,7 @@
 use cocrit_protocol::messages::{TransitionHeader, TransitionRow};
 use cocrit_protocol::services::{self, RunServices};
 use cocrit_protocol::RunNamespace;
-use cocrit_tests::{csv_rows, fresh_run_dir, kill_learner_after_first_checkpoint, launch, launch_raw, summary, wait_for_path, wait_with_limit};
+use cocrit_tests::{csv_rows, fresh_run_dir, kill_learners_after_first_checkpoint, launch, launch_raw, summary, wait_for_path, wait_with_limit};
 use std::time::Duration;
 
 const LIMIT: Duration = Duration::from_secs(240);
@@ -18,7 +18,7 @@ fn a_learner_killed_mid_run_resumes_from_its_checkpoint() {
     let run_dir = fresh_run_dir("learner-kill");
     let args = ["--steps", "5000", "--actors", "1", "--warmup", "500", "--eval-every", "1000", "--eval-episodes", "1", "--checkpoint-every", "2000", "--seed", "3"];
     let mut launcher = launch(&run_dir, &args);
-    kill_learner_after_first_checkpoint(&run_dir, LIMIT);
+    kill_learners_after_first_checkpoint(&[&run_dir], LIMIT);
 
     assert!(wait_with_limit(&mut launcher, LIMIT).success());
     let s = summary(&run_dir);

@@ -3,7 +3,7 @@
 //! learner killed after its first checkpoint, restarted by the supervisor and resumed from the
 //! checkpoint (the actor, the value network and their optimizers).
 
-use cocrit_tests::{csv_rows, fresh_run_dir, kill_learner_after_first_checkpoint, launch, summary, wait_with_limit};
+use cocrit_tests::{csv_rows, fresh_run_dir, kill_learners_after_first_checkpoint, launch, summary, wait_with_limit};
 use std::time::Duration;
 
 const LIMIT: Duration = Duration::from_secs(300);
@@ -25,9 +25,7 @@ fn a2c_and_ppo_train_on_fresh_segments_checkpoint_and_resume_after_their_learner
             launch(dir, &args)
         })
         .collect();
-    for dir in &dirs {
-        kill_learner_after_first_checkpoint(dir, LIMIT);
-    }
+    kill_learners_after_first_checkpoint(&dirs, LIMIT);
     for ((launcher, dir), (algo, steps, segment_steps, _)) in launchers.iter_mut().zip(&dirs).zip(runs) {
         assert!(wait_with_limit(launcher, LIMIT).success(), "{algo}: logs in {}", dir.display());
         let s = summary(dir);

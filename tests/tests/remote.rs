@@ -8,7 +8,7 @@
 //! by a host with a valid certificate are refused and counted. Needs root, `ip` and `openssl`
 //! (skipped with a message otherwise).
 
-use cocrit_tests::{bin_dir, fresh_run_dir, kill_learner_after_first_checkpoint, pids_matching, summary, wait_for_path, wait_with_limit};
+use cocrit_tests::{bin_dir, fresh_run_dir, kill_learners_after_first_checkpoint, pids_matching, summary, wait_for_path, wait_with_limit};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -177,7 +177,7 @@ fn remote_hosts_over_tls_feed_the_learner_survive_a_cut_link_and_let_no_stranger
         std::thread::sleep(Duration::from_millis(200));
     }
     // A learner restart reaches the remote actors as it does local ones: the new epoch's weights.
-    kill_learner_after_first_checkpoint(&run_dir, LIMIT);
+    kill_learners_after_first_checkpoint(&[&run_dir], LIMIT);
     // Malformed samples from a host with a valid certificate: refused with the reason, counted.
     let reply = send_raw(&hosts, 2, &run, &good, "host-b", &hex(b"not an envelope"), &scratch.join("raw-1.log"));
     assert!(reply.contains("refused") && reply.contains("not a cocrit envelope"), "{reply}");
