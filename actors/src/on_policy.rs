@@ -31,7 +31,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
     let services = RunServices::new(namespace, &format!("actor-{}", id.actor_id))?;
     let tx = services::blocking_slice_publisher(&services.segments()?, segment_steps * SegmentStep::width(obs_dim, act_dim))?;
     let episode_tx = services::episode_publisher(&services.episodes()?)?;
-    let weights_rx = WeightsPorts::open(&services)?;
+    let weights_ports = WeightsPorts::open(&services)?;
     let wakeup = services.learner_wakeup()?;
     let notifier = wakeup.notifier_builder().create().map_err(|e| anyhow::anyhow!("learner wake-up notifier: {e:?}"))?;
 
@@ -49,13 +49,13 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
     tracing::info!(env = spec.name, obs_dim, act_dim, segment_steps, max_policy_lag, "on-policy actor started");
 
     // The first weights: the learner's initial networks (a wait for its start, not counted).
-    if !inbox.wait_until(|inbox, _| inbox.have_weights, &weights_rx, &mut policy, &mut report, &services)? {
+    if !inbox.wait_until(|inbox, _| inbox.have_weights, &weights_ports, &mut policy, &mut report, &services)? {
         return Ok(report);
     }
     let mut waited = Duration::ZERO;
 
     'segments: loop {
-        inbox.receive(&weights_rx, &mut policy, &mut report)?;
+        inbox.receive(&weights_ports, &mut policy, &mut report)?;
         let (version, epoch) = (policy.version, policy.epoch);
         while recorder.len() < segment_steps {
             let recorded = recorder.step(env.as_mut(), &mut policy, &obs, &mut next_obs, &mut rewards, &mut rng)?;
@@ -97,7 +97,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
         // learner's next one, or the weights of a learner that replaced this one's.
         let t0 = Instant::now();
         let fresh = |_: &WeightsInbox, policy: &Policy| policy.epoch > epoch || policy.version + max_policy_lag > version;
-        if !inbox.wait_until(fresh, &weights_rx, &mut policy, &mut report, &services)? {
+        if !inbox.wait_until(fresh, &weights_ports, &mut policy, &mut report, &services)? {
             break;
         }
         waited = t0.elapsed();

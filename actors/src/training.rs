@@ -64,7 +64,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
     let tx = services::blocking_slice_publisher(&transitions, rows_per_batch * width)?;
     let episodes = services.episodes()?;
     let episode_tx = services::episode_publisher(&episodes)?;
-    let weights_rx = WeightsPorts::open(&services)?;
+    let weights_ports = WeightsPorts::open(&services)?;
     let wakeup = services.learner_wakeup()?;
     let notifier = wakeup.notifier_builder().create().map_err(|e| anyhow::anyhow!("learner wake-up notifier: {e:?}"))?;
 
@@ -92,7 +92,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
     tracing::info!(env = spec.name, obs_dim, act_dim, lockstep = config.run.lockstep, n_step = config.n_step(), "actor started");
 
     'steps: loop {
-        weights_in.receive(&weights_rx, &mut policy, &mut report)?;
+        weights_in.receive(&weights_ports, &mut policy, &mut report)?;
         let acting = weights_in.have_weights && !config.actor.random_actions;
         if acting {
             match layout.head {
@@ -158,7 +158,7 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
             report.batches_sent += 1;
             batch.drain(..batch_len);
             batch_version = u64::MAX;
-            if config.run.lockstep && !weights_in.wait_for_ack(sequence, &weights_rx, &mut policy, &mut report, &services)? {
+            if config.run.lockstep && !weights_in.wait_for_ack(sequence, &weights_ports, &mut policy, &mut report, &services)? {
                 break 'steps;
             }
         }
