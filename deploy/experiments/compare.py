@@ -9,6 +9,10 @@ permutation test p-value (exact over every split of the pooled runs when there a
 20000, else 20000 random splits with a fixed seed).
 
     python3 deploy/experiments/compare.py ddpg='runs/idp/ddpg-s*' ddpg-cos='runs/idp/ddpg-cos-s*'
+
+`--until STEPS` compares on a common range: only the evaluations at up to STEPS env steps count,
+and every run evaluated at STEPS or later takes part, finished or not (a run cut off before its
+end has no summary.json).
 """
 import csv
 import glob
@@ -72,25 +76,57 @@ def permutation_p(a, b):
     return (hits + 1) / (EXACT_LIMIT + 1)
 
 
-def run_groups(arguments, fail):
-    """The finished run dirs (those with a summary.json, which a run writes when it ends) of
-    each NAME=GLOB argument, as {name: [dirs]}."""
+def finished(run_dir):
+    """Whether the run ended (it writes summary.json then)."""
+    return Path(run_dir, "summary.json").is_file()
+
+
+def run_groups(arguments, fail, takes_part=finished, wanted="finished run dir (one with a summary.json)"):
+    """The run dirs of each NAME=GLOB argument that `takes_part` accepts (by default the
+    finished ones), as {name: [dirs]}."""
     groups = {}
     for argument in arguments:
         name, _, pattern = argument.partition("=")
         if not pattern:
             fail(f"'{argument}': each argument is NAME=GLOB of run dirs")
-        dirs = sorted(d for d in glob.glob(pattern) if Path(d, "summary.json").is_file())
+        dirs = sorted(d for d in glob.glob(pattern) if takes_part(d))
         if not dirs:
-            fail(f"'{pattern}' matches no finished run dir (one with a summary.json)")
+            fail(f"'{pattern}' matches no {wanted}")
         groups[name] = dirs
     return groups
 
 
+def evaluated_until(run_dir):
+    """The env steps of the run's last evaluation; -1 when it has none readable yet."""
+    try:
+        return max((int(r["env_steps"]) for r in csv.DictReader(open(Path(run_dir) / "evals.csv"))), default=-1)
+    except (OSError, KeyError, ValueError):
+        return -1
+
+
+def until_argument(arguments):
+    """`--until STEPS` taken out of the arguments: (STEPS or None, the other arguments)."""
+    if "--until" not in arguments:
+        return None, arguments
+    at = arguments.index("--until")
+    try:
+        until = int(arguments[at + 1])
+    except (IndexError, ValueError):
+        fail("--until takes a whole number of env steps (the last evaluation that counts)")
+    if until <= 0:
+        fail(f"--until {until}: the env steps must be > 0")
+    return until, arguments[:at] + arguments[at + 2:]
+
+
 def main():
-    groups = {name: {d: metrics(curve(d)) for d in dirs} for name, dirs in run_groups(sys.argv[1:], fail).items()}
+    until, arguments = until_argument(sys.argv[1:])
+    if until is None:
+        groups = {name: {d: metrics(curve(d)) for d in dirs} for name, dirs in run_groups(arguments, fail).items()}
+    else:
+        selected = run_groups(arguments, fail, lambda d: evaluated_until(d) >= until, f"run dir evaluated at {until} env steps or later")
+        groups = {name: {d: metrics([p for p in curve(d) if p[0] <= until]) for d in dirs} for name, dirs in selected.items()}
     if len(groups) < 1:
-        fail("usage: compare.py NAME=GLOB [NAME=GLOB ...]")
+        fail("usage: compare.py [--until STEPS] NAME=GLOB [NAME=GLOB ...]")
 
     print("| group | run | best | mean of last 5 | area under the curve |")
     print("|---|---|---:|---:|---:|")

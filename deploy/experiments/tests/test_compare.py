@@ -1,0 +1,70 @@
+"""deploy/experiments/compare.py on fabricated run dirs: the metrics' closed forms, finished runs
+only by default, and `--until`'s common range, which unfinished runs evaluated that far join."""
+
+import contextlib
+import io
+import sys
+import tempfile
+import unittest
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import compare  # noqa: E402
+
+
+def run_compare(*args):
+    out = io.StringIO()
+    saved, sys.argv = sys.argv, ["compare.py", *args]
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
+            compare.main()
+    finally:
+        sys.argv = saved
+    return out.getvalue().splitlines()
+
+
+def fabricate(root, name, points, finished):
+    run = root / name
+    run.mkdir()
+    rows = "".join(f"{steps},{ret}\n" for steps, ret in points)
+    (run / "evals.csv").write_text("env_steps,mean_return\n" + rows)
+    if finished:
+        (run / "summary.json").write_text("{}")
+
+
+class CompareTest(unittest.TestCase):
+    def setUp(self):
+        self.tmp = tempfile.TemporaryDirectory()
+        self.root = Path(self.tmp.name)
+        fabricate(self.root, "a-s0", [(0, 0.0), (1000, 10.0), (2000, 20.0)], finished=True)
+        fabricate(self.root, "b-s0", [(0, 2.0), (1000, 4.0)], finished=False)  # cut off after 1000
+        fabricate(self.root, "b-s1", [(0, 6.0)], finished=False)  # cut off before 1000
+
+    def tearDown(self):
+        self.tmp.cleanup()
+
+    def test_whole_runs_use_every_evaluation_of_finished_runs_only(self):
+        lines = run_compare(f"a={self.root}/a-*")
+        # area: (1000 * (0 + 10) / 2 + 1000 * (10 + 20) / 2) / 2000 = 10; last five: mean of 0, 10, 20
+        self.assertEqual(lines[2], "| a | a-s0 | 20.0 | 10.0 | 10.0 |")
+        with self.assertRaises(SystemExit):
+            run_compare(f"b={self.root}/b-*")  # no b run finished
+
+    def test_until_cuts_the_curves_and_takes_unfinished_runs_evaluated_that_far(self):
+        lines = run_compare("--until", "1000", f"a={self.root}/a-*", f"b={self.root}/b-*")
+        self.assertEqual(lines[2:4], ["| a | a-s0 | 10.0 | 5.0 | 5.0 |", "| b | b-s0 | 4.0 | 3.0 | 3.0 |"])
+        self.assertEqual(len([l for l in lines if "| b-s1 |" in l]), 0)
+        # one run a side: the only other split is the swap, as extreme, so p = 1
+        self.assertIn("| b − a | auc | -2.0 | 1.000 |", lines)
+
+    def test_until_refuses_what_is_not_a_positive_step_count(self):
+        for bad in (["--until"], ["--until", "x"], ["--until", "0"]):
+            with self.assertRaises(SystemExit) as exit:
+                run_compare(*bad, f"a={self.root}/a-*")
+            self.assertEqual(exit.exception.code, 2)
+        with self.assertRaises(SystemExit):
+            run_compare("--until", "3000", f"a={self.root}/a-*")  # evaluated to 2000 only
+
+
+if __name__ == "__main__":
+    unittest.main()
