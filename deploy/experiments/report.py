@@ -15,8 +15,9 @@ algorithm, and within those by whatever else their configs set differently (a gr
 - compat-ENV.png: CKA and NBS against env steps per group (Fig. 5, 13), where runs scored them;
 - overestimation-ENV.png: the critic's mean Q against the mean discounted return of the test
   episodes per group, with the share of evaluations whose Q is above the largest return (Fig. 7, 8);
-- sensitivity-ENV-ALGO-FIELD.png: the best return against lambda or f where a group of runs
-  sweeps one of them (Fig. 9, 10);
+- sensitivity-ENV-ALGO-FIELD.png: the best return against lambda or f where an algorithm's
+  groups sweep one of them, a line per combination of the other fields they set differently
+  (Fig. 9, 10);
 - throughput.png: env steps/s, updates/s and policy lag per run;
 - index.html.
 
@@ -199,12 +200,12 @@ def write_table(runs, out):
 def legend(ax):
     """The axes' legend below them, long group names wrapped."""
     handles, labels = ax.get_legend_handles_labels()
-    ax.legend(handles, [textwrap.fill(label, 70) for label in labels], fontsize="x-small", loc="upper center", bbox_to_anchor=(0.5, -0.15), ncols=2, frameon=False)
+    ax.legend(handles, [textwrap.fill(label, 55) for label in labels], fontsize="x-small", loc="upper center", bbox_to_anchor=(0.5, -0.15), ncols=2, frameon=False)
 
 
 def new_figure(title, rows=1):
     fig, axes = plt.subplots(rows, 1, figsize=FIG_SIZE, dpi=DPI, squeeze=False, layout="constrained")
-    fig.suptitle(title)
+    fig.suptitle(textwrap.fill(title, 80), fontsize="medium")
     return fig, axes[:, 0]
 
 
@@ -269,22 +270,43 @@ def plot_overestimation(env, groups, out):
     return save(fig, out / f"overestimation-{env}.png")
 
 
-def plot_sensitivity(env, groups, out):
-    """A figure per swept field where the groups of one algorithm differ in exactly it."""
-    names = []
+def sensitivity_series(groups):
+    """{(algo, field): {setting: [(value, mean best, std best, seeds)]}} for each swept field
+    (SWEEPS) that every group of an algorithm sets differently: a series per combination of the
+    other fields those groups set differently (a regime; "" where there are none), kept where
+    it holds two values or more."""
     by_algo = {}
     for members in groups.values():
         by_algo.setdefault(members[0].algo, []).append(members)
+    series = {}
     for algo, sets in by_algo.items():
-        for field, short in SWEEPS.items():
-            if len(sets) < 2 or not all(set(m[0].varying) == {field} for m in sets):
+        for field in SWEEPS:
+            if not all(field in m[0].varying for m in sets):
                 continue
-            points = sorted((float(m[0].varying[field]), *aggregate(m)[:2]) for m in sets)
-            fig, (ax,) = new_figure(f"{env}, {algo}: best mean test return against {short} (mean +- std)")
-            ax.errorbar([p[0] for p in points], [p[1] for p in points], yerr=[p[2] for p in points], marker="o", capsize=4)
-            ax.set_xlabel(f"{short} ({field})")
-            ax.set_ylabel("best mean test return")
-            names.append(save(fig, out / f"sensitivity-{env}-{algo}-{short}.png"))
+            lines = {}
+            for m in sets:
+                setting = ", ".join(f"{k.split('.')[-1]}={v}" for k, v in sorted(m[0].varying.items()) if k != field)
+                lines.setdefault(setting, []).append((float(m[0].varying[field]), *aggregate(m)))
+            lines = {k: sorted(v) for k, v in lines.items() if len(v) >= 2}
+            if lines:
+                series[(algo, field)] = lines
+    return series
+
+
+def plot_sensitivity(env, groups, out):
+    """A figure per swept field and algorithm, a line per regime (Fig. 9, 10)."""
+    names = []
+    for (algo, field), lines in sensitivity_series(groups).items():
+        short = SWEEPS[field]
+        fig, (ax,) = new_figure(f"{env}, {algo}: best mean test return against {short}, mean +- std over seeds")
+        for setting, points in lines.items():
+            seeds = sorted({p[3] for p in points})
+            label = f"{setting or algo} (seeds per point: {', '.join(map(str, seeds))})"
+            ax.errorbar([p[0] for p in points], [p[1] for p in points], yerr=[p[2] for p in points], marker="o", capsize=4, label=label)
+        ax.set_xlabel(f"{short} ({field})")
+        ax.set_ylabel("best mean test return")
+        legend(ax)
+        names.append(save(fig, out / f"sensitivity-{env}-{algo}-{short}.png"))
     return names
 
 

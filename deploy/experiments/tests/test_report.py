@@ -15,10 +15,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import report  # noqa: E402
 
 
-def fabricate(root, name, env, algo, seed, returns, lam=0.7, steps=30000, compat=True):
+def fabricate(root, name, env, algo, seed, returns, lam=0.7, steps=30000, compat=True, learner=""):
     run = root / name
     run.mkdir(parents=True)
-    (run / "config.toml").write_text(f'[run]\nenv = "{env}"\nalgo = "{algo}"\nseed = {seed}\nsteps = {steps}\n[learner]\ncompat_lambda = {lam}\n')
+    (run / "config.toml").write_text(f'[run]\nenv = "{env}"\nalgo = "{algo}"\nseed = {seed}\nsteps = {steps}\n[learner]\ncompat_lambda = {lam}\n{learner}')
     with open(run / "evals.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["env_steps", "updates", "mean_return", "std_return", "episodes", "mean_q", "mean_discounted_return", "overestimation_ratio"])
@@ -100,6 +100,24 @@ class ReportTest(unittest.TestCase):
         with contextlib.redirect_stderr(errors):
             self.assertEqual(report.main(["--out", str(self.out), str(self.root / "nowhere")]), 2)
         self.assertIn("no such file or folder", errors.getvalue())
+
+
+class SensitivityTest(unittest.TestCase):
+    def test_a_sweep_in_two_regimes_is_a_line_per_regime(self):
+        with tempfile.TemporaryDirectory() as tmp:
+            root = Path(tmp) / "runs"
+            for regime, lam, seed, returns in [("mean", 0.1, 0, [4, 8]), ("mean", 0.1, 1, [2, 6]), ("mean", 0.7, 0, [9, 3]),
+                                               ("sum", 0.1, 0, [1, 1]), ("sum", 0.4, 0, [5, 2]), ("sum", 0.7, 0, [7, 7]), ("sum", 0.7, 1, [3, 9])]:
+                fabricate(root, f"cos-{regime}-l{lam}-s{seed}", "half_cheetah", "ddpg-cos", seed, returns, lam=lam, learner=f'energy_reduction = "{regime}"\n')
+            series = report.sensitivity_series(report.groups_of(report.find_runs([str(root)]))["half_cheetah"])
+            # Best per run, then mean and sample std over seeds per (regime, lambda).
+            self.assertEqual(series, {("ddpg-cos", "learner.compat_lambda"): {
+                "energy_reduction=mean": [(0.1, 7.0, 1.4142135623730951, 2), (0.7, 9.0, 0.0, 1)],
+                "energy_reduction=sum": [(0.1, 1.0, 0.0, 1), (0.4, 5.0, 0.0, 1), (0.7, 8.0, 1.4142135623730951, 2)]}})
+            out = Path(tmp) / "report"
+            with contextlib.redirect_stderr(io.StringIO()):
+                self.assertEqual(report.main(["--out", str(out), str(root)]), 0)
+            self.assertEqual(png_size(out / "sensitivity-half_cheetah-ddpg-cos-lambda.png"), (800, 500))
 
 
 if __name__ == "__main__":
