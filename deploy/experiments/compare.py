@@ -60,12 +60,17 @@ def metrics(points):
 def permutation_p(a, b):
     """Two-sided p-value of |mean(a) - mean(b)| under random relabelling of the pooled runs."""
     pooled, k = a + b, len(a)
-    observed = abs(statistics.mean(a) - statistics.mean(b))
     total = sum(pooled)
 
+    def gap(chosen_sum):
+        return abs(chosen_sum / k - (total - chosen_sum) / (len(pooled) - k))
+
+    # The observed split is one of the splits: it and its ties count as extreme, to a tolerance
+    # relative to the values (sums in another order differ in their last bits).
+    threshold = gap(sum(a)) - 1e-9 * max(abs(x) for x in pooled)
+
     def extreme(chosen_sum):
-        rest = (total - chosen_sum) / (len(pooled) - k)
-        return abs(chosen_sum / k - rest) >= observed - 1e-12
+        return gap(chosen_sum) >= threshold
 
     if math.comb(len(pooled), k) <= EXACT_LIMIT:
         splits = list(itertools.combinations(range(len(pooled)), k))

@@ -3,7 +3,9 @@ only by default, and `--until`'s common range, which unfinished runs evaluated t
 
 import contextlib
 import io
+import itertools
 import sys
+from fractions import Fraction
 import tempfile
 import unittest
 from pathlib import Path
@@ -64,6 +66,26 @@ class CompareTest(unittest.TestCase):
             self.assertEqual(exit.exception.code, 2)
         with self.assertRaises(SystemExit):
             run_compare("--until", "3000", f"a={self.root}/a-*")  # evaluated to 2000 only
+
+
+
+class PermutationTest(unittest.TestCase):
+    def exact_p(self, a, b):
+        """The same test in exact rational arithmetic, every split enumerated."""
+        pooled = [Fraction(str(x)) for x in a + b]
+        gap = lambda chosen: abs(sum(chosen) / len(a) - (sum(pooled) - sum(chosen)) / len(b))
+        splits = list(itertools.combinations(pooled, len(a)))
+        observed = gap(pooled[:len(a)])
+        return Fraction(sum(gap(s) >= observed for s in splits), len(splits))
+
+    def test_the_observed_split_counts_though_sums_in_another_order_round_differently(self):
+        # Best returns of the lambda sweep: in floating point the observed difference of means
+        # is 1601.5166666666664 one way and ...646 the other, and p came out 0.
+        a, b = [8506.4, 8778.5, 8541.1], [8504.0, 5510.3]
+        self.assertEqual(compare.permutation_p(a, b), 0.1)
+        self.assertEqual(compare.permutation_p(a, b), float(self.exact_p(a, b)))
+        for a, b in [([1.0, 2.0, 3.0], [4.0, 5.0, 6.0]), ([0.1, 0.2, 0.3, 0.4], [0.3, 0.2, 0.5]), ([7.0, 7.0], [7.0, 7.0, 7.0])]:
+            self.assertEqual(compare.permutation_p(a, b), float(self.exact_p(a, b)), (a, b))
 
 
 if __name__ == "__main__":
