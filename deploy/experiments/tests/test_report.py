@@ -109,7 +109,9 @@ class SensitivityTest(unittest.TestCase):
             for regime, lam, seed, returns in [("mean", 0.1, 0, [4, 8]), ("mean", 0.1, 1, [2, 6]), ("mean", 0.7, 0, [9, 3]),
                                                ("sum", 0.1, 0, [1, 1]), ("sum", 0.4, 0, [5, 2]), ("sum", 0.7, 0, [7, 7]), ("sum", 0.7, 1, [3, 9])]:
                 fabricate(root, f"cos-{regime}-l{lam}-s{seed}", "half_cheetah", "ddpg-cos", seed, returns, lam=lam, learner=f'energy_reduction = "{regime}"\n')
-            series = report.sensitivity_series(report.groups_of(report.find_runs([str(root)]))["half_cheetah"])
+            groups = report.groups_of(report.find_runs([str(root)]))["half_cheetah"]
+            self.assertEqual(report.budget_label(groups), "3e+04 env steps", "every figure's title names the budget")
+            series = report.sensitivity_series(groups)
             # Best per run, then mean and sample std over seeds per (regime, lambda).
             self.assertEqual(series, {("ddpg-cos", "learner.compat_lambda"): {
                 "energy_reduction=mean": [(0.1, 7.0, 1.4142135623730951, 2), (0.7, 9.0, 0.0, 1)],
