@@ -163,9 +163,14 @@ def budgets(runs):
     return sorted({int(r.config.get("run.steps", 0)) for r in runs})
 
 
-def budget_label(groups):
-    """The step budgets of the groups' runs, for a figure's title (the paper's is 2e6)."""
-    return "/".join(f"{b:.0e}" for b in budgets([r for members in groups.values() for r in members])) + " env steps"
+def budget_label(runs):
+    """The runs' step budgets, for a figure's title (the paper's is 2e6)."""
+    return "/".join(f"{b:.0e}" for b in budgets(runs)) + " env steps"
+
+
+def runs_of(groups):
+    """Every run of the groups."""
+    return [r for runs in groups.values() for r in runs]
 
 
 def write_table(runs, out):
@@ -229,7 +234,7 @@ def on_grid(members, xs_of, ys_of):
 
 
 def plot_curves(env, groups, out):
-    fig, (ax,) = new_figure(f"{env} at {budget_label(groups)}: mean test return (mean over seeds, min-max band)")
+    fig, (ax,) = new_figure(f"{env} at {budget_label(runs_of(groups))}: mean test return (mean over seeds, min-max band)")
     for group, members in groups.items():
         x, mean, lo, hi = on_grid(members, lambda r: r.steps, lambda r: r.returns)
         ax.plot(x, mean, label=f"{group} (n={len(members)})")
@@ -245,7 +250,7 @@ def plot_compat(env, groups, out):
     scored = {g: m for g, m in scored.items() if m}
     if not scored:
         return None
-    fig, axes = new_figure(f"{env} at {budget_label(groups)}: actor-critic CKA and NBS (sums over 3 x 3 layer pairs)", rows=2)
+    fig, axes = new_figure(f"{env} at {budget_label(runs_of(groups))}: actor-critic CKA and NBS (sums over 3 x 3 layer pairs)", rows=2)
     for group, members in scored.items():
         for ax, k, name in ((axes[0], 1, "CKA"), (axes[1], 2, "NBS")):
             x, mean, _, _ = on_grid(members, lambda r: r.compat[0], lambda r, k=k: r.compat[k])
@@ -257,7 +262,7 @@ def plot_compat(env, groups, out):
 
 
 def plot_overestimation(env, groups, out):
-    fig, (ax,) = new_figure(f"{env} at {budget_label(groups)}: critic's mean Q (solid), mean discounted return (dashed)")
+    fig, (ax,) = new_figure(f"{env} at {budget_label(runs_of(groups))}: critic's mean Q (solid), mean discounted return (dashed)")
     for group, members in groups.items():
         finite = [r for r in members if np.isfinite(r.mean_q).all() and np.isfinite(r.discounted).all()]
         if not finite:
@@ -303,7 +308,7 @@ def plot_sensitivity(env, groups, out):
     names = []
     for (algo, field), lines in sensitivity_series(groups).items():
         short = SWEEPS[field]
-        fig, (ax,) = new_figure(f"{env}, {algo} at {budget_label(groups)}: best mean test return against {short}, mean +- std over seeds")
+        fig, (ax,) = new_figure(f"{env}, {algo} at {budget_label(runs_of(groups))}: best mean test return against {short}, mean +- std over seeds")
         for setting, points in lines.items():
             seeds = sorted({p[3] for p in points})
             label = f"{setting or algo} (seeds per point: {', '.join(map(str, seeds))})"
@@ -317,7 +322,7 @@ def plot_sensitivity(env, groups, out):
 
 def plot_throughput(runs, out):
     runs = sorted(runs, key=lambda r: r.path.name)
-    fig, axes = new_figure(f"throughput per run at {'/'.join(f'{b:.0e}' for b in budgets(runs))} env steps (whole run, warm-up included)", rows=3)
+    fig, axes = new_figure(f"throughput per run at {budget_label(runs)} (whole run, warm-up included)", rows=3)
     labels = [r.path.name for r in runs]
     for ax, key, name in ((axes[0], "env_steps_per_s", "env steps / s"), (axes[1], "updates_per_s", "updates / s"), (axes[2], "mean_policy_lag", "policy lag (updates)")):
         ax.bar(range(len(runs)), [float(r.summary.get(key, float("nan"))) for r in runs])

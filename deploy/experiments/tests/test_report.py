@@ -110,7 +110,7 @@ class SensitivityTest(unittest.TestCase):
                                                ("sum", 0.1, 0, [1, 1]), ("sum", 0.4, 0, [5, 2]), ("sum", 0.7, 0, [7, 7]), ("sum", 0.7, 1, [3, 9])]:
                 fabricate(root, f"cos-{regime}-l{lam}-s{seed}", "half_cheetah", "ddpg-cos", seed, returns, lam=lam, learner=f'energy_reduction = "{regime}"\n')
             groups = report.groups_of(report.find_runs([str(root)]))["half_cheetah"]
-            self.assertEqual(report.budget_label(groups), "3e+04 env steps", "every figure's title names the budget")
+            self.assertEqual(report.budget_label(report.runs_of(groups)), "3e+04 env steps", "every figure's title names the budget")
             series = report.sensitivity_series(groups)
             # Best per run, then mean and sample std over seeds per (regime, lambda).
             self.assertEqual(series, {("ddpg-cos", "learner.compat_lambda"): {
