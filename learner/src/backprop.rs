@@ -79,7 +79,7 @@ impl Pass {
             let mut out = out.shallow_clone();
             match activation {
                 Activation::Relu => drop(out.relu_()),
-                Activation::Tanh => drop(out.tanh_()),
+                Activation::Tanh => crate::tanh::tanh_(&mut out),
                 Activation::Identity => {}
             }
             input = &self.outputs[k];

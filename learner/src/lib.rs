@@ -24,6 +24,7 @@ pub mod q_max;
 pub mod replay;
 pub mod schedule;
 pub mod segment_learner;
+pub mod tanh;
 #[cfg(test)]
 pub(crate) mod test_generator;
 
