@@ -7,7 +7,7 @@
 //!   dL/dz = g f'(z)      ReLU: g [h > 0];  tanh: g (1 - h^2);  identity: g
 //!   dL/dW = (dL/dz)^T x,   dL/db = sum over rows of dL/dz,   dL/dx = (dL/dz) W
 
-use crate::networks::{Activation, Mlp};
+use crate::networks::{Activation, ActorNet, CriticNet, Mlp};
 use tch::{Device, Kind, Tensor};
 
 /// The buffers of one pass of `rows` inputs through one network.
@@ -118,6 +118,57 @@ impl Pass {
             }
         }
     }
+}
+
+/// The passes of a deterministic actor's step through a critic, L_mu = -mean Q(s, mu(s)), for
+/// batches of one size: mu(s), Q(s, mu(s)) and the closed-form dL/dQ = -1 / rows.
+#[derive(Debug)]
+pub struct ActorStepPasses {
+    /// mu(s): its forward pass may serve other uses before the step (the energies of DDPG-COS).
+    pub actor: Pass,
+    critic: Pass,
+    q_grad: Tensor,
+}
+
+impl ActorStepPasses {
+    pub fn new(rows: usize, actor: &Mlp, critic: &Mlp) -> Self {
+        let device = actor.device();
+        Self { actor: Pass::new(rows, actor.sizes(), device), critic: Pass::new(rows, critic.sizes(), device), q_grad: Tensor::full([rows as i64, 1], -1.0 / rows as f64, (Kind::Float, device)) }
+    }
+
+    pub fn rows(&self) -> usize {
+        self.actor.rows()
+    }
+
+    /// mu(s) of `obs` into the actor pass.
+    pub fn forward_actor(&self, actor: &Mlp, obs: &Tensor) -> &Tensor {
+        self.actor.forward(actor, ActorNet::ACTIVATIONS, obs)
+    }
+
+    /// L_mu = -mean Q(s, mu(s)) through `critic` as it stands, with the actor's parameter
+    /// gradients written into its gradient buffer (the critic's are not computed). Reads mu(s)
+    /// from the latest [`Self::forward_actor`], which must have been on `obs`.
+    pub fn actor_gradients(&self, actor: &Mlp, critic: &Mlp, obs: &Tensor) -> Tensor {
+        let mu = self.actor.output();
+        let x = self.critic.assemble_input(&[obs, mu]);
+        let q = self.critic.forward(critic, CriticNet::ACTIVATIONS, x);
+        let actor_loss = -q.mean(Kind::Float);
+        self.critic.backward(critic, CriticNet::ACTIVATIONS, x, &self.q_grad, Wanted::InputGradient);
+        let (obs_dim, act_dim) = (obs.size()[1], mu.size()[1]);
+        let mu_grad = self.critic.input_grad().narrow(1, obs_dim, act_dim);
+        self.actor.backward(actor, ActorNet::ACTIVATIONS, obs, &mu_grad, Wanted::ParameterGradients);
+        actor_loss
+    }
+}
+
+/// One critic's gradient of L_Q = mean (y - Q(x))^2 through `pass` on its assembled input `x`
+/// (dL/dQ = 2 (Q - y) / rows), written into its gradient buffer; returns the loss and mean Q.
+pub fn squared_error_gradients(pass: &Pass, critic: &Mlp, x: &Tensor, y: &Tensor) -> (Tensor, Tensor) {
+    let q = pass.forward(critic, CriticNet::ACTIVATIONS, x);
+    let error = q - y;
+    let q_grad = &error * (2.0 / pass.rows() as f64);
+    pass.backward(critic, CriticNet::ACTIVATIONS, x, &q_grad, Wanted::ParameterGradients);
+    (error.square().mean(Kind::Float), q.mean(Kind::Float))
 }
 
 #[cfg(test)]

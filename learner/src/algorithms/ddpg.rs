@@ -15,7 +15,7 @@
 
 use super::{Algorithm, Checkpointed};
 use crate::adam::Adam;
-use crate::backprop::{Pass, Wanted};
+use crate::backprop::{ActorStepPasses, Pass, Wanted};
 use crate::compatible::{self, Weighting};
 use crate::figures::UpdateFigures;
 use crate::networks::{ActorNet, CriticNet, Mlp};
@@ -55,11 +55,8 @@ struct Passes {
     target_actor: Pass,
     target_critic: Pass,
     critic: Pass,
-    actor: Pass,
-    /// Q(s, mu(s)) of the actor step.
-    critic_of_actor: Pass,
-    /// dL/dQ of the actor step (L = -mean Q): -1 / rows everywhere.
-    actor_q_grad: Tensor,
+    /// mu(s) (also the energies' actions) and Q(s, mu(s)) of the actor step.
+    actor_step: ActorStepPasses,
 }
 
 impl Passes {
@@ -70,9 +67,7 @@ impl Passes {
             target_actor: Pass::new(target_actor_rows, a, device),
             target_critic: Pass::new(rows, c, device),
             critic: Pass::new(rows, c, device),
-            actor: Pass::new(rows, a, device),
-            critic_of_actor: Pass::new(rows, c, device),
-            actor_q_grad: Tensor::full([rows as i64, 1], -1.0 / rows as f64, (Kind::Float, device)),
+            actor_step: ActorStepPasses::new(rows, &actor.mlp, &critic.mlp),
         }
     }
 }
@@ -177,21 +172,6 @@ impl Ddpg {
         CriticStep { loss, mean_q: q.mean(Kind::Float), clipped_share: targets.clipped_share, rates }
     }
 
-    /// L_mu = -mean Q(s, mu(s)) through the critic as it stands, with the actor's parameter
-    /// gradients written into its gradient buffer (the critic's are not computed). Reads mu(s)
-    /// from the latest actor pass, which must have been on `obs`.
-    fn actor_gradients(&self, passes: &Passes, obs: &Tensor) -> Tensor {
-        let mu = passes.actor.output();
-        let x = passes.critic_of_actor.assemble_input(&[obs, mu]);
-        let q = passes.critic_of_actor.forward(&self.critic.mlp, CriticNet::ACTIVATIONS, x);
-        let actor_loss = -q.mean(Kind::Float);
-        passes.critic_of_actor.backward(&self.critic.mlp, CriticNet::ACTIVATIONS, x, &passes.actor_q_grad, Wanted::InputGradient);
-        let (obs_dim, act_dim) = (obs.size()[1], mu.size()[1]);
-        let mu_grad = passes.critic_of_actor.input_grad().narrow(1, obs_dim, act_dim);
-        passes.actor.backward(&self.actor.mlp, ActorNet::ACTIVATIONS, obs, &mu_grad, Wanted::ParameterGradients);
-        actor_loss
-    }
-
     /// The TD targets of a batch (tests and tools).
     pub fn targets_of(&mut self, batch: &Batch, q_max: &QMax) -> Targets {
         self.ensure_passes(batch.size());
@@ -204,7 +184,7 @@ impl Ddpg {
         self.ensure_passes(batch.size());
         let passes = self.passes.as_ref().expect("made above");
         tch::no_grad(|| {
-            let mu = self.algo.compatible_critic().then(|| passes.actor.forward(&self.actor.mlp, ActorNet::ACTIVATIONS, &batch.obs).shallow_clone());
+            let mu = self.algo.compatible_critic().then(|| passes.actor_step.forward_actor(&self.actor.mlp, &batch.obs).shallow_clone());
             self.critic_gradients(passes, batch, q_max, mu.as_ref()).loss.double_value(&[])
         })
     }
@@ -218,17 +198,17 @@ impl Ddpg {
         tch::no_grad(|| {
             let passes = self.passes.as_ref().expect("made above");
             for batch in earlier {
-                let mu = compatible.then(|| passes.actor.forward(&self.actor.mlp, ActorNet::ACTIVATIONS, &batch.obs).shallow_clone());
+                let mu = compatible.then(|| passes.actor_step.forward_actor(&self.actor.mlp, &batch.obs).shallow_clone());
                 self.critic_gradients(passes, batch, q_max, mu.as_ref());
                 self.critic_opt.step(&mut self.critic.mlp.flat);
             }
             // mu(s) of the actor step: the critic step does not change the actor, so the
             // energies read the same actions.
-            let mu = passes.actor.forward(&self.actor.mlp, ActorNet::ACTIVATIONS, &last.obs).shallow_clone();
+            let mu = passes.actor_step.forward_actor(&self.actor.mlp, &last.obs).shallow_clone();
             let critic_step = self.critic_gradients(passes, last, q_max, compatible.then_some(&mu));
             self.critic_opt.step(&mut self.critic.mlp.flat);
             // Through the updated critic.
-            let actor_loss = self.actor_gradients(passes, &last.obs);
+            let actor_loss = passes.actor_step.actor_gradients(&self.actor.mlp, &self.critic.mlp, &last.obs);
             self.actor_opt.step(&mut self.actor.mlp.flat);
 
             self.actor_target.mlp.soft_update_from(&self.actor.mlp, self.tau);
@@ -407,8 +387,8 @@ mod tests {
             let critic_before = ddpg.critic.mlp.flat.values().copy();
             tch::no_grad(|| {
                 let passes = ddpg.passes.as_ref().unwrap();
-                passes.actor.forward(&ddpg.actor.mlp, ActorNet::ACTIVATIONS, &batch.obs);
-                let _ = ddpg.actor_gradients(passes, &batch.obs);
+                passes.actor_step.forward_actor(&ddpg.actor.mlp, &batch.obs);
+                let _ = passes.actor_step.actor_gradients(&ddpg.actor.mlp, &ddpg.critic.mlp, &batch.obs);
             });
             ddpg.actor_opt.step(&mut ddpg.actor.mlp.flat);
             assert!(ddpg.critic.mlp.flat.gradients().equal(&critic_gradients_before), "{algo}: the critic's gradient buffer moved");
@@ -481,9 +461,9 @@ mod tests {
                 };
                 let passes = ddpg.passes.as_ref().unwrap();
                 let (step, ours_actor_loss) = tch::no_grad(|| {
-                    let mu = passes.actor.forward(&ddpg.actor.mlp, ActorNet::ACTIVATIONS, &batch.obs).shallow_clone();
+                    let mu = passes.actor_step.forward_actor(&ddpg.actor.mlp, &batch.obs).shallow_clone();
                     let step = ddpg.critic_gradients(passes, &batch, &q_max, algo.compatible_critic().then_some(&mu));
-                    (step, ddpg.actor_gradients(passes, &batch.obs))
+                    (step, passes.actor_step.actor_gradients(&ddpg.actor.mlp, &ddpg.critic.mlp, &batch.obs))
                 });
                 assert!((step.loss.double_value(&[]) - critic_loss.double_value(&[])).abs() <= 1e-5 * critic_loss.double_value(&[]).abs(), "{case}: critic loss");
                 assert!((ours_actor_loss.double_value(&[]) - actor_loss.double_value(&[])).abs() <= 1e-5 * actor_loss.double_value(&[]).abs(), "{case}: actor loss");

@@ -9,12 +9,16 @@
 //!     theta' <- tau theta + (1 - tau) theta'                           all three targets
 //!
 //! sigma, c and d are `[td3]`'s (0.2, 0.5, 2); network, batch, gamma, tau and learning rates
-//! the shared `[learner]` ones. Gradients by autograd.
+//! the shared `[learner]` ones. The gradients come from passes written out (`backprop`) into
+//! buffers made once, as DDPG's; a test pins whole updates to autograd's. The actor loss
+//! reported is that of the latest actor step (as Stable-Baselines3 logs it): nothing runs on
+//! the other steps to report it.
 
 use super::twin_critics::TwinCritics;
-use super::{Algorithm, Checkpointed, descend, standard_normal};
+use super::{Algorithm, Checkpointed, standard_normal};
 use crate::adam::Adam;
 use crate::algorithms::ddpg::td_target;
+use crate::backprop::{ActorStepPasses, Pass};
 use crate::figures::UpdateFigures;
 use crate::networks::{ActorNet, CriticNet, Mlp};
 use crate::q_max::QMax;
@@ -23,6 +27,32 @@ use anyhow::Result;
 use cocrit_protocol::ActorLayout;
 use cocrit_protocol::config::{LearnerSection, Td3Section};
 use tch::{Device, Kind, Tensor};
+
+/// The buffers of an update's passes (see `backprop`), for batches of one size.
+struct Passes {
+    /// mu'(s').
+    target_actor: Pass,
+    /// Q1'(s', a') and Q2'(s', a'), both on the first one's assembled input.
+    target_critics: [Pass; 2],
+    /// Q1(s, a) and Q2(s, a), both on the first one's assembled input.
+    critics: [Pass; 2],
+    /// mu(s) and Q1(s, mu(s)) of the actor step.
+    actor_step: ActorStepPasses,
+}
+
+impl Passes {
+    fn new(rows: usize, actor: &ActorNet, critic: &CriticNet) -> Self {
+        let device = actor.device();
+        let (a, c) = (actor.mlp.sizes(), critic.mlp.sizes());
+        let critic_pass = || Pass::new(rows, c, device);
+        Self {
+            target_actor: Pass::new(rows, a, device),
+            target_critics: [critic_pass(), critic_pass()],
+            critics: [critic_pass(), critic_pass()],
+            actor_step: ActorStepPasses::new(rows, &actor.mlp, &critic.mlp),
+        }
+    }
+}
 
 /// The actor, its target and optimizer, and the twin critics.
 pub struct Td3 {
@@ -35,6 +65,10 @@ pub struct Td3 {
     settings: Td3Section,
     /// Critic steps so far: the actor and the targets move when it is a multiple of the delay.
     pub critic_steps: u64,
+    /// L_mu of the latest actor step (before the first: of the initial actor, read once).
+    actor_loss: Option<Tensor>,
+    /// Made for the first batch size seen, and again when it changes.
+    passes: Option<Passes>,
 }
 
 impl Td3 {
@@ -49,61 +83,87 @@ impl Td3 {
             tau: config.tau,
             settings: settings.clone(),
             critic_steps: 0,
+            actor_loss: None,
+            passes: None,
+        }
+    }
+
+    /// The passes' buffers for batches of `rows`.
+    fn ensure_passes(&mut self, rows: usize) {
+        if self.passes.as_ref().is_none_or(|p| p.actor_step.rows() != rows) {
+            self.passes = Some(Passes::new(rows, &self.actor, &self.twins.critics[0]));
         }
     }
 
     /// The smoothed target action a' for `next_obs`, with `noise` ~ N(0, 1) of its shape.
     pub fn smoothed_target_action(&self, next_obs: &Tensor, noise: &Tensor) -> Tensor {
+        tch::no_grad(|| self.smoothed(&self.actor_target.forward(next_obs), noise))
+    }
+
+    /// a' = clip(mu'(s') + clip(sigma noise, -c, c), -1, 1).
+    fn smoothed(&self, mu_target: &Tensor, noise: &Tensor) -> Tensor {
         let c = self.settings.noise_clip;
         let smoothing = (noise * self.settings.policy_noise).clamp(-c, c);
-        (self.actor_target.forward(next_obs) + smoothing).clamp(-1.0, 1.0)
+        (mu_target + smoothing).clamp(-1.0, 1.0)
     }
 
     /// The TD targets of a batch with the smoothing noise `noise` (no gradient).
-    pub fn targets(&self, batch: &Batch, noise: &Tensor) -> Tensor {
-        tch::no_grad(|| {
-            let next_action = self.smoothed_target_action(&batch.next_obs, noise);
-            td_target(&batch.reward, &batch.terminated, &self.twins.target_min(&batch.next_obs, &next_action), self.gamma)
-        })
+    pub fn targets(&mut self, batch: &Batch, noise: &Tensor) -> Tensor {
+        self.ensure_passes(batch.size());
+        tch::no_grad(|| self.targets_through(self.passes.as_ref().expect("made above"), batch, noise))
+    }
+
+    fn targets_through(&self, passes: &Passes, batch: &Batch, noise: &Tensor) -> Tensor {
+        let mu_target = passes.target_actor.forward(&self.actor_target.mlp, ActorNet::ACTIVATIONS, &batch.next_obs);
+        let next_action = self.smoothed(mu_target, noise);
+        let x = passes.target_critics[0].assemble_input(&[&batch.next_obs, &next_action]);
+        let [q1, q2] = [0, 1].map(|i| passes.target_critics[i].forward(&self.twins.targets[i].mlp, CriticNet::ACTIVATIONS, x));
+        td_target(&batch.reward, &batch.terminated, &q1.minimum(q2), self.gamma)
     }
 
     /// One step of both critics on `batch`; returns the first critic's loss and mean Q.
     fn critic_step(&mut self, batch: &Batch, rng: &mut dyn rand::RngCore) -> (Tensor, Tensor) {
         let noise = standard_normal(rng, batch.size() as i64, batch.action.size()[1], batch.action.device());
-        let y = self.targets(batch, &noise);
+        let passes = self.passes.as_ref().expect("made before the update");
+        let y = self.targets_through(passes, batch, &noise);
         self.critic_steps += 1;
-        self.twins.step(batch, &y)
+        self.twins.step_through(&passes.critics, batch, &y)
     }
 
-    /// L_mu = -mean Q1(s, mu(s)) through the critic as it stands.
+    /// L_mu = -mean Q1(s, mu(s)) through the critic as it stands (no gradient).
     fn actor_loss(&self, obs: &Tensor) -> Tensor {
-        -self.twins.critics[0].forward(obs, &self.actor.forward(obs)).mean(Kind::Float)
+        tch::no_grad(|| -self.twins.critics[0].forward(obs, &self.actor.forward(obs)).mean(Kind::Float))
     }
 }
 
 impl Algorithm for Td3 {
     /// A critic step per batch; on the delayed steps an actor step on the last batch and the
-    /// soft updates of all three targets. The actor loss is reported on every update (without
-    /// a step where none is due).
+    /// soft updates of all three targets.
     fn update(&mut self, critic_batches: &[Batch], _q_max: &QMax, rng: &mut dyn rand::RngCore) -> UpdateFigures {
-        let mut delayed_step_due = false;
-        let mut last = None;
-        for batch in critic_batches {
-            last = Some(self.critic_step(batch, rng));
-            delayed_step_due |= self.critic_steps.is_multiple_of(self.settings.policy_delay);
-        }
-        let (critic_loss, mean_q) = last.expect("at least one batch per update");
         let batch = critic_batches.last().expect("at least one batch per update");
-        let actor_loss = if delayed_step_due {
-            let loss = self.actor_loss(&batch.obs);
-            descend(&mut self.actor.mlp, &mut self.actor_opt, &loss);
-            tch::no_grad(|| self.actor_target.mlp.soft_update_from(&self.actor.mlp, self.tau));
-            self.twins.soft_update(self.tau);
-            loss.detach()
-        } else {
-            tch::no_grad(|| self.actor_loss(&batch.obs))
-        };
-        UpdateFigures { critic_loss, actor_loss, mean_q, target_clipped_share: None, rates: None, warmup_share: batch.warmup_share() }
+        self.ensure_passes(batch.size());
+        tch::no_grad(|| {
+            let mut delayed_step_due = false;
+            let mut last = None;
+            for batch in critic_batches {
+                last = Some(self.critic_step(batch, rng));
+                delayed_step_due |= self.critic_steps.is_multiple_of(self.settings.policy_delay);
+            }
+            let (critic_loss, mean_q) = last.expect("at least one batch per update");
+            if delayed_step_due {
+                let passes = self.passes.as_ref().expect("made above");
+                passes.actor_step.forward_actor(&self.actor.mlp, &batch.obs);
+                self.actor_loss = Some(passes.actor_step.actor_gradients(&self.actor.mlp, &self.twins.critics[0].mlp, &batch.obs));
+                self.actor_opt.step(&mut self.actor.mlp.flat);
+                self.actor_target.mlp.soft_update_from(&self.actor.mlp, self.tau);
+                self.twins.soft_update(self.tau);
+            }
+            let actor_loss = match &self.actor_loss {
+                Some(loss) => loss.shallow_clone(),
+                None => self.actor_loss.insert(self.actor_loss(&batch.obs)).shallow_clone(),
+            };
+            UpdateFigures { critic_loss, actor_loss, mean_q, target_clipped_share: None, rates: None, warmup_share: batch.warmup_share() }
+        })
     }
 
     fn policy(&self) -> &ActorNet {
@@ -165,7 +225,7 @@ mod tests {
     #[test]
     fn targets_take_the_twin_minimum_at_the_smoothed_clipped_target_action() {
         let _generator = crate::test_generator::hold();
-        let t = td3(1, &Td3Section::default());
+        let mut t = td3(1, &Td3Section::default());
         let buf = random_buffer(64, 4, 2, 2);
         let batch = buf.gather(&(0..64).collect::<Vec<_>>(), Device::Cpu);
         // Noise of 3 standard deviations: 0.6 before the clip at 0.5.
@@ -209,6 +269,67 @@ mod tests {
             assert_eq!(t.critic_steps, 6);
             assert_eq!(t.actor_opt.step, 6 / delay);
         }
+    }
+
+    #[test]
+    fn updates_follow_the_autograd_update_closely_over_several_steps() {
+        let _generator = crate::test_generator::hold();
+        let buf = random_buffer(512, 4, 2, 8);
+        let batches: Vec<Batch> = (0..4).map(|k| buf.gather(&(k * 128..k * 128 + 128).collect::<Vec<_>>(), Device::Cpu)).collect();
+        let mut ours = td3(9, &Td3Section::default());
+        let mut theirs = td3(10, &Td3Section::default());
+        for (mine, other) in ours.networks().into_iter().zip(theirs.networks_mut()) {
+            tch::no_grad(|| other.1.flat.copy_from(&mine.1.flat));
+        }
+        let (mut our_rng, mut their_rng) = (ChaCha8Rng::seed_from_u64(11), ChaCha8Rng::seed_from_u64(11));
+        for batch in batches.iter().chain(&batches) {
+            let figures = ours.update(std::slice::from_ref(batch), &QMax::default(), &mut our_rng);
+            // The same update by autograd, with the same smoothing noise.
+            let noise = standard_normal(&mut their_rng, 128, 2, Device::Cpu);
+            let y = tch::no_grad(|| {
+                let next_action = theirs.smoothed_target_action(&batch.next_obs, &noise);
+                td_target(&batch.reward, &batch.terminated, &theirs.twins.target_min(&batch.next_obs, &next_action), theirs.gamma)
+            });
+            let (critic_loss, mean_q) = theirs.twins.step(batch, &y);
+            theirs.critic_steps += 1;
+            assert!((figures.critic_loss.double_value(&[]) - critic_loss.double_value(&[])).abs() <= 1e-4 * critic_loss.double_value(&[]).abs(), "critic loss");
+            assert!((figures.mean_q.double_value(&[]) - mean_q.double_value(&[])).abs() <= 1e-4 * mean_q.double_value(&[]).abs().max(1.0), "mean Q");
+            if theirs.critic_steps.is_multiple_of(theirs.settings.policy_delay) {
+                let loss = -theirs.twins.critics[0].forward(&batch.obs, &theirs.actor.forward(&batch.obs)).mean(Kind::Float);
+                assert!((figures.actor_loss.double_value(&[]) - loss.double_value(&[])).abs() <= 1e-4 * loss.double_value(&[]).abs(), "actor loss");
+                crate::algorithms::descend(&mut theirs.actor.mlp, &mut theirs.actor_opt, &loss);
+                tch::no_grad(|| theirs.actor_target.mlp.soft_update_from(&theirs.actor.mlp, theirs.tau));
+                theirs.twins.soft_update(theirs.tau);
+            }
+        }
+        // Adam's first steps are about lr sign(g): a gradient at rounding level may flip an
+        // element, so the networks are compared by their mean difference.
+        for ((name, a), (_, b)) in ours.networks().into_iter().zip(theirs.networks()) {
+            let moved = (a.flat.values() - b.flat.values()).abs().mean(Kind::Float).double_value(&[]);
+            assert!(moved < 2e-6, "{name}: mean difference {moved}");
+        }
+        assert_eq!(ours.actor_opt.step, 4);
+    }
+
+    #[test]
+    fn the_actor_loss_reported_between_actor_steps_is_the_latest_steps() {
+        let _generator = crate::test_generator::hold();
+        let buf = random_buffer(256, 4, 2, 12);
+        let batch = buf.gather(&(0..128).collect::<Vec<_>>(), Device::Cpu);
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        let mut t = td3(14, &Td3Section { policy_delay: 3, ..Default::default() });
+        let mut losses = Vec::new();
+        for _ in 0..6 {
+            losses.push(t.update(std::slice::from_ref(&batch), &QMax::default(), &mut rng).actor_loss.double_value(&[]));
+            if losses.len() == 1 {
+                assert_eq!(losses[0], t.actor_loss(&batch.obs).double_value(&[]), "before any actor step: the actor's loss through the critic");
+            }
+        }
+        // Updates 1 and 2: the initial actor's loss; 3 to 5: step 3's; 6: its own.
+        assert_eq!(losses[1], losses[0]);
+        assert_ne!(losses[2], losses[0]);
+        assert_eq!((losses[3], losses[4]), (losses[2], losses[2]));
+        assert_ne!(losses[5], losses[2]);
     }
 
     #[test]

@@ -4,6 +4,7 @@
 
 use super::{descend, mse};
 use crate::adam::Adam;
+use crate::backprop::{Pass, squared_error_gradients};
 use crate::networks::{CriticNet, Mlp};
 use crate::replay::Batch;
 use cocrit_protocol::ActorLayout;
@@ -49,6 +50,19 @@ impl TwinCritics {
             let loss = mse(&q, y);
             descend(&mut critic.mlp, opt, &loss);
             first.get_or_insert((loss.detach(), q.detach().mean(Kind::Float)));
+        }
+        first.expect("two critics")
+    }
+
+    /// [`Self::step`] with the gradients of written-out passes (`backprop`), both critics on
+    /// the first pass's assembled input (no autograd: call under `no_grad`).
+    pub fn step_through(&mut self, passes: &[Pass; 2], batch: &Batch, y: &Tensor) -> (Tensor, Tensor) {
+        let x = passes[0].assemble_input(&[&batch.obs, &batch.action]);
+        let mut first = None;
+        for ((critic, opt), pass) in self.critics.iter_mut().zip(&mut self.opts).zip(passes) {
+            let figures = squared_error_gradients(pass, &critic.mlp, x, y);
+            opt.step(&mut critic.mlp.flat);
+            first.get_or_insert(figures);
         }
         first.expect("two critics")
     }
