@@ -1,11 +1,15 @@
-//! Adam (Kingma and Ba) over one network's flat parameter buffer: a step is seven element-wise
-//! operations over one tensor, into moment and scratch buffers allocated once. Written out
+//! Adam (Kingma and Ba) over one network's flat parameter buffer: on the CPU a step is one
+//! vectorized pass over the parameters, their gradients and the two moments (seven libtorch
+//! operations over the buffers took ~10 % of a DDPG run's learner, MKL's high-accuracy sqrt
+//! among them), elsewhere seven element-wise operations over one tensor, into moment and
+//! scratch buffers allocated once. Written out
 //! rather than tch's optimizer so that its state (step count and the two moment estimates) can
 //! be checkpointed and restored: tch keeps that state inside libtorch, out of reach. Same
 //! update and defaults as PyTorch's `torch.optim.Adam` (betas 0.9/0.999, eps 1e-8, no weight
 //! decay); a test pins it to tch's per-tensor Adam step for step.
 
 use crate::flat::FlatParameters;
+use crate::host_memory;
 use tch::{Kind, Tensor};
 
 /// Adam's state for one flat parameter buffer.
@@ -48,6 +52,20 @@ impl Adam {
         let t = self.step as i32;
         let step_size = self.lr / (1.0 - self.beta1.powi(t));
         let bias2_sqrt = (1.0 - self.beta2.powi(t)).sqrt();
+        let buffers = [parameters.values(), parameters.gradients(), &self.exp_avg, &self.exp_avg_sq];
+        if buffers.iter().all(|b| host_memory::has_host_values(b)) {
+            let coefficients = Coefficients { m_weight: (1.0 - self.beta1) as f32, v_weight: (1.0 - self.beta2) as f32, step_size: step_size as f32, inverse_bias2_sqrt: (1.0 / bias2_sqrt) as f32, eps: self.eps as f32 };
+            let (mut values, mut m, mut v) = (parameters.values().shallow_clone(), self.exp_avg.shallow_clone(), self.exp_avg_sq.shallow_clone());
+            // SAFETY: four distinct buffers (the parameters, their gradients and the two moments),
+            // touched by nothing else during the step.
+            unsafe { fused_step(host_memory::values_mut(&mut values), host_memory::values(parameters.gradients()), host_memory::values_mut(&mut m), host_memory::values_mut(&mut v), coefficients) };
+        } else {
+            self.step_by_operations(parameters, step_size, bias2_sqrt);
+        }
+    }
+
+    /// The step as seven libtorch operations over the buffers (a GPU's).
+    fn step_by_operations(&mut self, parameters: &mut FlatParameters, step_size: f64, bias2_sqrt: f64) {
         let g = parameters.gradients();
         tch::no_grad(|| {
             let _ = self.exp_avg.lerp_(g, 1.0 - self.beta1);
@@ -98,6 +116,43 @@ impl Adam {
     }
 }
 
+/// A step's constants in f32, as libtorch's kernels take a scalar for an f32 tensor.
+#[derive(Clone, Copy)]
+struct Coefficients {
+    m_weight: f32,
+    v_weight: f32,
+    step_size: f32,
+    inverse_bias2_sqrt: f32,
+    eps: f32,
+}
+
+/// m <- m + w1 (g - m), v <- v + w2 (g^2 - v), theta <- theta - step m / (sqrt(v) / sqrt(b2) + eps),
+/// element by element (the moments' updates are `lerp_`'s formula for weights below 0.5).
+fn fused_step(values: &mut [f32], gradients: &[f32], m: &mut [f32], v: &mut [f32], c: Coefficients) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { fused_step_avx2(values, gradients, m, v, c) };
+    }
+    fused_step_portable(values, gradients, m, v, c);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn fused_step_avx2(values: &mut [f32], gradients: &[f32], m: &mut [f32], v: &mut [f32], c: Coefficients) {
+    fused_step_portable(values, gradients, m, v, c)
+}
+
+#[inline(always)]
+fn fused_step_portable(values: &mut [f32], gradients: &[f32], m: &mut [f32], v: &mut [f32], c: Coefficients) {
+    assert!(gradients.len() == values.len() && m.len() == values.len() && v.len() == values.len(), "Adam's buffers differ in length");
+    for (((theta, &g), m), v) in values.iter_mut().zip(gradients).zip(m.iter_mut()).zip(v.iter_mut()) {
+        *m += c.m_weight * (g - *m);
+        *v += c.v_weight * (g * g - *v);
+        *theta -= c.step_size * *m / (v.sqrt() * c.inverse_bias2_sqrt + c.eps);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -138,6 +193,34 @@ mod tests {
             }
         }
         assert_eq!(ours.step, 20);
+    }
+
+    #[test]
+    fn the_fused_cpu_step_equals_the_step_by_operations() {
+        let _generator = crate::test_generator::hold();
+        tch::manual_seed(2);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = mlp(&vs);
+        let mut flat = FlatParameters::adopt(variables(&vs));
+        let mut fused = Adam::new(&flat, 1e-2);
+        let mut by_operations = Adam::new(&flat, 1e-2);
+        let x = Tensor::randn([16, 4], (Kind::Float, Device::Cpu));
+        for step in 1..=20 {
+            flat.compute_gradients(&net.forward(&x).square().mean(Kind::Float));
+            let start = flat.values().copy();
+            fused.step(&mut flat);
+            let after_fused = flat.values().copy();
+            tch::no_grad(|| flat.values().shallow_clone().copy_(&start));
+            by_operations.step += 1;
+            let t = by_operations.step as i32;
+            by_operations.step_by_operations(&mut flat, 1e-2 / (1.0 - 0.9f64.powi(t)), (1.0 - 0.999f64.powi(t)).sqrt());
+            let diff = (&after_fused - flat.values()).abs().max().double_value(&[]);
+            assert!(diff < 1e-7, "step {step}: parameters differ by {diff}");
+            for (a, b) in [(&fused.exp_avg, &by_operations.exp_avg), (&fused.exp_avg_sq, &by_operations.exp_avg_sq)] {
+                let moments = (a - b).abs().max().double_value(&[]) / b.abs().max().double_value(&[]);
+                assert!(moments < 1e-6, "step {step}: moments differ by {moments} relative");
+            }
+        }
     }
 
     #[test]

@@ -1,12 +1,18 @@
 //! Host memory of CPU tensors as Rust slices, so that a flat parameter buffer goes into a
 //! loaned shared-memory sample, and a sampled minibatch into its tensors, with one copy and no
-//! allocation. The only place in the learner that reads or writes tensor memory by pointer.
+//! allocation, and so that the kernels written here (`tanh`, Adam's step) run over a buffer.
+//! The only place in the learner that reads or writes tensor memory by pointer.
 
 use tch::{Device, Kind, Tensor};
 
+/// Whether `tensor` is a contiguous f32 CPU tensor, the kind that has host values here.
+pub fn has_host_values(tensor: &Tensor) -> bool {
+    tensor.device() == Device::Cpu && tensor.kind() == Kind::Float && tensor.is_contiguous()
+}
+
 fn check(tensor: &Tensor) {
     assert!(
-        tensor.device() == Device::Cpu && tensor.kind() == Kind::Float && tensor.is_contiguous(),
+        has_host_values(tensor),
         "host memory of a {:?} {:?} tensor (contiguous: {}); only contiguous f32 CPU tensors have one",
         tensor.device(),
         tensor.kind(),

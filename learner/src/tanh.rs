@@ -13,16 +13,14 @@
 //! and a degree-7 polynomial for e^r; |x| is clamped to 10 (tanh 10 rounds to 1 in f32). NaN
 //! stays NaN.
 
-use tch::{Device, Kind, Tensor};
+use crate::host_memory;
+use tch::Tensor;
 
 /// tanh of every element of `t`, in place.
 pub fn tanh_(t: &mut Tensor) {
-    if t.device() == Device::Cpu && t.kind() == Kind::Float && t.is_contiguous() {
-        let n = t.numel();
-        // SAFETY: a contiguous f32 CPU tensor of `n` elements owns `n` f32 at its data pointer,
-        // and `t` is borrowed mutably for the slice's life.
-        let values = unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, n) };
-        tanh_slice(values);
+    if host_memory::has_host_values(t) {
+        // SAFETY: nothing else reads or writes `t`'s memory while this call holds it.
+        tanh_slice(unsafe { host_memory::values_mut(t) });
     } else {
         let _ = t.tanh_();
     }
@@ -93,6 +91,7 @@ fn tanh(x: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use tch::{Device, Kind};
 
     /// The distance in representable f32 values between `a` and `b` (same sign).
     fn ulps(a: f32, b: f32) -> u32 {
