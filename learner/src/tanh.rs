@@ -2,16 +2,16 @@
 //! networks' second hidden layer and of the actor's output.
 //!
 //! libtorch's CPU tanh of a contiguous f32 tensor is MKL VML's high-accuracy kernel, which
-//! takes ~3.2 ns an element on this project's machines (a 128 x 256 layer output: 105 us,
+//! takes ~3.2 ns an element on this project's Zen 3 machine (a 128 x 256 layer output: 105 us,
 //! against 31 us for its sigmoid and 6 us for its ReLU): the five such outputs of a DDPG update
-//! were ~16 % of it.
-//! This one is within 3 ulp of the exact value (test below) at ~0.3 ns an element; a tensor
-//! that is not a contiguous f32 CPU one (a GPU's) takes libtorch's `tanh_`.
+//! were ~16 % of it. This one is within 2 ulp of the exact value for every f32 up to 12 (the
+//! test checks 3) at ~0.9 ns an element (31 us for that output; AVX2 where the CPU has it, no
+//! FMA, so both paths round alike); a tensor that is not a contiguous f32 CPU one (a GPU's)
+//! takes libtorch's `tanh_`.
 //!
-//! For |x| < 0.5 the odd Taylor series to x^15 (truncation below 1e-8 relative); above,
-//! tanh |x| = 1 - 2 / (e^{2|x|} + 1) with e^y by range reduction y = n ln 2 + r, |r| <= ln 2 / 2,
-//! and a degree-7 polynomial for e^r; |x| is clamped to 10 (tanh 10 rounds to 1 in f32). NaN
-//! stays NaN.
+//! tanh |x| = e / (e + 2) with e = expm1(2 |x|), by range reduction 2 |x| = n ln 2 + r,
+//! |r| <= ln 2 / 2, and a degree-7 polynomial for expm1(r); |x| is clamped to 10 (tanh 10 rounds
+//! to 1 in f32). NaN stays NaN.
 
 use crate::host_memory;
 use tch::Tensor;
@@ -49,10 +49,8 @@ fn tanh_slice_portable(values: &mut [f32]) {
     }
 }
 
-/// The odd Taylor coefficients of tanh, x^3 to x^15: 2^{2n} (2^{2n} - 1) B_{2n} / (2n)!.
-const SERIES: [f32; 7] = [-0.333_333_34, 0.133_333_33, -0.053_968_254, 0.021_869_488, -0.008_863_236, 0.003_592_128, -0.001_455_834_4];
-/// 1 / k! for k = 2..=7, the coefficients of e^r after 1 + r.
-const EXP_SERIES: [f32; 6] = [0.5, 0.166_666_67, 0.041_666_668, 0.008_333_334, 0.001_388_889, 0.000_198_412_7];
+/// 1 / k! for k = 2..=7: expm1(r) = r + r^2 (1/2 + r/6 + ... + r^5/7!).
+const EXPM1_SERIES: [f32; 6] = [0.5, 0.166_666_67, 0.041_666_668, 0.008_333_334, 0.001_388_889, 0.000_198_412_7];
 /// ln 2 split so that n * LN2_HI is exact for the n here (Cody and Waite).
 const LN2_HI: f32 = 0.693_359_4;
 const LN2_LO: f32 = -2.121_944_4e-4;
@@ -60,32 +58,27 @@ const LN2_LO: f32 = -2.121_944_4e-4;
 /// low bits of the sum's mantissa.
 const ROUNDING: f32 = 12_582_912.0;
 
-/// Branch-free (both ways computed, one selected), so that the loop over a slice vectorizes.
+/// tanh |x| = e / (e + 2) with e = expm1(2 |x|), sign restored. Branch-free, so that the loop
+/// over a slice vectorizes.
 #[inline(always)]
 fn tanh(x: f32) -> f32 {
     // A comparison, not f32::min, so that NaN passes through to the result.
     let a = if x.abs() > 10.0 { 10.0 } else { x.abs() };
-    // Near 0: x + x^3 (c3 + x^2 (c5 + ...)).
-    let x2 = x * x;
-    let mut p = SERIES[6];
-    for c in SERIES[..6].iter().rev() {
-        p = p * x2 + c;
-    }
-    let near_zero = x + x * x2 * p;
-    // Elsewhere: 1 - 2 / (e^{2a} + 1).
+    // expm1(y) = 2^n (1 + expm1(r)) - 1 = 2^n expm1(r) + (2^n - 1), y = n ln 2 + r: exact
+    // for n = 0, where expm1(y) is small.
     let y = 2.0 * a;
     let k = y * std::f32::consts::LOG2_E + ROUNDING;
     let n = k - ROUNDING;
     let r = (y - n * LN2_HI) - n * LN2_LO;
-    let mut q = EXP_SERIES[5];
-    for c in EXP_SERIES[..5].iter().rev() {
+    let mut q = EXPM1_SERIES[5];
+    for c in EXPM1_SERIES[..5].iter().rev() {
         q = q * r + c;
     }
-    let e_r = 1.0 + r + r * r * q;
-    // 2^n from n's bits in k's mantissa (n is 1 to 29 here).
+    let expm1_r = r + r * r * q;
+    // 2^n from n's bits in k's mantissa (n is 0 to 29 here).
     let two_n = f32::from_bits(((k.to_bits() as i32 - ROUNDING.to_bits() as i32 + 127) << 23) as u32);
-    let far = 1.0 - 2.0 / (e_r * two_n + 1.0);
-    if a < 0.5 { near_zero.abs() } else { far }.copysign(x)
+    let e = two_n * expm1_r + (two_n - 1.0);
+    (e / (e + 2.0)).copysign(x)
 }
 
 #[cfg(test)]
