@@ -10,12 +10,21 @@
 //!   theta_i' <- tau theta_i + (1 - tau) theta_i'
 //!
 //! alpha in the critic and actor losses is its value before this update's temperature step.
-//! The actors sample from the policy; evaluation takes tanh(m(s)). Gradients by autograd.
+//! The actors sample from the policy; evaluation takes tanh(m(s)).
+//!
+//! The gradients come from passes written out (`backprop`), as DDPG's; a test pins whole
+//! updates to autograd's. With eps held, u = m + sigma eps:
+//!   dL_pi/dQi      = -w_i / B        w_1 = [Q1 < Q2] + [Q1 = Q2] / 2, w_2 = 1 - w_1 (as torch.minimum)
+//!   dL_pi/du       = dL_pi/da (1 - a^2) + alpha / B * 2a        (d log pi / du = 2 tanh u)
+//!   dL_pi/dm       = dL_pi/du
+//!   dL_pi/dlog sigma = (dL_pi/du sigma eps - alpha / B) [lo <= log sigma <= hi]
+//!   dL_alpha/dlog alpha = -mean (log pi + H_target)
 
 use super::twin_critics::TwinCritics;
-use super::{Algorithm, Checkpointed, descend, standard_normal};
+use super::{Algorithm, Checkpointed, standard_normal};
 use crate::adam::Adam;
 use crate::algorithms::ddpg::td_target;
+use crate::backprop::{Pass, Wanted};
 use crate::figures::UpdateFigures;
 use crate::flat::FlatParameters;
 use crate::networks::{ActorNet, CriticNet, Mlp};
@@ -34,14 +43,65 @@ const HALF_LOG_TWO_PI: f64 = 0.918_938_533_204_672_8;
 /// dimensions), u = m + exp(clamp(log sigma, lo, hi)) eps.
 pub fn sample_with_log_prob(actor: &ActorNet, obs: &Tensor, eps: &Tensor, log_std_range: (f64, f64)) -> (Tensor, Tensor) {
     let (mean, log_std) = actor.gaussian(obs);
-    let log_std = log_std.clamp(log_std_range.0, log_std_range.1);
-    let u = &mean + log_std.exp() * eps;
-    // log N(u; m, sigma) per dimension: (u - m) / sigma is eps.
-    let gaussian = eps.square() * -0.5 - &log_std - HALF_LOG_TWO_PI;
-    // log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), without the rounding of 1 - tanh^2.
-    let log_det = (-&u * 2.0).softplus().neg() - &u + std::f64::consts::LN_2;
-    let log_prob = (gaussian - log_det * 2.0).sum_dim_intlist(1, true, Kind::Float);
-    (u.tanh(), log_prob)
+    let sample = SquashedSample::new(&mean, &log_std, eps, log_std_range);
+    (sample.action, sample.log_prob)
+}
+
+/// A squashed Gaussian sample and what its gradients need.
+struct SquashedSample {
+    action: Tensor,
+    log_prob: Tensor,
+    /// sigma eps = du / dlog sigma.
+    std_eps: Tensor,
+    /// Where the raw log sigma lies within the clamp's range (its gradient passes there).
+    log_std_in_range: Tensor,
+}
+
+impl SquashedSample {
+    /// From the Gaussian's mean and raw log sigma ([rows, act] each).
+    fn new(mean: &Tensor, raw_log_std: &Tensor, eps: &Tensor, (lo, hi): (f64, f64)) -> Self {
+        let log_std = raw_log_std.clamp(lo, hi);
+        let std_eps = log_std.exp() * eps;
+        let u = mean + &std_eps;
+        // log N(u; m, sigma) per dimension: (u - m) / sigma is eps.
+        let gaussian = eps.square() * -0.5 - &log_std - HALF_LOG_TWO_PI;
+        // log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), without the rounding of 1 - tanh^2.
+        let log_det = (-&u * 2.0).softplus().neg() - &u + std::f64::consts::LN_2;
+        let log_prob = (gaussian - log_det * 2.0).sum_dim_intlist(1, true, Kind::Float);
+        let log_std_in_range = raw_log_std.ge(lo).logical_and(&raw_log_std.le(hi));
+        Self { action: u.tanh(), log_prob, std_eps, log_std_in_range }
+    }
+}
+
+/// The buffers of an update's passes (see `backprop`), for batches of one size.
+struct Passes {
+    /// The actor's Gaussian at s' (the targets) and at s (the actor step).
+    next_actor: Pass,
+    actor: Pass,
+    /// Q1'(s', a') and Q2'(s', a'), both on the first one's assembled input.
+    target_critics: [Pass; 2],
+    /// Q1(s, a) and Q2(s, a) of the critic step, both on the first one's assembled input.
+    critics: [Pass; 2],
+    /// Q1(s, a~) and Q2(s, a~) of the actor step, a~ ~ pi(s), on the first one's input.
+    actor_critics: [Pass; 2],
+    /// dL_pi / d(mean, raw log sigma), the actor's output gradient.
+    actor_output_grad: Tensor,
+}
+
+impl Passes {
+    fn new(rows: usize, actor: &ActorNet, critic: &CriticNet) -> Self {
+        let device = actor.device();
+        let (a, c) = (actor.mlp.sizes(), critic.mlp.sizes());
+        let critic_pass = || Pass::new(rows, c, device);
+        Self {
+            next_actor: Pass::new(rows, a, device),
+            actor: Pass::new(rows, a, device),
+            target_critics: [critic_pass(), critic_pass()],
+            critics: [critic_pass(), critic_pass()],
+            actor_critics: [critic_pass(), critic_pass()],
+            actor_output_grad: Tensor::zeros([rows as i64, a[3]], (Kind::Float, device)),
+        }
+    }
 }
 
 /// The actor, the twin critics, the temperature and the optimizers.
@@ -56,6 +116,8 @@ pub struct Sac {
     tau: f64,
     target_entropy: f64,
     settings: SacSection,
+    /// Made for the first batch size seen, and again when it changes.
+    passes: Option<Passes>,
 }
 
 impl Sac {
@@ -73,7 +135,22 @@ impl Sac {
             tau: config.tau,
             target_entropy: settings.target_entropy_for(layout.act_dim),
             settings: settings.clone(),
+            passes: None,
         }
+    }
+
+    /// The passes' buffers for batches of `rows`.
+    fn ensure_passes(&mut self, rows: usize) {
+        if self.passes.as_ref().is_none_or(|p| p.actor.rows() != rows) {
+            self.passes = Some(Passes::new(rows, &self.actor, &self.twins.critics[0]));
+        }
+    }
+
+    /// The squashed Gaussian sample at `obs` through `pass` (the actor's output stays in it).
+    fn sample_through(&self, pass: &Pass, obs: &Tensor, eps: &Tensor) -> SquashedSample {
+        let out = pass.forward(&self.actor.mlp, ActorNet::GAUSSIAN_ACTIVATIONS, obs);
+        let act = eps.size()[1];
+        SquashedSample::new(&out.narrow(1, 0, act), &out.narrow(1, act, act), eps, self.log_std_range())
     }
 
     fn log_std_range(&self) -> (f64, f64) {
@@ -98,19 +175,57 @@ impl Sac {
     }
 
     /// The soft TD targets of a batch with the next actions' noise `eps` (no gradient).
-    pub fn targets(&self, batch: &Batch, eps: &Tensor, alpha: &Tensor) -> Tensor {
-        tch::no_grad(|| {
-            let (next_action, next_log_prob) = sample_with_log_prob(&self.actor, &batch.next_obs, eps, self.log_std_range());
-            let q_next = self.twins.target_min(&batch.next_obs, &next_action) - next_log_prob * alpha;
-            td_target(&batch.reward, &batch.terminated, &q_next, self.gamma)
-        })
+    pub fn targets(&mut self, batch: &Batch, eps: &Tensor, alpha: &Tensor) -> Tensor {
+        self.ensure_passes(batch.size());
+        tch::no_grad(|| self.targets_through(self.passes.as_ref().expect("made above"), batch, eps, alpha))
+    }
+
+    fn targets_through(&self, passes: &Passes, batch: &Batch, eps: &Tensor, alpha: &Tensor) -> Tensor {
+        let next = self.sample_through(&passes.next_actor, &batch.next_obs, eps);
+        let x = passes.target_critics[0].assemble_input(&[&batch.next_obs, &next.action]);
+        let [q1, q2] = [0, 1].map(|i| passes.target_critics[i].forward(&self.twins.targets[i].mlp, CriticNet::ACTIVATIONS, x));
+        td_target(&batch.reward, &batch.terminated, &(q1.minimum(q2) - next.log_prob * alpha), self.gamma)
     }
 
     /// One step of both critics on `batch`; returns the first critic's loss and mean Q.
     fn critic_step(&mut self, batch: &Batch, alpha: &Tensor, rng: &mut dyn rand::RngCore) -> (Tensor, Tensor) {
         let eps = standard_normal(rng, batch.size() as i64, batch.action.size()[1], batch.action.device());
-        let y = self.targets(batch, &eps, alpha);
-        self.twins.step(batch, &y)
+        let passes = self.passes.as_ref().expect("made before the update");
+        let y = self.targets_through(passes, batch, &eps, alpha);
+        self.twins.step_through(&passes.critics, batch, &y)
+    }
+
+    /// One Adam step of log alpha on L_alpha, whose gradient is -mean (log pi + H_target).
+    fn temperature_step(&mut self, log_prob: &Tensor) {
+        let gradient = -(log_prob + self.target_entropy).mean(Kind::Float);
+        self.log_alpha.gradients().shallow_clone().copy_(&gradient.view([1]));
+        self.alpha_opt.step(&mut self.log_alpha);
+    }
+
+    /// L_pi = mean (alpha log pi(a~|s) - min_i Qi(s, a~)) through the critics as they stand,
+    /// with the actor's parameter gradients written into its gradient buffer (no critic's);
+    /// `sample` is a~ from the latest forward pass of `passes.actor`, on `obs` with noise `eps`.
+    fn actor_gradients(&self, passes: &Passes, obs: &Tensor, sample: &SquashedSample, alpha: &Tensor) -> Tensor {
+        let rows = obs.size()[0] as f64;
+        let (obs_dim, act) = (obs.size()[1], sample.action.size()[1]);
+        let x = passes.actor_critics[0].assemble_input(&[obs, &sample.action]);
+        let [q1, q2] = [0, 1].map(|i| passes.actor_critics[i].forward(&self.twins.critics[i].mlp, CriticNet::ACTIVATIONS, x));
+        let loss = (&sample.log_prob * alpha - q1.minimum(q2)).mean(Kind::Float);
+        // torch.minimum's gradient: to the smaller, halved on a tie.
+        let first_weight = q1.lt_tensor(q2).to_kind(Kind::Float) + q1.eq_tensor(q2).to_kind(Kind::Float) * 0.5;
+        let q_grads = [&first_weight * (-1.0 / rows), (1.0 - &first_weight) * (-1.0 / rows)];
+        let mut action_grad = Tensor::zeros_like(&sample.action);
+        for (i, q_grad) in q_grads.iter().enumerate() {
+            passes.actor_critics[i].backward(&self.twins.critics[i].mlp, CriticNet::ACTIVATIONS, x, q_grad, Wanted::InputGradient);
+            action_grad += passes.actor_critics[i].input_grad().narrow(1, obs_dim, act);
+        }
+        let a = &sample.action;
+        let alpha_per_row = alpha / rows;
+        let u_grad = action_grad * (1.0 - a.square()) + a * &alpha_per_row * 2.0;
+        let log_std_grad = (&u_grad * &sample.std_eps - &alpha_per_row) * sample.log_std_in_range.to_kind(Kind::Float);
+        let _ = Tensor::cat_out(&passes.actor_output_grad, &[&u_grad, &log_std_grad], 1);
+        passes.actor.backward(&self.actor.mlp, ActorNet::GAUSSIAN_ACTIVATIONS, obs, &passes.actor_output_grad, Wanted::ParameterGradients);
+        loss
     }
 }
 
@@ -119,23 +234,24 @@ impl Algorithm for Sac {
     /// the actor step through the updated critics, then the soft updates of both targets.
     fn update(&mut self, critic_batches: &[Batch], _q_max: &QMax, rng: &mut dyn rand::RngCore) -> UpdateFigures {
         let (last, earlier) = critic_batches.split_last().expect("at least one batch per update");
-        for batch in earlier {
+        self.ensure_passes(last.size());
+        tch::no_grad(|| {
+            for batch in earlier {
+                let alpha = self.alpha_now();
+                let _ = self.critic_step(batch, &alpha, rng);
+            }
+            let eps = standard_normal(rng, last.size() as i64, last.action.size()[1], last.action.device());
+            let sample = self.sample_through(&self.passes.as_ref().expect("made above").actor, &last.obs, &eps);
             let alpha = self.alpha_now();
-            let _ = self.critic_step(batch, &alpha, rng);
-        }
-        let eps = standard_normal(rng, last.size() as i64, last.action.size()[1], last.action.device());
-        let (action, log_prob) = sample_with_log_prob(&self.actor, &last.obs, &eps, self.log_std_range());
-        let alpha = self.alpha_now();
-        if self.settings.alpha_lr > 0.0 {
-            let loss = self.temperature_loss(&log_prob);
-            self.log_alpha.compute_gradients(&loss);
-            self.alpha_opt.step(&mut self.log_alpha);
-        }
-        let (critic_loss, mean_q) = self.critic_step(last, &alpha, rng);
-        let actor_loss = (&log_prob * &alpha - self.twins.min(&last.obs, &action)).mean(Kind::Float);
-        descend(&mut self.actor.mlp, &mut self.actor_opt, &actor_loss);
-        self.twins.soft_update(self.tau);
-        UpdateFigures { critic_loss, actor_loss: actor_loss.detach(), mean_q, target_clipped_share: None, rates: None, warmup_share: last.warmup_share() }
+            if self.settings.alpha_lr > 0.0 {
+                self.temperature_step(&sample.log_prob);
+            }
+            let (critic_loss, mean_q) = self.critic_step(last, &alpha, rng);
+            let actor_loss = self.actor_gradients(self.passes.as_ref().expect("made above"), &last.obs, &sample, &alpha);
+            self.actor_opt.step(&mut self.actor.mlp.flat);
+            self.twins.soft_update(self.tau);
+            UpdateFigures { critic_loss, actor_loss, mean_q, target_clipped_share: None, rates: None, warmup_share: last.warmup_share() }
+        })
     }
 
     fn policy(&self) -> &ActorNet {
@@ -261,7 +377,7 @@ mod tests {
     #[test]
     fn soft_targets_subtract_alpha_log_pi_at_the_sampled_next_action() {
         let _generator = crate::test_generator::hold();
-        let s = sac(2, 4, 2);
+        let mut s = sac(2, 4, 2);
         let buf = random_buffer(64, 4, 2, 3);
         let batch = buf.gather(&(0..64).collect::<Vec<_>>(), Device::Cpu);
         let eps = standard_normal(&mut ChaCha8Rng::seed_from_u64(4), 64, 2, Device::Cpu);
@@ -271,6 +387,62 @@ mod tests {
         let soft = q1.forward(&batch.next_obs, &a).minimum(&q2.forward(&batch.next_obs, &a)) - lp * 0.3;
         let expected = td_target(&batch.reward, &batch.terminated, &soft, 0.95);
         assert!((y - expected).abs().max().double_value(&[]) < 1e-5);
+    }
+
+    /// The update by autograd: the same steps in the same order, with the same draws.
+    fn autograd_update(s: &mut Sac, batch: &Batch, rng: &mut dyn rand::RngCore) -> (Tensor, Tensor) {
+        let eps = standard_normal(rng, batch.size() as i64, batch.action.size()[1], Device::Cpu);
+        let (action, log_prob) = sample_with_log_prob(&s.actor, &batch.obs, &eps, s.log_std_range());
+        let alpha = s.alpha_now();
+        let loss = s.temperature_loss(&log_prob);
+        s.log_alpha.compute_gradients(&loss);
+        s.alpha_opt.step(&mut s.log_alpha);
+        let next_eps = standard_normal(rng, batch.size() as i64, batch.action.size()[1], Device::Cpu);
+        let y = tch::no_grad(|| {
+            let (next_action, next_log_prob) = sample_with_log_prob(&s.actor, &batch.next_obs, &next_eps, s.log_std_range());
+            td_target(&batch.reward, &batch.terminated, &(s.twins.target_min(&batch.next_obs, &next_action) - next_log_prob * &alpha), s.gamma)
+        });
+        let (critic_loss, _) = s.twins.step(batch, &y);
+        let actor_loss = (&log_prob * &alpha - s.twins.min(&batch.obs, &action)).mean(Kind::Float);
+        crate::algorithms::descend(&mut s.actor.mlp, &mut s.actor_opt, &actor_loss);
+        s.twins.soft_update(s.tau);
+        (critic_loss, actor_loss.detach())
+    }
+
+    #[test]
+    fn updates_follow_the_autograd_update_closely_over_several_steps() {
+        let _generator = crate::test_generator::hold();
+        let buf = random_buffer(512, 4, 2, 14);
+        let batches: Vec<Batch> = (0..4).map(|k| buf.gather(&(k * 128..k * 128 + 128).collect::<Vec<_>>(), Device::Cpu)).collect();
+        tch::manual_seed(15);
+        let mut ours = sac(15, 4, 2);
+        let mut theirs = sac(15, 4, 2);
+        for (mine, other) in ours.networks().into_iter().zip(theirs.networks_mut()) {
+            tch::no_grad(|| other.1.flat.copy_from(&mine.1.flat));
+        }
+        // A log sigma range of the initial actor's middle half, so that the clamp binds for
+        // some elements and not for others.
+        let raw_log_std = ours.actor.gaussian(&batches[0].obs).1.flatten(0, -1);
+        let quantile = |q: f64| raw_log_std.quantile_scalar(q, None, false, "linear").double_value(&[]);
+        for s in [&mut ours, &mut theirs] {
+            (s.settings.log_std_min, s.settings.log_std_max) = (quantile(0.25), quantile(0.75));
+        }
+        let (mut our_rng, mut their_rng) = (ChaCha8Rng::seed_from_u64(16), ChaCha8Rng::seed_from_u64(16));
+        for batch in batches.iter().chain(&batches) {
+            let figures = ours.update(std::slice::from_ref(batch), &QMax::default(), &mut our_rng);
+            let (critic_loss, actor_loss) = autograd_update(&mut theirs, batch, &mut their_rng);
+            for (name, a, b) in [("critic loss", &figures.critic_loss, &critic_loss), ("actor loss", &figures.actor_loss, &actor_loss)] {
+                let (a, b) = (a.double_value(&[]), b.double_value(&[]));
+                assert!((a - b).abs() <= 1e-4 * b.abs().max(1.0), "{name}: {a} vs {b}");
+            }
+            assert!((ours.alpha() - theirs.alpha()).abs() < 1e-6, "alpha: {} vs {}", ours.alpha(), theirs.alpha());
+        }
+        // Adam's first steps are about lr sign(g): a gradient at rounding level may flip an
+        // element, so the networks are compared by their mean difference.
+        for ((name, a), (_, b)) in ours.networks().into_iter().zip(theirs.networks()) {
+            let moved = (a.flat.values() - b.flat.values()).abs().mean(Kind::Float).double_value(&[]);
+            assert!(moved < 2e-6, "{name}: mean difference {moved}");
+        }
     }
 
     #[test]
