@@ -20,7 +20,7 @@
 //!   dL_pi/dlog sigma = (dL_pi/du sigma eps - alpha / B) [lo <= log sigma <= hi]
 //!   dL_alpha/dlog alpha = -mean (log pi + H_target)
 
-use super::twin_critics::TwinCritics;
+use super::twin_critics::{TwinCritics, TwinPasses};
 use super::{Algorithm, Checkpointed, standard_normal};
 use crate::adam::Adam;
 use crate::algorithms::ddpg::td_target;
@@ -78,10 +78,7 @@ struct Passes {
     /// The actor's Gaussian at s' (the targets) and at s (the actor step).
     next_actor: Pass,
     actor: Pass,
-    /// Q1'(s', a') and Q2'(s', a'), both on the first one's assembled input.
-    target_critics: [Pass; 2],
-    /// Q1(s, a) and Q2(s, a) of the critic step, both on the first one's assembled input.
-    critics: [Pass; 2],
+    twins: TwinPasses,
     /// Q1(s, a~) and Q2(s, a~) of the actor step, a~ ~ pi(s), on the first one's input.
     actor_critics: [Pass; 2],
     /// dL_pi / d(mean, raw log sigma), the actor's output gradient.
@@ -96,8 +93,7 @@ impl Passes {
         Self {
             next_actor: Pass::new(rows, a, device),
             actor: Pass::new(rows, a, device),
-            target_critics: [critic_pass(), critic_pass()],
-            critics: [critic_pass(), critic_pass()],
+            twins: TwinPasses::new(rows, critic),
             actor_critics: [critic_pass(), critic_pass()],
             actor_output_grad: Tensor::zeros([rows as i64, a[3]], (Kind::Float, device)),
         }
@@ -182,9 +178,8 @@ impl Sac {
 
     fn targets_through(&self, passes: &Passes, batch: &Batch, eps: &Tensor, alpha: &Tensor) -> Tensor {
         let next = self.sample_through(&passes.next_actor, &batch.next_obs, eps);
-        let x = passes.target_critics[0].assemble_input(&[&batch.next_obs, &next.action]);
-        let [q1, q2] = [0, 1].map(|i| passes.target_critics[i].forward(&self.twins.targets[i].mlp, CriticNet::ACTIVATIONS, x));
-        td_target(&batch.reward, &batch.terminated, &(q1.minimum(q2) - next.log_prob * alpha), self.gamma)
+        let q_next = self.twins.target_min_through(&passes.twins, &batch.next_obs, &next.action) - next.log_prob * alpha;
+        td_target(&batch.reward, &batch.terminated, &q_next, self.gamma)
     }
 
     /// One step of both critics on `batch`; returns the first critic's loss and mean Q.
@@ -192,7 +187,7 @@ impl Sac {
         let eps = standard_normal(rng, batch.size() as i64, batch.action.size()[1], batch.action.device());
         let passes = self.passes.as_ref().expect("made before the update");
         let y = self.targets_through(passes, batch, &eps, alpha);
-        self.twins.step_through(&passes.critics, batch, &y)
+        self.twins.step_through(&passes.twins, batch, &y)
     }
 
     /// One Adam step of log alpha on L_alpha, whose gradient is -mean (log pi + H_target).

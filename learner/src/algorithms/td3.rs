@@ -14,7 +14,7 @@
 //! reported is that of the latest actor step (as Stable-Baselines3 logs it): nothing runs on
 //! the other steps to report it.
 
-use super::twin_critics::TwinCritics;
+use super::twin_critics::{TwinCritics, TwinPasses};
 use super::{Algorithm, Checkpointed, standard_normal};
 use crate::adam::Adam;
 use crate::algorithms::ddpg::td_target;
@@ -32,23 +32,16 @@ use tch::{Device, Kind, Tensor};
 struct Passes {
     /// mu'(s').
     target_actor: Pass,
-    /// Q1'(s', a') and Q2'(s', a'), both on the first one's assembled input.
-    target_critics: [Pass; 2],
-    /// Q1(s, a) and Q2(s, a), both on the first one's assembled input.
-    critics: [Pass; 2],
+    twins: TwinPasses,
     /// mu(s) and Q1(s, mu(s)) of the actor step.
     actor_step: ActorStepPasses,
 }
 
 impl Passes {
     fn new(rows: usize, actor: &ActorNet, critic: &CriticNet) -> Self {
-        let device = actor.device();
-        let (a, c) = (actor.mlp.sizes(), critic.mlp.sizes());
-        let critic_pass = || Pass::new(rows, c, device);
         Self {
-            target_actor: Pass::new(rows, a, device),
-            target_critics: [critic_pass(), critic_pass()],
-            critics: [critic_pass(), critic_pass()],
+            target_actor: Pass::new(rows, actor.mlp.sizes(), actor.device()),
+            twins: TwinPasses::new(rows, critic),
             actor_step: ActorStepPasses::new(rows, &actor.mlp, &critic.mlp),
         }
     }
@@ -116,9 +109,7 @@ impl Td3 {
     fn targets_through(&self, passes: &Passes, batch: &Batch, noise: &Tensor) -> Tensor {
         let mu_target = passes.target_actor.forward(&self.actor_target.mlp, ActorNet::ACTIVATIONS, &batch.next_obs);
         let next_action = self.smoothed(mu_target, noise);
-        let x = passes.target_critics[0].assemble_input(&[&batch.next_obs, &next_action]);
-        let [q1, q2] = [0, 1].map(|i| passes.target_critics[i].forward(&self.twins.targets[i].mlp, CriticNet::ACTIVATIONS, x));
-        td_target(&batch.reward, &batch.terminated, &q1.minimum(q2), self.gamma)
+        td_target(&batch.reward, &batch.terminated, &self.twins.target_min_through(&passes.twins, &batch.next_obs, &next_action), self.gamma)
     }
 
     /// One step of both critics on `batch`; returns the first critic's loss and mean Q.
@@ -127,7 +118,7 @@ impl Td3 {
         let passes = self.passes.as_ref().expect("made before the update");
         let y = self.targets_through(passes, batch, &noise);
         self.critic_steps += 1;
-        self.twins.step_through(&passes.critics, batch, &y)
+        self.twins.step_through(&passes.twins, batch, &y)
     }
 
     /// L_mu = -mean Q1(s, mu(s)) through the critic as it stands (no gradient).

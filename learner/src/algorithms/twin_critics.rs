@@ -11,6 +11,21 @@ use cocrit_protocol::ActorLayout;
 use cocrit_protocol::config::LearnerSection;
 use tch::{Device, Kind, Tensor};
 
+/// The buffers of the twin critics' written-out passes (`backprop`) for batches of one size:
+/// the targets' at (s', a') and the critics' at (s, a), each pair on its first pass's
+/// assembled input.
+pub struct TwinPasses {
+    targets: [Pass; 2],
+    critics: [Pass; 2],
+}
+
+impl TwinPasses {
+    pub fn new(rows: usize, critic: &CriticNet) -> Self {
+        let pass = || Pass::new(rows, critic.mlp.sizes(), critic.mlp.device());
+        Self { targets: [pass(), pass()], critics: [pass(), pass()] }
+    }
+}
+
 /// Two critics, their targets and optimizers.
 pub struct TwinCritics {
     pub critics: [CriticNet; 2],
@@ -54,12 +69,19 @@ impl TwinCritics {
         first.expect("two critics")
     }
 
-    /// [`Self::step`] with the gradients of written-out passes (`backprop`), both critics on
-    /// the first pass's assembled input (no autograd: call under `no_grad`).
-    pub fn step_through(&mut self, passes: &[Pass; 2], batch: &Batch, y: &Tensor) -> (Tensor, Tensor) {
-        let x = passes[0].assemble_input(&[&batch.obs, &batch.action]);
+    /// [`Self::target_min`] through written-out passes (no autograd: call under `no_grad`).
+    pub fn target_min_through(&self, passes: &TwinPasses, obs: &Tensor, action: &Tensor) -> Tensor {
+        let x = passes.targets[0].assemble_input(&[obs, action]);
+        let [q1, q2] = [0, 1].map(|i| passes.targets[i].forward(&self.targets[i].mlp, CriticNet::ACTIVATIONS, x));
+        q1.minimum(q2)
+    }
+
+    /// [`Self::step`] with the gradients of written-out passes (no autograd: call under
+    /// `no_grad`).
+    pub fn step_through(&mut self, passes: &TwinPasses, batch: &Batch, y: &Tensor) -> (Tensor, Tensor) {
+        let x = passes.critics[0].assemble_input(&[&batch.obs, &batch.action]);
         let mut first = None;
-        for ((critic, opt), pass) in self.critics.iter_mut().zip(&mut self.opts).zip(passes) {
+        for ((critic, opt), pass) in self.critics.iter_mut().zip(&mut self.opts).zip(&passes.critics) {
             let figures = squared_error_gradients(pass, &critic.mlp, x, y);
             opt.step(&mut critic.mlp.flat);
             first.get_or_insert(figures);
