@@ -4,7 +4,9 @@
 # e.g.  idp-ddpg-s0  --env inverted_double_pendulum --algo ddpg --seed 0 --steps 200000
 # Each run goes to OUT/NAME (its launcher's stderr to OUT/NAME.stderr); a run whose
 # OUT/NAME/summary.json exists is skipped, so the same command picks an interrupted grid up
-# again (an unfinished run dir is moved aside to OUT/NAME.partial-TIME and run anew).
+# again: an unfinished run that left a checkpoint is resumed from it (`--resume`, with the same
+# binaries only: never mix builds within a run), one without is moved aside to
+# OUT/NAME.partial-TIME and run anew.
 #   deploy/experiments/grid.sh --plan deploy/experiments/plans/idp-variants.plan --out runs/idp --jobs 2
 # COCRIT_LAUNCH=path/to/cocrit-launch runs frozen binaries (the default builds and runs the
 # working tree's, once, before the first run).
@@ -37,9 +39,15 @@ run_one() {
     local name="$1"; shift
     local dir="$out/$name"
     [ -f "$dir/summary.json" ] && { echo "skip $name (done)"; return 0; }
-    [ -e "$dir" ] && mv "$dir" "$dir.partial-$(date +%Y%m%d-%H%M%S)"
-    echo "start $name $(date +%H:%M:%S)"
-    if "$launch" --run-dir "$dir" "$@" 2> "$dir.stderr" > /dev/null; then
+    local how=(--run-dir "$dir" "$@")
+    if [ -f "$dir/config.toml" ] && compgen -G "$dir/checkpoints/*/state.bin" > /dev/null; then
+        how=(--resume "$dir")
+        echo "resume $name $(date +%H:%M:%S)"
+    else
+        [ -e "$dir" ] && mv "$dir" "$dir.partial-$(date +%Y%m%d-%H%M%S)"
+        echo "start $name $(date +%H:%M:%S)"
+    fi
+    if "$launch" "${how[@]}" 2>> "$dir.stderr" > /dev/null; then
         echo "done $name $(date +%H:%M:%S)"
     else
         echo "FAILED $name (exit $?; see $dir.stderr)"; return 1
