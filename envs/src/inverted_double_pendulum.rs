@@ -8,19 +8,13 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
-use crate::bullet::{drag_factor, limit_softness, limit_violation, pendulum_world};
+use crate::bullet::drag::{drag_factor, drag_force};
+use crate::cart_pole::{CART_INERTIA, CART_MASS, CartPoleWorld, Pole, build_cart_pole, cart_capsule, pole_capsule, set_slider_limit_correction};
 use crate::world_copy::WorldCopy;
 use crate::{Env, EnvError, EnvSpec, StepOutcome};
 
-/// Env step = one physics step (PyBullet: timestep 0.0165, frame_skip 1).
-const TIMESTEP: f32 = 0.0165;
-const GRAVITY: f32 = 9.8;
 /// Slider force per unit of action: 200 · clip(a, −1, 1) N.
 const FORCE_PER_ACTION: f32 = 200.0;
-const SLIDER_RANGE: [f32; 2] = [-1.0, 1.0];
-/// Cart capsule r 0.1, half-length 0.1 along x; its inertia never matters, it only slides.
-const CART_MASS: f32 = 10.472;
-const CART_INERTIA: [f32; 3] = [0.06981, 0.17453, 0.17453];
 /// Each pole: capsule (0,0,0)–(0,0,0.6), r 0.045, PyBullet's mass and COM-frame inertia [M].
 const POLE_MASS: f32 = 4.1987;
 const POLE_LENGTH: f32 = 0.6;
@@ -96,41 +90,16 @@ impl InvertedDoublePendulum {
 
     /// Builds the pendulum. Call [`Env::reset`] before the first step.
     pub fn new() -> Self {
-        let mut world = pendulum_world(TIMESTEP, GRAVITY);
-        // No colliders: nothing in this env touches anything (PyBullet: contype 0).
-        let body = |world: &mut PhysicsWorld, z: f32, com: Vector, mass: f32, inertia: [f32; 3]| {
-            world.insert_body(
-                RigidBodyBuilder::dynamic()
-                    .translation(Vector::new(0.0, 0.0, z))
-                    .additional_mass_properties(MassProperties::new(com, mass, Vector::from_array(inertia)))
-                    .can_sleep(false),
-            )
-        };
         let pole_com = Vector::new(0.0, 0.0, 0.5 * POLE_LENGTH);
-        let rail = world.insert_body(RigidBodyBuilder::fixed());
-        let cart = body(&mut world, 0.0, Vector::ZERO, CART_MASS, CART_INERTIA);
-        let pole = body(&mut world, 0.0, pole_com, POLE_MASS, POLE_INERTIA);
-        let pole2 = body(&mut world, POLE_LENGTH, pole_com, POLE_MASS, POLE_INERTIA);
-        for handle in [cart, pole, pole2] {
-            world.bodies[handle].recompute_mass_properties_from_colliders(&world.colliders);
-        }
-        let mut insert = |parent, child, joint: GenericJoint| {
-            world
-                .insert_multibody_joint(parent, child, joint)
-                .expect("each body is fresh with one parent, so no joint closes a loop")
+        let pole = |base_height: f32| Pole {
+            base_height,
+            mass: POLE_MASS,
+            com: pole_com,
+            inertia: POLE_INERTIA,
+            anchor_below: Vector::new(0.0, 0.0, base_height),
         };
-        let slider = insert(rail, cart, PrismaticJointBuilder::new(Vector::X).limits(SLIDER_RANGE).into());
-        let hinge = insert(cart, pole, RevoluteJointBuilder::new(Vector::Y).into());
-        let hinge2 = insert(
-            pole,
-            pole2,
-            RevoluteJointBuilder::new(Vector::Y).local_anchor1(Vector::new(0.0, 0.0, POLE_LENGTH)).into(),
-        );
-        let (multibody, _) = world.multibody_joints.get_mut(hinge2).expect("just inserted");
-        // Collapse the fixed root's placeholder free DoFs, so the multibody has exactly 3 DoFs.
-        multibody.forward_kinematics(&world.bodies, true);
-        // PyBullet ignores the MJCF joint damping; rapier gives revolute DoFs 0.1 by default.
-        multibody.damping_mut().fill(0.0);
+        let CartPoleWorld { world, cart, poles, slider, hinges } = build_cart_pole(&[pole(0.0), pole(POLE_LENGTH)]);
+        let (pole, pole2, hinge, hinge2) = (poles[0], poles[1], hinges[0], hinges[1]);
         let pristine = WorldCopy::of(&world);
         let pole_inertia = Vector::from_array(POLE_INERTIA);
         Self {
@@ -191,20 +160,12 @@ impl InvertedDoublePendulum {
             let body = &mut self.world.bodies[self.bodies[index]];
             body.reset_forces(false);
             body.reset_torques(false);
-            body.add_force(-self.masses[index] * linvel * drag_factor(linvel.length()), false);
+            body.add_force(drag_force(self.masses[index], linvel), false);
             // The poles only turn about y, a principal axis at every angle.
             body.add_torque(-self.inertias[index] * angvel * drag_factor(angvel.length()), false);
         }
         // TORQUE_CONTROL on the slider: its reaction acts on the fixed rail, which nothing moves.
         self.world.bodies[self.bodies[0]].add_force(Vector::new(slider_force, 0.0, 0.0), false);
-    }
-
-    /// Bullet's limit correction for the violation at slider position `x`.
-    fn set_limit_correction(&mut self, x: f32) {
-        let (multibody, cart_link) =
-            self.world.multibody_joints.get_mut(self.joints[0]).expect("the slider lives as long as the env");
-        let cart = multibody.link_mut(cart_link).expect("a joint's link belongs to its multibody");
-        cart.joint.data.softness = limit_softness(limit_violation(x, SLIDER_RANGE), TIMESTEP);
     }
 
 }
@@ -248,7 +209,7 @@ impl Env for InvertedDoublePendulum {
         Self::SPEC.check_step(action, obs, self.episode_over, self.steps)?;
         let x = self.state().x;
         self.apply_forces(FORCE_PER_ACTION * action[0].clamp(-1.0, 1.0));
-        self.set_limit_correction(x);
+        set_slider_limit_correction(&mut self.world, self.joints[0], x);
         self.world.step();
         self.steps += 1;
 
@@ -279,23 +240,12 @@ impl Env for InvertedDoublePendulum {
         self.blew_up
     }
 
-    fn shapes(&self) -> Vec<crate::Shape> {
-        self.shapes_from_body_poses()
-    }
-}
-
-impl InvertedDoublePendulum {
     /// The cart and the two pole capsules at the bodies' poses (this world has no colliders).
-    fn shapes_from_body_poses(&self) -> Vec<crate::Shape> {
+    fn shapes(&self) -> Vec<crate::Shape> {
         const POLE_RADIUS: f32 = 0.045;
         let [cart, poles @ ..] = self.bodies.map(|handle| *self.world.bodies[handle].position());
-        let cart_shape = crate::bullet::cart_capsule(&cart);
-        let pole_shapes = poles.map(|pole| crate::Shape::Capsule {
-            a: pole.translation.to_array(),
-            b: (pole * Vector::new(0.0, 0.0, POLE_LENGTH)).to_array(),
-            radius: POLE_RADIUS,
-        });
-        std::iter::once(cart_shape).chain(pole_shapes).collect()
+        let pole_shapes = poles.map(|pole| pole_capsule(&pole, Vector::new(0.0, 0.0, POLE_LENGTH), POLE_RADIUS));
+        std::iter::once(cart_capsule(&cart)).chain(pole_shapes).collect()
     }
 }
 

@@ -7,22 +7,15 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
-use crate::bullet::{drag_factor, limit_softness, limit_violation, pendulum_world};
+use crate::bullet::drag::{drag_factor, drag_force};
+use crate::cart_pole::{CART_MASS, CartPoleWorld, Pole, build_cart_pole, cart_capsule, pole_capsule, set_slider_limit_correction};
 use crate::{Env, EnvError, EnvSpec, StepOutcome};
 
-/// Env step = one physics step (PyBullet: timestep 0.0165, frame_skip 1).
-const TIMESTEP: f32 = 0.0165;
-const GRAVITY: f32 = 9.8;
 /// Slider force per unit of action: 100 · clip(a, −1, 1) N.
 const FORCE_PER_ACTION: f32 = 100.0;
-const SLIDER_RANGE: [f32; 2] = [-1.0, 1.0];
 
-// The slider limit behaves as Bullet's (`crate::bullet::limit_softness`): a small bounce, and no
-// correction of violations deeper than 0.04 m (pushed at full force, the cart rests at x = 1.05).
+// The world, the slider limit (Bullet's) and the step are `crate::cart_pole`'s.
 
-/// Cart capsule r 0.1, half-length 0.1 along x. Its inertia never matters: the cart only slides.
-const CART_MASS: f32 = 10.472;
-const CART_INERTIA: [f32; 3] = [0.06981, 0.17453, 0.17453];
 /// Pole capsule (0,0,0)–(0.001,0,0.6), r 0.049: PyBullet's mass, COM and COM-frame inertia.
 const POLE_MASS: f32 = 5.0186;
 const POLE_COM: [f32; 3] = [0.0005, 0.0, 0.3];
@@ -30,7 +23,7 @@ const POLE_COM: [f32; 3] = [0.0005, 0.0, 0.3];
 // axis-aligned.
 const POLE_INERTIA: [f32; 3] = [0.26639, 0.26654, 0.02665];
 
-// PyBullet's btMultiBody drag acts on the cart and the pole (`crate::bullet::drag_factor`).
+// PyBullet's btMultiBody drag acts on the cart and the pole (`crate::bullet::drag`).
 
 /// Reset angle: hanging down (θ = 0 is upright), plus U(−0.1, 0.1).
 #[allow(clippy::approx_constant)] // PyBullet's literal, not π
@@ -86,50 +79,15 @@ impl InvertedPendulumSwingup {
 
     /// Builds the cart-pole. Call [`Env::reset`] before the first step.
     pub fn new() -> Self {
-        let mut world = pendulum_world(TIMESTEP, GRAVITY);
-
-        // No colliders: nothing in this env touches anything (PyBullet: contype 0).
-        let rail = world.insert_body(RigidBodyBuilder::fixed());
-        let cart = world.insert_body(
-            RigidBodyBuilder::dynamic()
-                .additional_mass_properties(MassProperties::new(
-                    Vector::ZERO,
-                    CART_MASS,
-                    Vector::from_array(CART_INERTIA),
-                ))
-                .can_sleep(false),
-        );
-        let pole = world.insert_body(
-            RigidBodyBuilder::dynamic()
-                .additional_mass_properties(MassProperties::new(
-                    Vector::from_array(POLE_COM),
-                    POLE_MASS,
-                    Vector::from_array(POLE_INERTIA),
-                ))
-                .can_sleep(false),
-        );
-        for body in [cart, pole] {
-            world.bodies[body].recompute_mass_properties_from_colliders(&world.colliders);
-        }
-
-        // Reduced coordinates, as PyBullet's Featherstone multibody: rail (fixed root) → slider
-        // along x → cart → unlimited hinge about y at the cart origin → pole.
-        let slider = world
-            .insert_multibody_joint(
-                rail,
-                cart,
-                PrismaticJointBuilder::new(Vector::X).limits(SLIDER_RANGE),
-            )
-            .expect("the rail and the cart are fresh bodies, so the slider closes no loop");
-        let hinge = world
-            .insert_multibody_joint(cart, pole, RevoluteJointBuilder::new(Vector::Y))
-            .expect("the pole is a fresh body, so the hinge closes no loop");
-        let (multibody, _) = world.multibody_joints.get_mut(hinge).expect("the hinge was just inserted");
-        // Collapse the fixed root's placeholder free DoFs, so the multibody has exactly 2 DoFs.
-        multibody.forward_kinematics(&world.bodies, true);
-        // PyBullet ignores the MJCF joint damping; rapier gives revolute DoFs 0.1 by default.
-        multibody.damping_mut().fill(0.0);
-
+        let pole = Pole {
+            base_height: 0.0,
+            mass: POLE_MASS,
+            com: Vector::from_array(POLE_COM),
+            inertia: POLE_INERTIA,
+            anchor_below: Vector::ZERO,
+        };
+        let CartPoleWorld { world, cart, poles, slider, hinges } = build_cart_pole(&[pole]);
+        let (pole, hinge) = (poles[0], hinges[0]);
         Self {
             world,
             cart,
@@ -181,25 +139,13 @@ impl InvertedPendulumSwingup {
         let arm_z = -POLE_COM[0] * sin + POLE_COM[2] * cos;
         let pole_velocity =
             Vector::new(state.x_dot + state.theta_dot * arm_z, 0.0, -state.theta_dot * arm_x);
-        let pole_drag = -POLE_MASS * pole_velocity * drag_factor(pole_velocity.length());
+        let pole_drag = drag_force(POLE_MASS, pole_velocity);
         let pole_drag_torque = -POLE_INERTIA[1] * state.theta_dot * drag_factor(state.theta_dot.abs());
         let pole = &mut self.world.bodies[self.pole];
         pole.reset_forces(false);
         pole.reset_torques(false);
         pole.add_force(pole_drag, true);
         pole.add_torque(Vector::new(0.0, pole_drag_torque, 0.0), true);
-    }
-
-    /// Bullet's limit correction for the violation at slider position `x`.
-    fn set_limit_correction(&mut self, x: f32) {
-        let softness = limit_softness(limit_violation(x, SLIDER_RANGE), TIMESTEP);
-        let (multibody, cart_link) = self
-            .world
-            .multibody_joints
-            .get_mut(self.slider)
-            .expect("the slider lives as long as the env");
-        let cart = multibody.link_mut(cart_link).expect("a joint's link belongs to its multibody");
-        cart.joint.data.softness = softness;
     }
 
     /// Index of `joint`'s single DoF in the multibody's generalized coordinates.
@@ -268,7 +214,7 @@ impl Env for InvertedPendulumSwingup {
         let slider_force = FORCE_PER_ACTION * action[0].clamp(-1.0, 1.0);
         let state = self.state();
         self.apply_forces(&state, slider_force);
-        self.set_limit_correction(state.x);
+        set_slider_limit_correction(&mut self.world, self.slider, state.x);
         self.world.step();
         self.steps += 1;
 
@@ -297,26 +243,13 @@ impl Env for InvertedPendulumSwingup {
         self.blew_up
     }
 
-    fn shapes(&self) -> Vec<crate::Shape> {
-        self.shapes_from_body_poses()
-    }
-}
-
-impl InvertedPendulumSwingup {
     /// The cart and pole capsules at the bodies' poses (this world has no colliders to read).
-    fn shapes_from_body_poses(&self) -> Vec<crate::Shape> {
+    fn shapes(&self) -> Vec<crate::Shape> {
         const POLE_TOP: [f32; 3] = [0.001, 0.0, 0.6];
         const POLE_RADIUS: f32 = 0.049;
         let cart = self.world.bodies[self.cart].position();
         let pole = self.world.bodies[self.pole].position();
-        vec![
-            crate::bullet::cart_capsule(cart),
-            crate::Shape::Capsule {
-                a: pole.translation.to_array(),
-                b: (pole * Vector::from_array(POLE_TOP)).to_array(),
-                radius: POLE_RADIUS,
-            },
-        ]
+        vec![cart_capsule(cart), pole_capsule(pole, Vector::from_array(POLE_TOP), POLE_RADIUS)]
     }
 }
 
@@ -325,7 +258,8 @@ mod tests {
     use std::f32::consts::PI;
 
     use super::*;
-    use crate::bullet::DRAG;
+    use crate::bullet::drag::DRAG;
+    use crate::cart_pole::{GRAVITY, SLIDER_RANGE, TIMESTEP};
     use crate::registry;
     use crate::rollout::trajectory_bits;
 

@@ -4,6 +4,7 @@
 //! This crate knows nothing of torch or IPC: actors step it, the learner only reads its specs.
 
 mod bullet;
+mod cart_pole;
 mod env;
 mod inverted_double_pendulum;
 mod inverted_pendulum_swingup;

@@ -22,6 +22,8 @@ use self::model::{
     TABLE_CENTER, TABLE_FRICTION, TABLE_HALF, TRAY_FRICTION, TRAY_PIECES, joint_rotation, rotation, shape,
     tray_piece, vector,
 };
+use crate::bullet::euler::euler_from_quaternion;
+use crate::bullet::world::z_up_world;
 use crate::world_copy::WorldCopy;
 use crate::{Env, EnvError, EnvSpec, StepOutcome};
 
@@ -150,7 +152,7 @@ impl Kuka {
             max_ccd_substeps: 0,
             ..IntegrationParameters::default()
         };
-        let mut world = crate::bullet::z_up_world(GRAVITY, integration_parameters);
+        let mut world = z_up_world(GRAVITY, integration_parameters);
         let statics =
             InteractionGroups::new(STATIC_GROUP, ROBOT_GROUP | BLOCK_GROUP, InteractionTestMode::And);
         let robot_groups =
@@ -494,22 +496,13 @@ impl Kuka {
     fn write_observation(&self, obs: &mut [f32]) {
         let gripper = self.link_pose(GRIPPER_LINK);
         let block_in_gripper = gripper.inverse() * self.block_pose();
-        let (roll, pitch, yaw) = euler_from_quaternion(gripper.rotation);
-        let (_, _, block_yaw) = euler_from_quaternion(block_in_gripper.rotation);
+        let (roll, pitch, yaw) = euler_from_quaternion::<f64>(gripper.rotation);
+        let (_, _, block_yaw) = euler_from_quaternion::<f64>(block_in_gripper.rotation);
         let p = gripper.translation;
         let b = block_in_gripper.translation;
         obs.copy_from_slice(&[p.x, p.y, p.z, roll, pitch, yaw, b.x, b.y, block_yaw]);
     }
 
-}
-
-/// PyBullet's `getEulerFromQuaternion` (roll, pitch, yaw with q = Rz·Ry·Rx), in f64 like it.
-fn euler_from_quaternion(rotation: Rotation) -> (f32, f32, f32) {
-    let [x, y, z, w] = [rotation.x, rotation.y, rotation.z, rotation.w].map(f64::from);
-    let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
-    let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
-    let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
-    (roll as f32, pitch as f32, yaw as f32)
 }
 
 impl Default for Kuka {
@@ -695,7 +688,7 @@ mod tests {
                 (0.549..0.671).contains(&block.translation.x)
                     && (-0.001..0.201).contains(&block.translation.y)
             );
-            let (_, _, yaw) = euler_from_quaternion(block.rotation);
+            let (_, _, yaw) = euler_from_quaternion::<f64>(block.rotation);
             let yaw = if yaw < 0.0 { yaw + std::f32::consts::TAU } else { yaw };
             assert!((1.57..4.72).contains(&yaw), "yaw {yaw}");
             seen_x.push(block.translation.x);

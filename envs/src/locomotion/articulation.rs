@@ -1,14 +1,18 @@
 //! The rapier side of a walker: builds the multibody of a [`Robot`] on a ground plane, applies
-//! hinge torques and Bullet's drag, steps it substep by substep with Bullet's constraint pass
-//! ([`super::constraint_pass`]) for the ground contacts and joint limits, and reads back the
-//! state. Differences from PyBullet are marked `[M]` where they arise.
+//! hinge torques and Bullet's drag, steps it substep by substep as Bullet does
+//! ([`crate::bullet::integrator`], with the constraint pass for the ground contacts and joint
+//! limits), and reads back the state. Differences from PyBullet are marked `[M]` where they arise.
 
 use rapier3d::prelude::*;
 
-use super::constraint_pass::{BodyFrame, ConstraintPass, ContactShape, LimitSpec, breaking_threshold};
-use super::explicit_dynamics::{ExplicitDynamics, InertialBody};
 use super::robot::{Robot, Root, Shape};
-use crate::bullet::drag_factor;
+use crate::bullet::constraint_pass::ConstraintPass;
+use crate::bullet::drag::{drag_factor, drag_force};
+use crate::bullet::explicit_dynamics::InertialBody;
+use crate::bullet::ground_contact::{BodyFrame, ContactShape, breaking_threshold};
+use crate::bullet::integrator::Integrator;
+use crate::bullet::limits::LimitSpec;
+use crate::bullet::world::z_up_world;
 use crate::world_copy::WorldCopy;
 
 /// PyBullet's env step: 4 substeps of 0.004125 s, each a rapier step of the multibody alone
@@ -99,15 +103,10 @@ pub(crate) struct Articulation {
     /// For every robot link, the index of the body that carries it.
     link_body: Vec<usize>,
     hinges: Vec<HingeJoint>,
-    /// Bullet's unconstrained substep, and its contacts and joint limits.
-    dynamics: ExplicitDynamics,
-    inertial: Vec<InertialBody>,
-    /// Per generalized velocity, the rate at which its coordinate advances with it: 1, or
-    /// 1 / |axis| for a hinge on an unnormalized axis (see [`HingeJoint::axis_length`]).
-    coordinate_rates: Vec<f32>,
-    /// Scratch: a substep's coordinate change.
-    displacement: Vec<f32>,
-    constraints: ConstraintPass,
+    /// Bullet's substep: unconstrained dynamics, contacts and joint limits. Its coordinate
+    /// rates are 1, or 1 / |axis| for a hinge on an unnormalized axis (see
+    /// [`HingeJoint::axis_length`]).
+    integrator: Integrator,
     /// Per body, its frame origin at the reset pose.
     origins: Vec<Vector>,
     /// Any joint of the multibody, to reach it.
@@ -120,7 +119,7 @@ impl Articulation {
     /// Builds `robot` at its reset pose (all hinges at 0), at rest.
     pub fn new(robot: &Robot) -> Self {
         // A world to hold the bodies and the multibody; rapier never steps it (see `step`).
-        let mut world = crate::bullet::z_up_world(GRAVITY, IntegrationParameters::default());
+        let mut world = z_up_world(GRAVITY, IntegrationParameters::default());
         // Which body carries each link: its own if hinged (or the torso), else its parent's.
         let mut link_body = Vec::with_capacity(robot.links.len());
         let mut body_links: Vec<usize> = Vec::new();
@@ -261,11 +260,7 @@ impl Articulation {
             bodies,
             link_body,
             hinges,
-            dynamics: ExplicitDynamics::new(ndofs, inertial.len()),
-            inertial,
-            coordinate_rates,
-            displacement: Vec::with_capacity(ndofs),
-            constraints,
+            integrator: Integrator::new(inertial, coordinate_rates, constraints),
             origins,
             multibody_key,
             pristine,
@@ -409,7 +404,7 @@ impl Articulation {
             rigid_body.reset_forces(false);
             rigid_body.reset_torques(false);
             let velocity = body_state.linvel;
-            rigid_body.add_force(-body.mass * velocity * drag_factor(velocity.length()), false);
+            rigid_body.add_force(drag_force(body.mass, velocity), false);
             let to_principal = body_state.pose.rotation * body.inertia_frame;
             let angvel_principal = to_principal.inverse() * body_state.angvel;
             let drag_torque =
@@ -424,9 +419,7 @@ impl Articulation {
         }
     }
 
-    /// Advances one env step: per substep, the contacts and limits at its start, the explicit
-    /// unconstrained velocity update, the constraint impulses, then the coordinates move with
-    /// the new velocities (semi-implicit Euler, as Bullet's).
+    /// Advances one env step: [`SUBSTEPS`] of Bullet's substeps ([`Integrator::substep`]).
     pub fn step(&mut self) {
         let gravity = self.world.gravity;
         for _ in 0..SUBSTEPS {
@@ -435,16 +428,7 @@ impl Articulation {
                 .multibody_joints
                 .get_mut(self.multibody_key)
                 .expect("the multibody lives as long as the world");
-            self.constraints.prepare(multibody);
-            self.dynamics.unconstrained_velocity(multibody, &self.world.bodies, &self.inertial, gravity, SUBSTEP);
-            self.constraints.solve(multibody, SUBSTEP);
-            self.displacement.clear();
-            self.displacement.extend(
-                multibody.generalized_velocity().iter().zip(&self.coordinate_rates).map(|(v, rate)| v * rate * SUBSTEP),
-            );
-            multibody.apply_displacements(&self.displacement);
-            multibody.forward_kinematics(&self.world.bodies, false);
-            multibody.update_rigid_bodies(&mut self.world.bodies, true);
+            self.integrator.substep(multibody, &mut self.world.bodies, gravity, SUBSTEP);
         }
     }
 
@@ -453,7 +437,7 @@ impl Articulation {
     /// quarantine included, so a seed fixes the trajectory bit for bit whatever came before.
     pub fn reset(&mut self, q: &[f32]) {
         self.pristine.restore(&mut self.world);
-        self.constraints.clear();
+        self.integrator.clear_contacts();
         let (multibody, _) = self
             .world
             .multibody_joints
@@ -475,7 +459,7 @@ impl Articulation {
     /// Whether robot link `link` has a contact point with the ground (a point of its manifolds,
     /// within its breaking threshold, as PyBullet's `getContactPoints` reports them).
     pub fn touches_ground(&self, link: usize) -> bool {
-        self.constraints.touches_ground(link)
+        self.integrator.constraints().touches_ground(link)
     }
 
     /// The rapier world, read-only (the renderer draws its colliders).
@@ -488,7 +472,7 @@ impl Articulation {
     pub fn dynamics_parts(&mut self) -> (&mut Multibody, &RigidBodySet, &[InertialBody]) {
         let (multibody, _) =
             self.world.multibody_joints.get_mut(self.multibody_key).expect("the multibody lives as long as the world");
-        (multibody, &self.world.bodies, &self.inertial)
+        (multibody, &self.world.bodies, self.integrator.inertial())
     }
 
     /// The multibody, for tests that break the state on purpose.

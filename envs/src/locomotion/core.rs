@@ -9,6 +9,7 @@ use rapier3d::prelude::{Rotation, Vector};
 
 use super::articulation::{Articulation, BodyState, PhysicsState, SUBSTEPS, TIMESTEP};
 use super::robot::{Robot, Root};
+use crate::bullet::euler::euler_from_quaternion;
 use crate::{Env, EnvError, EnvSpec, StepOutcome};
 
 /// The walk target, a kilometre down the x axis.
@@ -173,7 +174,7 @@ impl LocomotionEnv {
         let com = self.torso_com();
         WalkerReadings {
             torso_z: self.observed_point(0, com).z,
-            pitch: euler_from_quaternion(self.observed_rotation(0)).1,
+            pitch: euler_from_quaternion::<f32>(self.observed_rotation(0)).1,
             forward_velocity: torso.point_velocity(com).x,
             joint_positions: self.state.q.clone(),
             joint_velocities: self.state.q_dot.clone(),
@@ -250,7 +251,7 @@ impl LocomotionEnv {
         let torso_state = self.state.bodies[self.physics.body_of_link(0)];
         let com = self.torso_com();
         let observed_com = self.observed_point(0, com);
-        let (roll, pitch, yaw) = euler_from_quaternion(self.observed_rotation(0));
+        let (roll, pitch, yaw) = euler_from_quaternion::<f32>(self.observed_rotation(0));
         let parts_xy = self.parts_xy();
         let to_target = (WALK_TARGET[1] - parts_xy[1]).atan2(WALK_TARGET[0] - parts_xy[0]) as f32;
         let angle_to_target = to_target - yaw;
@@ -309,15 +310,6 @@ impl LocomotionEnv {
         self.reward_terms = REWARD_TERMS.map(|name| (name, 0.0));
         StepOutcome { reward: 0.0, terminated: true, truncated: false }
     }
-}
-
-/// PyBullet's `getEulerFromQuaternion` (roll, pitch, yaw with q = Rz·Ry·Rx).
-fn euler_from_quaternion(rotation: Rotation) -> (f32, f32, f32) {
-    let (x, y, z, w) = (rotation.x, rotation.y, rotation.z, rotation.w);
-    let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
-    let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
-    let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
-    (roll, pitch, yaw)
 }
 
 impl Env for LocomotionEnv {
