@@ -5,7 +5,7 @@
 
 use std::sync::{Mutex, MutexGuard};
 
-use cocrit_actors::env_tools::render::RgbFrames;
+use cocrit_envs::render::RgbFrames;
 use cocrit_envs::{Env, EnvSpec};
 use numpy::{PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray1};
 use pyo3::exceptions::PyRuntimeError;

@@ -6,7 +6,7 @@
 
 use std::sync::{Mutex, MutexGuard};
 
-use cocrit_actors::env_tools::render::RgbFrames;
+use cocrit_envs::render::RgbFrames;
 use cocrit_envs::{Env, EnvSpec};
 use numpy::{PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::PyRuntimeError;

@@ -1,6 +1,6 @@
 //! PyBullet's locomotion suite (Hopper, Walker2D, HalfCheetah, Ant) on one shared core: each
 //! robot is data ([`robot`], [`robots`]), built and stepped by [`articulation`] (a client of
-//! [`crate::bullet`]) and turned into PyBullet's observation and reward by [`core`].
+//! `crate::bullet`) and turned into PyBullet's observation and reward by [`core`].
 
 pub(crate) mod articulation;
 mod core;

@@ -1,27 +1,17 @@
-//! `deploy/env.sh render`: one episode drawn to an animated GIF. The env's capsules, balls and
-//! boxes ([`cocrit_envs::Env::shapes`]) are ray-cast through an orthographic camera
-//! ([`camera`]) against a checkered floor or backdrop and shaded ([`shading`]); frames are
-//! written with the `gif` crate on one fixed palette. [`RgbFrames`] draws the same pictures one
-//! at a time as RGB pixels instead.
-
-mod camera;
-mod geometry;
-mod rgb_frames;
-mod shading;
+//! `deploy/env.sh render`: one episode under a policy drawn to an animated GIF. The pictures
+//! are the envs' own ([`cocrit_envs::render`]: the env's shapes ray-cast and shaded into one
+//! fixed palette); here the episode is run and its frames written with the `gif` crate.
 
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
 
 use anyhow::{Context, bail};
+use cocrit_envs::Shape;
+use cocrit_envs::render::{EpisodeFrames, palette};
 
-use self::camera::{Camera, Staging};
-use self::geometry::Solid;
-use self::shading::{Scene, palette};
 use super::rollout::{EnvInstance, EpisodeRecord, EpisodeStart, run_episode};
 use super::{ActionSource, PolicyChoice};
-
-pub use self::rgb_frames::RgbFrames;
 
 /// Image size and how many env steps each frame stands for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -60,57 +50,44 @@ pub fn render_episode(
     let mut instance = EnvInstance::make(env_name)?;
     let spec = instance.env().spec();
     let mut source = ActionSource::new(policy, &spec)?;
-    let mut poses: Vec<Vec<Solid>> = Vec::new();
+    let mut poses: Vec<Vec<Shape>> = Vec::new();
     let record = run_episode(
         &mut instance,
         &mut source,
         &EpisodeStart::seeded(seed),
         step_limit.unwrap_or(spec.max_episode_steps),
-        |env| poses.push(env.shapes().into_iter().map(Solid::new).collect()),
+        |env| poses.push(env.shapes()),
     )?;
     if poses[0].is_empty() {
         bail!("{env_name} has no shapes to draw (its Env::shapes is the default)");
     }
     let last = poses.len() - 1;
-    let frames: Vec<Vec<Solid>> = poses
+    let frames: Vec<Vec<Shape>> = poses
         .into_iter()
         .enumerate()
         .filter(|(step, _)| step % settings.steps_per_frame.max(1) == 0 || *step == last)
         .map(|(_, solids)| solids)
         .collect();
-    write_gif(env_name, &frames, out, settings)?;
-    Ok(RenderedEpisode { frames: frames.len(), record })
+    let frame_count = frames.len();
+    write_gif(env_name, frames, out, settings)?;
+    Ok(RenderedEpisode { frames: frame_count, record })
 }
 
-fn write_gif(env_name: &str, frames: &[Vec<Solid>], out: &Path, settings: RenderSettings) -> anyhow::Result<()> {
-    let staging = Staging::for_env(env_name, frames);
+fn write_gif(env_name: &str, frames: Vec<Vec<Shape>>, out: &Path, settings: RenderSettings) -> anyhow::Result<()> {
     let (width, height) = (usize::from(settings.width), usize::from(settings.height));
-    let camera = Camera::framing(&staging, frames, width as f32 / height as f32);
+    let frames = EpisodeFrames::new(env_name, frames, width, height);
     let file = File::create(out).with_context(|| format!("creating {}", out.display()))?;
     let mut encoder = gif::Encoder::new(BufWriter::new(file), settings.width, settings.height, &palette())
         .with_context(|| format!("writing {}", out.display()))?;
     encoder.set_repeat(gif::Repeat::Infinite)?;
     let delay = (settings.steps_per_frame as f32 * ENV_STEP_SECONDS * 100.0).round().max(2.0) as u16;
     let mut pixels = vec![0u8; width * height];
-    for solids in frames {
-        draw_palette_indices(&camera, &staging, solids, width, &mut pixels);
+    for index in 0..frames.len() {
+        frames.draw(index, &mut pixels);
         let frame = gif::Frame { width: settings.width, height: settings.height, delay, buffer: (&pixels).into(), ..Default::default() };
         encoder.write_frame(&frame).with_context(|| format!("writing {}", out.display()))?;
     }
     Ok(())
-}
-
-/// Draws `solids` through `camera` into `pixels`, rows of `width` palette indices (row 0 at the
-/// top), the camera panned to this frame.
-fn draw_palette_indices(camera: &Camera, staging: &Staging, solids: &[Solid], width: usize, pixels: &mut [u8]) {
-    let height = pixels.len() / width;
-    let pan = Camera::pan_offset(staging, solids);
-    let scene = Scene::new(solids, staging, pan);
-    for (row, line) in pixels.chunks_exact_mut(width).enumerate() {
-        for (column, pixel) in line.iter_mut().enumerate() {
-            *pixel = scene.trace(&camera.ray(pan, column, row, width, height));
-        }
-    }
 }
 
 #[cfg(test)]

@@ -123,7 +123,7 @@ fn box_corners(min: V3, max: V3) -> [V3; 8] {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use cocrit_envs::Shape;
+    use crate::Shape;
 
     #[test]
     fn the_window_holds_every_frame_and_the_middle_ray_hits_the_scene() {

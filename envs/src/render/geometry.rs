@@ -1,7 +1,7 @@
 //! The little 3-D math the renderer needs: vectors, rays, and where a ray first hits a capsule,
 //! ball, box or plane, with the surface normal there.
 
-use cocrit_envs::Shape;
+use crate::Shape;
 
 /// A point or direction, x y z (z up).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

@@ -4,9 +4,7 @@
 //! every frame drawn since the episode started, so within an episode it only grows and the
 //! picture never cuts off a solid it showed before.
 
-use anyhow::bail;
-use cocrit_envs::Shape;
-
+use super::Shape;
 use super::camera::{Camera, Staging};
 use super::draw_palette_indices;
 use super::geometry::Solid;
@@ -14,6 +12,14 @@ use super::shading::palette;
 
 /// The largest frame side, pixels: far beyond any screen, and a bound on what a frame allocates.
 pub const MAX_FRAME_SIDE: usize = 8192;
+
+/// A frame size [`RgbFrames`] refuses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("a frame has 1 to {MAX_FRAME_SIDE} pixels a side, got {width} x {height}")]
+pub struct FrameSizeError {
+    pub width: usize,
+    pub height: usize,
+}
 
 /// Draws the frames of one env's episodes, one at a time, as RGB images.
 pub struct RgbFrames {
@@ -29,9 +35,9 @@ pub struct RgbFrames {
 impl RgbFrames {
     /// Frames of `width` × `height` pixels of env `env_name` (its registry name chooses the view),
     /// each side 1 to [`MAX_FRAME_SIDE`] pixels.
-    pub fn new(env_name: &str, width: usize, height: usize) -> anyhow::Result<Self> {
+    pub fn new(env_name: &str, width: usize, height: usize) -> Result<Self, FrameSizeError> {
         if !(1..=MAX_FRAME_SIDE).contains(&width) || !(1..=MAX_FRAME_SIDE).contains(&height) {
-            bail!("a frame has 1 to {MAX_FRAME_SIDE} pixels a side, got {width} x {height}");
+            return Err(FrameSizeError { width, height });
         }
         Ok(Self { env_name: env_name.to_string(), width, height, episode: Vec::new(), palette: palette() })
     }
@@ -46,7 +52,7 @@ impl RgbFrames {
         self.episode.clear();
     }
 
-    /// `shapes` (the env's [`cocrit_envs::Env::shapes`] now) drawn as `height` rows of `width`
+    /// `shapes` (the env's [`crate::Env::shapes`] now) drawn as `height` rows of `width`
     /// pixels, three bytes (red, green, blue) each, row 0 at the top.
     pub fn draw(&mut self, shapes: Vec<Shape>) -> Vec<u8> {
         self.episode.push(shapes.into_iter().map(Solid::new).collect());

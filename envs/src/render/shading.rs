@@ -115,7 +115,7 @@ impl<'a> Scene<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use cocrit_envs::Shape;
+    use crate::Shape;
 
     #[test]
     fn palette_fits_a_gif_and_rays_see_solid_floor_and_sky() {
