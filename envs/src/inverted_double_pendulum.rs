@@ -167,7 +167,6 @@ impl InvertedDoublePendulum {
         // TORQUE_CONTROL on the slider: its reaction acts on the fixed rail, which nothing moves.
         self.world.bodies[self.bodies[0]].add_force(Vector::new(slider_force, 0.0, 0.0), false);
     }
-
 }
 
 impl Default for InvertedDoublePendulum {
