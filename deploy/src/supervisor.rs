@@ -18,6 +18,7 @@ use crate::cli::Plan;
 use crate::ownership::RunLock;
 use anyhow::{Context, Result, bail};
 use cocrit_protocol::RunNamespace;
+use cocrit_protocol::restart::{MAX_EARLY_DEATHS, RestartRule, Verdict};
 use cocrit_protocol::services::clean_dead_nodes;
 use cocrit_protocol::shm_fault;
 use std::os::unix::process::ExitStatusExt;
@@ -56,10 +57,6 @@ impl Role {
 /// How often the watchdog looks for the run's dead iceoryx2 nodes.
 const WATCHDOG_PERIOD: Duration = Duration::from_secs(1);
 
-/// A process that lived shorter than this counts as dying right after its start.
-const EARLY_DEATH: Duration = Duration::from_secs(3);
-/// Early deaths in a row after which the run is stopped.
-const MAX_EARLY_DEATHS: u32 = 5;
 /// How long actors and the evaluator get to stop after SIGTERM before SIGKILL.
 const STOP_GRACE: Duration = Duration::from_secs(5);
 /// How long the learner gets: its final checkpoint (a full buffer of 1e6 half_cheetah rows is
@@ -84,7 +81,8 @@ struct Supervisor {
     exits: mpsc::UnboundedSender<Exit>,
     live: HashMap<Role, u32>,
     incarnations: HashMap<Role, u32>,
-    early_deaths: HashMap<Role, u32>,
+    /// When a process that died is started again, and when the run stops instead.
+    restart_rule: RestartRule<Role>,
     actor_restarts: u64,
     evaluator_restarts: u64,
     gateway_restarts: u64,
@@ -148,7 +146,7 @@ pub async fn supervise(plan: Plan, lock: &RunLock) -> Result<i32> {
         exits: tx,
         live: HashMap::new(),
         incarnations: HashMap::new(),
-        early_deaths: HashMap::new(),
+        restart_rule: RestartRule::default(),
         actor_restarts: counts.actor_restarts,
         evaluator_restarts: counts.evaluator_restarts,
         gateway_restarts: counts.gateway_restarts,
@@ -325,9 +323,7 @@ impl Supervisor {
     }
 
     fn restart(&mut self, role: Role, lived: Duration) -> Result<()> {
-        let early = self.early_deaths.entry(role).or_insert(0);
-        *early = if lived < EARLY_DEATH { *early + 1 } else { 0 };
-        if *early >= MAX_EARLY_DEATHS {
+        if self.restart_rule.judge(role, lived) == Verdict::GiveUp {
             let log = self.log_path(role);
             let why = last_error(&log).map(|e| format!(": {e}")).unwrap_or_default();
             bail!("{} died {MAX_EARLY_DEATHS} times right after starting{why} (see {})", role.log_name(), log.display());

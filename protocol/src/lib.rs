@@ -1,15 +1,16 @@
 //! The contract between cocrit processes.
 //!
 //! Service names under a run namespace, the message layouts that cross shared memory, the run
-//! configuration, and the protocol version both sides check when they open a service. Every
-//! process opens its services through [`services`], so their settings always match. No torch,
-//! no physics here.
+//! configuration, the restart rule every supervisor of cocrit processes follows, and the
+//! protocol version both sides check when they open a service. Every process opens its
+//! services through [`services`], so their settings always match. No torch, no physics here.
 
 pub mod config;
 pub mod layout;
 pub mod logging;
 pub mod messages;
 pub mod namespace;
+pub mod restart;
 pub mod services;
 pub mod shm_budget;
 pub mod shm_fault;

@@ -11,6 +11,7 @@ use crate::session::{self, zenoh_error, Certificates, Side};
 use crate::wire::{self, Keys, Message};
 use anyhow::{Context, Result};
 use cocrit_protocol::messages::WeightsHeader;
+use cocrit_protocol::restart::{MAX_EARLY_DEATHS, RestartRule, Verdict};
 use cocrit_protocol::services::{self, TRANSITION_QUEUE_DEPTH};
 use cocrit_protocol::services::RunServices;
 use cocrit_protocol::{RunConfig, RunNamespace};
@@ -43,10 +44,6 @@ const RESEND_DELAY: Duration = Duration::from_millis(200);
 const JOIN_TIMEOUT: Duration = Duration::from_secs(3);
 const IDLE: Duration = Duration::from_millis(1);
 const COUNTS_EVERY: Duration = Duration::from_secs(1);
-/// An actor that lived shorter than this died right after its start; this many such deaths
-/// in a row end the host's part of the run.
-const EARLY_DEATH: Duration = Duration::from_secs(3);
-const MAX_EARLY_DEATHS: u32 = 5;
 
 #[derive(Debug, Default, Serialize)]
 struct Counts {
@@ -288,12 +285,13 @@ struct Actors {
     binary: PathBuf,
     run_dir: PathBuf,
     live: HashMap<u32, (Child, Instant, u32)>,
-    early_deaths: HashMap<u32, u32>,
+    /// When an actor that died is started again, and when this host's part ends instead.
+    restart_rule: RestartRule<u32>,
 }
 
 impl Actors {
     fn start(args: &JoinArgs, first_actor_id: u32) -> Result<Self> {
-        let mut actors = Self { binary: args.actor_binary.clone(), run_dir: args.run_dir.clone(), live: HashMap::new(), early_deaths: HashMap::new() };
+        let mut actors = Self { binary: args.actor_binary.clone(), run_dir: args.run_dir.clone(), live: HashMap::new(), restart_rule: RestartRule::default() };
         for id in first_actor_id..first_actor_id + args.actors {
             actors.spawn(id, 0)?;
         }
@@ -323,9 +321,7 @@ impl Actors {
             }
         }
         for (id, status, lived, incarnation) in dead {
-            let early = self.early_deaths.entry(id).or_insert(0);
-            *early = if lived < EARLY_DEATH { *early + 1 } else { 0 };
-            anyhow::ensure!(*early < MAX_EARLY_DEATHS, "actor {id} died {MAX_EARLY_DEATHS} times right after its start ({status}); see {}/logs/actor-{id}.log", self.run_dir.display());
+            anyhow::ensure!(self.restart_rule.judge(id, lived) == Verdict::Restart, "actor {id} died {MAX_EARLY_DEATHS} times right after its start ({status}); see {}/logs/actor-{id}.log", self.run_dir.display());
             tracing::warn!(actor = id, %status, "an actor died; restarting it");
             counts.actor_restarts += 1;
             self.spawn(id, incarnation + 1)?;
