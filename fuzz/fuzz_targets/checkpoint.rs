@@ -2,7 +2,7 @@
 #![no_main]
 
 use arbitrary::Arbitrary;
-use cocrit_learner::checkpoint::{self, Counters, LearnerState, OptimizerState};
+use cocrit_learner::checkpoint::{self, AlgorithmState, Counters, DataPathState, LearnerState, LoopState, OptimizerState, ReplayState};
 use cocrit_learner::compat::Scores;
 use cocrit_learner::evaluation::Evaluations;
 use cocrit_learner::metrics::EvalRow;
@@ -54,22 +54,28 @@ fn valid_state() -> LearnerState {
     overestimation.record(Probe::new(1.0, 0.5), 50);
     let opt = OptimizerState { step: 3, exp_avg: vec![vec![0.1, 0.2], vec![]], exp_avg_sq: vec![vec![0.01, 0.04], vec![]] };
     LearnerState {
-        algo: "ddpg-cos".into(),
-        counters: Counters { env_steps: 300, updates: 150, episodes: 2, rejected_transitions: 1, lag_sum: 4.0, lag_batches: 2 },
-        epoch: 1,
-        wall_s: 2.5,
-        q_max,
-        next_refresh_at: 3000,
-        next_log_at: 1000,
-        next_checkpoint_at: 1000,
-        rng: ChaCha8Rng::seed_from_u64(7),
-        evaluations,
-        overestimation,
-        last_compat: Some(Scores { cka: 1.0, nbs: 2.0, cka_pairs: [[0.5; 3]; 3], nbs_pairs: [[0.25; 3]; 3] }),
-        scalars: vec![("baseline".into(), 0.75)],
-        optimizers: vec![("actor".into(), opt.clone()), ("critic".into(), opt)],
-        replay,
-        network_crcs: ["actor", "critic", "actor_target", "critic_target"].iter().zip(1..).map(|(n, c)| (n.to_string(), c)).collect(),
+        run: LoopState {
+            counters: Counters { env_steps: 300, updates: 150, episodes: 2, rejected_transitions: 1, lag_sum: 4.0, lag_batches: 2 },
+            epoch: 1,
+            wall_s: 2.5,
+            next_log_at: 1000,
+            next_checkpoint_at: 1000,
+            rng: ChaCha8Rng::seed_from_u64(7),
+            evaluations,
+            overestimation,
+        },
+        data_path: DataPathState::Replay(ReplayState {
+            replay,
+            q_max,
+            next_refresh_at: 3000,
+            last_compat: Some(Scores { cka: 1.0, nbs: 2.0, cka_pairs: [[0.5; 3]; 3], nbs_pairs: [[0.25; 3]; 3] }),
+        }),
+        algorithm: AlgorithmState {
+            name: "ddpg-cos".into(),
+            scalars: vec![("baseline".into(), 0.75)],
+            optimizers: vec![("actor".into(), opt.clone()), ("critic".into(), opt)],
+            network_crcs: ["actor", "critic", "actor_target", "critic_target"].iter().zip(1..).map(|(n, c)| (n.to_string(), c)).collect(),
+        },
     }
 }
 
@@ -112,7 +118,7 @@ fuzz_target!(|input: Input| {
     };
     match checkpoint::decode_state(&bytes) {
         Ok(state) => {
-            assert_eq!(state.network_crcs.len(), 4);
+            assert_eq!(state.algorithm.network_crcs.len(), 4);
             // What decodes encodes again, and that encoding decodes to the same encoding.
             let again = checkpoint::encode_state(&state).expect("a decoded state encodes");
             let back = checkpoint::decode_state(&again).expect("a re-encoded state decodes");

@@ -2,12 +2,13 @@
 //!
 //! A checkpoint is a folder `checkpoints/ckpt-<env steps>` holding the algorithm's networks as
 //! safetensors under their names (`actor`, `critic`, ...: readable by PyTorch users) and
-//! `state.bin`: the algorithm's name, counters, Q_max, the RNG, the evaluation history, the
-//! algorithm's named optimizers (moments) and scalars (the compatible critic's baseline, SAC's
-//! log alpha, ...) and the replay buffer, in a versioned binary format (magic, format version, length, bincode payload,
-//! CRC-32) that also records the CRC-32 of every network file. A checkpoint is written into
-//! a temporary folder, fsynced and renamed into place, so a crash mid-write leaves the
-//! previous one intact; the two newest are kept.
+//! `state.bin`: the rest of the state, each part with its owner ([`LearnerState`]): the loop's
+//! (counters, schedules, the RNG, the evaluation history), the data path's (for the replay
+//! path: the buffer, Q_max, the refresh schedule, the last compatibility scores) and the
+//! algorithm's (its name, named optimizers and scalars, and the CRC-32 of every network file),
+//! in a versioned binary format (magic, format version, length, bincode payload, CRC-32). A
+//! checkpoint is written into a temporary folder, fsynced and renamed into place, so a crash
+//! mid-write leaves the previous one intact; the two newest are kept.
 
 use crate::algorithms::Checkpointed;
 use crate::compat::Scores;
@@ -25,8 +26,9 @@ use std::path::{Path, PathBuf};
 const MAGIC: &[u8; 8] = b"COCRITCK";
 /// Bumped whenever [`LearnerState`] changes shape (3: replay rows carry the warm-up flag;
 /// 4: the overestimation probe's figures instead of its history; 5: the algorithm's name, and
-/// its networks, optimizers and scalars by name).
-pub const FORMAT_VERSION: u32 = 5;
+/// its networks, optimizers and scalars by name; 6: the state split by owner: the loop's, the
+/// data path's, the algorithm's).
+pub const FORMAT_VERSION: u32 = 6;
 /// Most networks, optimizers or scalars a state may list.
 const MAX_NAMED: usize = 16;
 /// Checkpoints kept in a run dir.
@@ -51,33 +53,70 @@ pub struct OptimizerState {
     pub exp_avg_sq: Vec<Vec<f32>>,
 }
 
-/// Everything but the networks.
+/// Everything but the networks, by owner. The algorithm's part comes last, so that its list
+/// of network checksums ends the payload (the fuzz-found test below forges its lengths).
 #[derive(Debug, Serialize, Deserialize)]
 pub struct LearnerState {
-    /// The `run.algo` of the run that wrote it.
-    pub algo: String,
+    pub run: LoopState,
+    pub data_path: DataPathState,
+    pub algorithm: AlgorithmState,
+}
+
+/// What the learner loop itself keeps (the same for every data path).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LoopState {
     pub counters: Counters,
     /// Learner epoch that wrote the checkpoint.
     pub epoch: u32,
     /// Training wall time up to the checkpoint.
     pub wall_s: f64,
-    pub q_max: QMax,
-    /// The next env step at which the algorithm's refresh (the compatible critic's baseline) runs.
-    pub next_refresh_at: u64,
     pub next_log_at: u64,
     pub next_checkpoint_at: u64,
+    /// The generator of the algorithm's draws (replay samples, noise, minibatch shuffles).
     pub rng: ChaCha8Rng,
     pub evaluations: Evaluations,
     pub overestimation: Overestimation,
-    pub last_compat: Option<Scores>,
-    /// The algorithm's scalars by name (filled by [`write`]).
-    pub scalars: Vec<(String, f64)>,
-    /// The algorithm's optimizers by name (filled by [`write`]).
-    pub optimizers: Vec<(String, OptimizerState)>,
+}
+
+/// What the data path keeps.
+#[derive(Debug, Serialize, Deserialize)]
+pub enum DataPathState {
+    Replay(ReplayState),
+    /// The segment path keeps nothing: the segments being gathered belong to one learner
+    /// epoch, and a resumed learner is a new epoch whose actors send anew.
+    Segments,
+}
+
+/// The replay path's state.
+#[derive(Debug, Serialize, Deserialize)]
+pub struct ReplayState {
     pub replay: ReplayBuffer,
-    /// CRC-32 of each network file, by network name (filled by [`write`]; the last field, so
-    /// that the fuzz-found test below can forge its lengths).
+    pub q_max: QMax,
+    /// The next env step at which the algorithm's refresh (the compatible critic's baseline) runs.
+    pub next_refresh_at: u64,
+    pub last_compat: Option<Scores>,
+}
+
+/// The algorithm's state besides its network files. Its lists are filled by [`write`] from
+/// the algorithm itself.
+#[derive(Debug, Serialize, Deserialize)]
+pub struct AlgorithmState {
+    /// The `run.algo` of the run that wrote it.
+    pub name: String,
+    /// The algorithm's scalars by name.
+    pub scalars: Vec<(String, f64)>,
+    /// The algorithm's optimizers by name.
+    pub optimizers: Vec<(String, OptimizerState)>,
+    /// CRC-32 of each network file, by network name (the last field, so that the fuzz-found
+    /// test below can forge its lengths).
     pub network_crcs: Vec<(String, u32)>,
+}
+
+impl AlgorithmState {
+    /// The state of algorithm `name` before [`write`] fills its lists.
+    pub fn named(name: &str) -> Self {
+        Self { name: name.into(), scalars: Vec::new(), optimizers: Vec::new(), network_crcs: Vec::new() }
+    }
 }
 
 /// The checkpoints folder of a run.
@@ -90,27 +129,27 @@ fn optimizer_state(opt: &crate::adam::Adam) -> OptimizerState {
     OptimizerState { step: opt.step, exp_avg, exp_avg_sq }
 }
 
-/// Writes a checkpoint of `algo` and `state` (its scalar, optimizer and CRC fields are filled
+/// Writes a checkpoint of `algo` and `state` (the lists of its algorithm's part are filled
 /// here). Returns its folder.
 pub fn write(run_dir: &Path, algo: &dyn Checkpointed, state: &mut LearnerState) -> Result<PathBuf> {
     let root = folder(run_dir);
     std::fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
-    let name = format!("ckpt-{:012}", state.counters.env_steps);
+    let name = format!("ckpt-{:012}", state.run.counters.env_steps);
     let tmp = root.join(format!(".tmp-{name}"));
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp)?;
     }
     std::fs::create_dir_all(&tmp)?;
-    state.network_crcs.clear();
+    state.algorithm.network_crcs.clear();
     for (name, net) in algo.networks() {
         let path = tmp.join(format!("{name}.safetensors"));
         net.save(&path)?;
         let bytes = std::fs::read(&path)?;
-        state.network_crcs.push((name.to_string(), crc32fast::hash(&bytes)));
+        state.algorithm.network_crcs.push((name.to_string(), crc32fast::hash(&bytes)));
         File::open(&path)?.sync_all()?;
     }
-    state.optimizers = algo.optimizers().into_iter().map(|(name, opt)| (name.to_string(), optimizer_state(opt))).collect();
-    state.scalars = algo.scalars().into_iter().map(|(name, value)| (name.to_string(), value)).collect();
+    state.algorithm.optimizers = algo.optimizers().into_iter().map(|(name, opt)| (name.to_string(), optimizer_state(opt))).collect();
+    state.algorithm.scalars = algo.scalars().into_iter().map(|(name, value)| (name.to_string(), value)).collect();
     let mut file = File::create(tmp.join("state.bin"))?;
     file.write_all(&encode_state(state)?)?;
     file.sync_all()?;
@@ -146,7 +185,7 @@ pub fn read(dir: &Path) -> Result<LearnerState> {
     let path = dir.join("state.bin");
     let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
     let state = decode_state(&bytes).map_err(|e| anyhow::anyhow!("{}: {e:#}", path.display()))?;
-    for (file, expected) in &state.network_crcs {
+    for (file, expected) in &state.algorithm.network_crcs {
         let net = dir.join(format!("{file}.safetensors"));
         let bytes = std::fs::read(&net).with_context(|| format!("reading {}", net.display()))?;
         ensure!(crc32fast::hash(&bytes) == *expected, "{} fails its checksum", net.display());
@@ -195,9 +234,10 @@ pub fn decode_state(bytes: &[u8]) -> Result<LearnerState> {
     ensure!(crc32fast::hash(payload) == u32::from_le_bytes(crc.try_into().expect("4 bytes")), "fails its checksum");
     let state = decode_payload(payload).context("decoding the learner state")?;
     // The network names become file names in `read`: plain names, each once.
-    check_names("networks", 1, state.network_crcs.iter().map(|(n, _)| n.as_str()))?;
-    check_names("optimizers", 0, state.optimizers.iter().map(|(n, _)| n.as_str()))?;
-    check_names("scalars", 0, state.scalars.iter().map(|(n, _)| n.as_str()))?;
+    let algorithm = &state.algorithm;
+    check_names("networks", 1, algorithm.network_crcs.iter().map(|(n, _)| n.as_str()))?;
+    check_names("optimizers", 0, algorithm.optimizers.iter().map(|(n, _)| n.as_str()))?;
+    check_names("scalars", 0, algorithm.scalars.iter().map(|(n, _)| n.as_str()))?;
     Ok(state)
 }
 
@@ -251,16 +291,16 @@ pub fn newest_valid(run_dir: &Path) -> Result<Option<(PathBuf, LearnerState)>> {
     Ok(None)
 }
 
-/// Loads the checkpoint's networks, optimizer moments and scalars into `algo`, the algorithm
-/// `algo_name` names; refuses a checkpoint of another algorithm, or one whose names are not
-/// exactly the algorithm's.
-pub fn restore(dir: &Path, algo: &mut dyn Checkpointed, algo_name: &str, state: &LearnerState) -> Result<()> {
+/// Loads the checkpoint's networks, optimizer moments and scalars (`state`, the checkpoint's
+/// algorithm part) into `algo`, the algorithm `algo_name` names; refuses a checkpoint of
+/// another algorithm, or one whose names are not exactly the algorithm's.
+pub fn restore(dir: &Path, algo: &mut dyn Checkpointed, algo_name: &str, state: &AlgorithmState) -> Result<()> {
     ensure!(
-        state.algo == algo_name,
+        state.name == algo_name,
         "{} was written by a run of algo {}, and this run's algo is {algo_name}: resume it with --algo {}, or start a new run",
         dir.display(),
-        state.algo,
-        state.algo
+        state.name,
+        state.name
     );
     let same = |what: &str, ours: Vec<&str>, theirs: Vec<&str>| {
         let (mut a, mut b) = (ours.clone(), theirs.clone());
@@ -304,22 +344,26 @@ mod tests {
         let mut q_max = QMax::default();
         q_max.observe(&cocrit_protocol::EpisodeSummary { max_discounted_return: 7.5, ..Default::default() });
         LearnerState {
-            algo: "ddpg-cos".into(),
-            counters: Counters { env_steps, updates: env_steps / 2, episodes: 3, rejected_transitions: 1, lag_sum: 10.0, lag_batches: 2 },
-            epoch: 1,
-            wall_s: 12.5,
-            q_max,
-            next_refresh_at: 3000,
-            next_log_at: 1000,
-            next_checkpoint_at: 2000,
-            rng: ChaCha8Rng::seed_from_u64(9),
-            evaluations: Evaluations::new(1000),
-            overestimation: Overestimation::default(),
-            last_compat: None,
-            scalars: Vec::new(),
-            optimizers: Vec::new(),
-            replay,
-            network_crcs: Vec::new(),
+            run: LoopState {
+                counters: Counters { env_steps, updates: env_steps / 2, episodes: 3, rejected_transitions: 1, lag_sum: 10.0, lag_batches: 2 },
+                epoch: 1,
+                wall_s: 12.5,
+                next_log_at: 1000,
+                next_checkpoint_at: 2000,
+                rng: ChaCha8Rng::seed_from_u64(9),
+                evaluations: Evaluations::new(1000),
+                overestimation: Overestimation::default(),
+            },
+            data_path: DataPathState::Replay(ReplayState { replay, q_max, next_refresh_at: 3000, last_compat: None }),
+            algorithm: AlgorithmState::named("ddpg-cos"),
+        }
+    }
+
+    /// The replay path's part of a state written by [`state`].
+    fn replay_part(state: &LearnerState) -> &ReplayState {
+        match &state.data_path {
+            DataPathState::Replay(r) => r,
+            DataPathState::Segments => panic!("a replay path's state"),
         }
     }
 
@@ -356,21 +400,24 @@ mod tests {
             let dir = temp_run_dir(&format!("round-trip-{algo}"));
             let (mut trained, replay) = setup(algo);
             let mut s = state(1000, replay);
-            s.algo = algo.name().into();
+            s.algorithm = AlgorithmState::named(algo.name());
             let written = write(&dir, trained.as_ref(), &mut s).unwrap();
             let (found, back) = newest_valid(&dir).unwrap().expect("a valid checkpoint");
             assert_eq!(found, written);
-            assert_eq!((&back.counters, &back.q_max, back.replay.len(), &back.rng), (&s.counters, &s.q_max, 40, &s.rng), "{algo}");
-            assert_eq!(back.replay.get(7), s.replay.get(7));
-            let names: Vec<&str> = back.network_crcs.iter().map(|(n, _)| n.as_str()).collect();
+            assert_eq!(back.run, s.run, "{algo}");
+            let (ours, theirs) = (replay_part(&s), replay_part(&back));
+            assert_eq!((&theirs.q_max, theirs.replay.len(), theirs.next_refresh_at), (&ours.q_max, 40, 3000), "{algo}");
+            assert_eq!(theirs.replay.get(7), ours.replay.get(7));
+            let names: Vec<&str> = back.algorithm.network_crcs.iter().map(|(n, _)| n.as_str()).collect();
             assert_eq!(names, trained.networks().iter().map(|(n, _)| *n).collect::<Vec<_>>(), "{algo}");
-            assert!(back.optimizers.iter().all(|(_, o)| o.step > 0), "{algo}: {:?}", back.optimizers.iter().map(|(n, o)| (n, o.step)).collect::<Vec<_>>());
+            let optimizers = &back.algorithm.optimizers;
+            assert!(optimizers.iter().all(|(_, o)| o.step > 0), "{algo}: {:?}", optimizers.iter().map(|(n, o)| (n, o.step)).collect::<Vec<_>>());
 
             tch::manual_seed(5);
             let config = config(algo);
             let mut fresh = algorithms::build(Device::Cpu, config.actor_layout(3, 2), &config).unwrap();
             assert_ne!(values(fresh.as_ref()), values(trained.as_ref()));
-            restore(&found, fresh.as_mut(), algo.name(), &back).unwrap();
+            restore(&found, fresh.as_mut(), algo.name(), &back.algorithm).unwrap();
             assert_eq!(values(fresh.as_ref()), values(trained.as_ref()), "{algo}");
             let bits = |a: &dyn Algorithm| a.scalars().into_iter().map(|(n, v)| (n, v.to_bits())).collect::<Vec<_>>();
             assert_eq!(bits(fresh.as_ref()), bits(trained.as_ref()), "{algo}: the scalars, bit for bit (a baseline may be NaN)");
@@ -378,7 +425,7 @@ mod tests {
                 assert_eq!((a.step, a.moments()), (b.step, b.moments()), "{algo} {name}");
             }
             // The same draws from here on give the same networks.
-            let batch = back.replay.gather(&(0..16).collect::<Vec<_>>(), Device::Cpu);
+            let batch = replay_part(&back).replay.gather(&(0..16).collect::<Vec<_>>(), Device::Cpu);
             for learner in [&mut fresh, &mut trained] {
                 learner.update(std::slice::from_ref(&batch), &QMax::default(), &mut ChaCha8Rng::seed_from_u64(2));
             }
@@ -393,15 +440,15 @@ mod tests {
         let dir = temp_run_dir("other-algo");
         let (td3, replay) = setup(Algo::Td3);
         let mut s = state(1000, replay);
-        s.algo = "td3".into();
+        s.algorithm = AlgorithmState::named("td3");
         let written = write(&dir, td3.as_ref(), &mut s).unwrap();
         let back = read(&written).unwrap();
         let config = config(Algo::Sac);
         let mut sac = algorithms::build(Device::Cpu, config.actor_layout(3, 2), &config).unwrap();
-        let e = restore(&written, sac.as_mut(), "sac", &back).unwrap_err().to_string();
+        let e = restore(&written, sac.as_mut(), "sac", &back.algorithm).unwrap_err().to_string();
         assert!(e.contains("algo td3") && e.contains("this run's algo is sac") && e.contains("--algo td3"), "{e}");
         // A state that claims the right algorithm but lists other networks is refused too.
-        let e = restore(&written, sac.as_mut(), "td3", &back).unwrap_err().to_string();
+        let e = restore(&written, sac.as_mut(), "td3", &back.algorithm).unwrap_err().to_string();
         assert!(e.contains("lists networks") && e.contains("actor_target"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
@@ -413,9 +460,9 @@ mod tests {
         let (algo, replay) = setup(Algo::DdpgCos);
         let mut s = state(1000, replay);
         let first = write(&dir, algo.as_ref(), &mut s).unwrap();
-        s.counters.env_steps = 2000;
+        s.run.counters.env_steps = 2000;
         let second = write(&dir, algo.as_ref(), &mut s).unwrap();
-        s.counters.env_steps = 3000;
+        s.run.counters.env_steps = 3000;
         let third = write(&dir, algo.as_ref(), &mut s).unwrap();
         assert!(!first.exists(), "only the two newest are kept");
         assert_eq!(list(&dir).unwrap(), vec![third.clone(), second.clone()]);
@@ -426,7 +473,7 @@ mod tests {
         std::fs::write(&state_file, &bytes[..bytes.len() - 10]).unwrap();
         assert!(read(&third).unwrap_err().to_string().contains("truncated"));
         let (found, back) = newest_valid(&dir).unwrap().unwrap();
-        assert_eq!((found, back.counters.env_steps), (second.clone(), 2000));
+        assert_eq!((found, back.run.counters.env_steps), (second.clone(), 2000));
 
         // A flipped byte in the payload, and a damaged network file.
         let mut flipped = std::fs::read(second.join("state.bin")).unwrap();
@@ -453,6 +500,17 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
+    /// A checkpoint of format 5 (one flat state, before the split by owner) is refused before
+    /// its payload is read, naming both versions and what to do.
+    #[test]
+    fn a_checkpoint_of_the_flat_format_5_is_refused_with_the_fix_named() {
+        let mut bytes = encode_state(&state(10, ReplayBuffer::new(4, 3, 1))).unwrap();
+        assert_eq!(FORMAT_VERSION, 6);
+        bytes[8..12].copy_from_slice(&5u32.to_le_bytes());
+        let e = decode_state(&bytes).unwrap_err().to_string();
+        assert_eq!(e, "format version 5, this build reads only 6: resume it with the build that wrote it, or start a new run");
+    }
+
     /// Found by fuzz/fuzz_targets/checkpoint.rs: bincode allocates a string of the length the
     /// payload announces before reading it, so a forged length aborted the process.
     #[test]
@@ -461,7 +519,7 @@ mod tests {
         // (count, name length, name, CRC). Its name length becomes 2^62 (varint tag 253: a u64
         // follows) and nothing after it.
         let mut s = state(10, ReplayBuffer::new(4, 3, 1));
-        s.network_crcs = vec![("x".into(), 0)];
+        s.algorithm.network_crcs = vec![("x".into(), 0)];
         let payload = encode_payload(&s).unwrap();
         assert_eq!(&payload[payload.len() - 4..], &[1, 1, b'x', 0], "the network list is no longer last: rebuild the forgery");
         let mut forged = payload[..payload.len() - 3].to_vec();
@@ -484,16 +542,16 @@ mod tests {
     #[test]
     fn network_names_that_are_not_plain_and_once_each_are_refused() {
         let mut s = state(10, ReplayBuffer::new(4, 3, 1));
-        s.scalars = vec![("baseline".into(), 1.0)];
-        s.optimizers = vec![("actor".into(), OptimizerState { step: 0, exp_avg: Vec::new(), exp_avg_sq: Vec::new() })];
-        s.network_crcs = ["actor", "critic"].iter().map(|n| (n.to_string(), 0)).collect();
+        s.algorithm.scalars = vec![("baseline".into(), 1.0)];
+        s.algorithm.optimizers = vec![("actor".into(), OptimizerState { step: 0, exp_avg: Vec::new(), exp_avg_sq: Vec::new() })];
+        s.algorithm.network_crcs = ["actor", "critic"].iter().map(|n| (n.to_string(), 0)).collect();
         decode_state(&encode_state(&s).unwrap()).unwrap();
         for (names, expected) in [
             (vec!["actor", "../../etc/passwd"], "name \"../../etc/passwd\""),
             (vec!["actor", "actor"], "name actor twice"),
             (vec![], "lists 0 networks"),
         ] {
-            s.network_crcs = names.iter().map(|n| (n.to_string(), 0)).collect();
+            s.algorithm.network_crcs = names.iter().map(|n| (n.to_string(), 0)).collect();
             let e = decode_state(&encode_state(&s).unwrap()).unwrap_err().to_string();
             assert!(e.contains(expected), "{e}");
         }

@@ -1,8 +1,8 @@
 //! The learner side of cocrit: replay buffer, tch networks, the training algorithms (DDPG and
 //! the paper's variants with the compatible critic and Q_max clipping, TD3, SAC, D4PG; A2C and
-//! PPO), the overestimation probe, evaluation bookkeeping, metrics, and the two learner loops
-//! that tie them to the actors: `learner` over a replay buffer, `segment_learner` over the
-//! current policy's segments.
+//! PPO), the overestimation probe, evaluation bookkeeping, metrics, and the learner loop that
+//! ties them to the actors: `shell`, over a data path (`data_path`: a replay buffer, or the
+//! current policy's segments).
 
 pub mod adam;
 pub mod algorithms;
@@ -10,20 +10,20 @@ pub mod backprop;
 pub mod checkpoint;
 pub mod compat;
 pub mod compatible;
+pub mod data_path;
 pub mod denormals;
 pub mod device;
 pub mod evaluation;
 pub mod figures;
 pub mod flat;
 pub mod host_memory;
-pub mod learner;
 pub mod metrics;
 pub mod networks;
 pub mod overestimation;
 pub mod q_max;
 pub mod replay;
 pub mod schedule;
-pub mod segment_learner;
+pub mod shell;
 pub mod tanh;
 #[cfg(test)]
 pub(crate) mod test_generator;

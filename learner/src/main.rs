@@ -27,10 +27,5 @@ fn main() -> Result<()> {
     let _span = tracing::info_span!("learner").entered();
     let config = RunConfig::from_file(&args.run_dir.join("config.toml"))?;
     config.validate()?;
-    if config.run.algo.on_policy() {
-        cocrit_learner::segment_learner::run(&args.run_dir, &config, args.epoch, args.resume)?;
-    } else {
-        cocrit_learner::learner::run(&args.run_dir, &config, args.epoch, args.resume)?;
-    }
-    Ok(())
+    cocrit_learner::shell::run(&args.run_dir, &config, args.epoch, args.resume)
 }

@@ -60,25 +60,21 @@ struct Args {
     json: bool,
 }
 
-/// A learner state around `replay` as the learner would checkpoint it.
+/// A learner state around `replay` as the replay path would checkpoint it.
 fn checkpoint_state(replay: ReplayBuffer, rng: ChaCha8Rng) -> checkpoint::LearnerState {
     checkpoint::LearnerState {
-        algo: Algo::Ddpg.name().into(),
-        counters: checkpoint::Counters { env_steps: replay.len() as u64, ..Default::default() },
-        epoch: 1,
-        wall_s: 0.0,
-        q_max: QMax::default(),
-        next_refresh_at: 0,
-        next_log_at: 0,
-        next_checkpoint_at: 0,
-        rng,
-        evaluations: cocrit_learner::evaluation::Evaluations::new(10_000),
-        overestimation: Default::default(),
-        last_compat: None,
-        scalars: Vec::new(),
-        optimizers: Vec::new(),
-        replay,
-        network_crcs: Vec::new(),
+        run: checkpoint::LoopState {
+            counters: checkpoint::Counters { env_steps: replay.len() as u64, ..Default::default() },
+            epoch: 1,
+            wall_s: 0.0,
+            next_log_at: 0,
+            next_checkpoint_at: 0,
+            rng,
+            evaluations: cocrit_learner::evaluation::Evaluations::new(10_000),
+            overestimation: Default::default(),
+        },
+        data_path: checkpoint::DataPathState::Replay(checkpoint::ReplayState { replay, q_max: QMax::default(), next_refresh_at: 0, last_compat: None }),
+        algorithm: checkpoint::AlgorithmState::named(Algo::Ddpg.name()),
     }
 }
 
@@ -181,6 +177,10 @@ fn main() -> Result<()> {
     checkpoint::read(&dir)?;
     let read_s = t0.elapsed().as_secs_f64();
     std::fs::remove_dir_all(&run_dir)?;
-    println!("checkpoint with a full buffer ({} transitions): {:.1} MB, written (with fsync) in {write_s:.2} s, read and verified in {read_s:.2} s", state.replay.len(), bytes as f64 / 1e6);
+    let transitions = match &state.data_path {
+        checkpoint::DataPathState::Replay(r) => r.replay.len(),
+        checkpoint::DataPathState::Segments => 0,
+    };
+    println!("checkpoint with a full buffer ({transitions} transitions): {:.1} MB, written (with fsync) in {write_s:.2} s, read and verified in {read_s:.2} s", bytes as f64 / 1e6);
     Ok(())
 }

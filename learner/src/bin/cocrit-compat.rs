@@ -99,7 +99,10 @@ fn locate(dir: &Path) -> (PathBuf, PathBuf) {
 
 fn load_replay(dir: &Path) -> Result<ReplayBuffer> {
     if dir.join("state.bin").exists() {
-        return Ok(checkpoint::read(dir)?.replay);
+        return match checkpoint::read(dir)?.data_path {
+            checkpoint::DataPathState::Replay(state) => Ok(state.replay),
+            checkpoint::DataPathState::Segments => bail!("{} is an on-policy run's checkpoint: it holds no replay buffer", dir.display()),
+        };
     }
     let config = RunConfig::from_file(&dir.join("config.toml"))?;
     let env = cocrit_learner::env_shape(&config)?;
