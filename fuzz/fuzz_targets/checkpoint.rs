@@ -64,12 +64,12 @@ fn valid_state() -> LearnerState {
             evaluations,
             overestimation,
         },
-        data_path: DataPathState::Replay(ReplayState {
+        data_path: DataPathState::Replay(Box::new(ReplayState {
             replay,
             q_max,
             next_refresh_at: 3000,
             last_compat: Some(Scores { cka: 1.0, nbs: 2.0, cka_pairs: [[0.5; 3]; 3], nbs_pairs: [[0.25; 3]; 3] }),
-        }),
+        })),
         algorithm: AlgorithmState {
             name: "ddpg-cos".into(),
             scalars: vec![("baseline".into(), 0.75)],

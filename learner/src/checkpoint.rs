@@ -81,7 +81,7 @@ pub struct LoopState {
 /// What the data path keeps.
 #[derive(Debug, Serialize, Deserialize)]
 pub enum DataPathState {
-    Replay(ReplayState),
+    Replay(Box<ReplayState>),
     /// The segment path keeps nothing: the segments being gathered belong to one learner
     /// epoch, and a resumed learner is a new epoch whose actors send anew.
     Segments,
@@ -354,7 +354,7 @@ mod tests {
                 evaluations: Evaluations::new(1000),
                 overestimation: Overestimation::default(),
             },
-            data_path: DataPathState::Replay(ReplayState { replay, q_max, next_refresh_at: 3000, last_compat: None }),
+            data_path: DataPathState::Replay(Box::new(ReplayState { replay, q_max, next_refresh_at: 3000, last_compat: None })),
             algorithm: AlgorithmState::named("ddpg-cos"),
         }
     }

@@ -73,7 +73,7 @@ fn checkpoint_state(replay: ReplayBuffer, rng: ChaCha8Rng) -> checkpoint::Learne
             evaluations: cocrit_learner::evaluation::Evaluations::new(10_000),
             overestimation: Default::default(),
         },
-        data_path: checkpoint::DataPathState::Replay(checkpoint::ReplayState { replay, q_max: QMax::default(), next_refresh_at: 0, last_compat: None }),
+        data_path: checkpoint::DataPathState::Replay(Box::new(checkpoint::ReplayState { replay, q_max: QMax::default(), next_refresh_at: 0, last_compat: None })),
         algorithm: checkpoint::AlgorithmState::named(Algo::Ddpg.name()),
     }
 }

@@ -323,17 +323,18 @@ impl DataPath for ReplayPath {
     }
 
     fn lend_state(&mut self) -> DataPathState {
-        DataPathState::Replay(ReplayState {
+        DataPathState::Replay(Box::new(ReplayState {
             replay: std::mem::replace(&mut self.replay, ReplayBuffer::new(0, 0, 0)),
             q_max: self.q_max,
             next_refresh_at: self.refresh.next_at,
             last_compat: self.last_compat.clone(),
-        })
+        }))
     }
 
     fn return_state(&mut self, state: DataPathState) {
         if let DataPathState::Replay(state) = state {
-            (self.replay, self.q_max, self.refresh.next_at, self.last_compat) = (state.replay, state.q_max, state.next_refresh_at, state.last_compat);
+            let ReplayState { replay, q_max, next_refresh_at, last_compat } = *state;
+            (self.replay, self.q_max, self.refresh.next_at, self.last_compat) = (replay, q_max, next_refresh_at, last_compat);
         }
     }
 
