@@ -25,7 +25,7 @@ use std::time::{Duration, Instant};
 pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Result<ActorReport> {
     let spec = cocrit_envs::spec(&config.run.env)?;
     let (obs_dim, act_dim) = (spec.obs_dim, spec.act_dim);
-    let (segment_steps, max_policy_lag) = config.on_policy_segments().with_context(|| format!("{} is not an on-policy algorithm", config.run.algo))?;
+    let (segment_steps, max_policy_lag) = config.acting()?.on_policy_segments().with_context(|| format!("{} is not an on-policy algorithm", config.run.algo))?;
     let layout = config.actor_layout(obs_dim, act_dim);
 
     let services = RunServices::new(namespace, &format!("actor-{}", id.actor_id))?;

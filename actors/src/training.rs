@@ -71,7 +71,8 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
     let mut env = cocrit_envs::make(&config.run.env)?;
     let mut rng = ChaCha8Rng::seed_from_u64(actor_rng_seed(config.run.seed, id.actor_id, id.incarnation));
     let mut noise = Noise::new(&config.actor, act_dim);
-    let mut policy = Policy::new(layout).with_log_std_range(config.sac.log_std_min, config.sac.log_std_max);
+    let acting = config.acting()?;
+    let mut policy = Policy::new(layout).with_log_std_range(acting.log_std_min, acting.log_std_max);
     let mut report = ActorReport::default();
 
     let mut obs = vec![0.0f32; obs_dim];
@@ -88,8 +89,8 @@ pub fn run(config: &RunConfig, namespace: RunNamespace, id: ActorIdentity) -> Re
     let mut weights_in = WeightsInbox::default();
     env.reset(training_episode_seed(config.run.seed, id.actor_id, id.incarnation, episode_index), &mut obs)?;
     noise.reset();
-    let mut adder = NStepAdder::new(config.n_step(), config.learner.gamma);
-    tracing::info!(env = spec.name, obs_dim, act_dim, lockstep = config.run.lockstep, n_step = config.n_step(), "actor started");
+    let mut adder = NStepAdder::new(acting.n_step as usize, config.learner.gamma);
+    tracing::info!(env = spec.name, obs_dim, act_dim, lockstep = config.run.lockstep, n_step = acting.n_step, "actor started");
 
     'steps: loop {
         weights_in.receive(&weights_ports, &mut policy, &mut report)?;

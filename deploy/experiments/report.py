@@ -56,7 +56,11 @@ PAPER = {
 }
 # Config fields that tell runs of one group apart without making another group.
 PER_RUN = {"run.seed", "run.actors", "learner.device", "learner.threads"}
-SWEEPS = {"learner.compat_lambda": "lambda", "learner.baseline_every": "f"}
+SWEEPS = {"ddpg.compat_lambda": "lambda", "ddpg.baseline_every": "f"}
+# The sections of every algorithm, and what the compatible critic's settings were called before
+# they moved from [learner] into [ddpg] (run dirs of older builds).
+ALGORITHM_SECTIONS = {"ddpg", "td3", "sac", "d4pg", "a2c", "ppo"}
+FORMER_DDPG_FIELDS = {"compat_lambda", "baseline_every", "energy_reduction", "warmup_rows_in_baseline"}
 
 
 def warn(message):
@@ -78,12 +82,31 @@ def flat(table, prefix=""):
     return out
 
 
+def section_of(algo):
+    return "ddpg" if algo.startswith("ddpg") else algo
+
+
+def normalized(config):
+    """A flat config.toml in today's terms, whichever build wrote it: the compatible critic's
+    settings under ddpg., the other algorithms' sections and the computed [acting] left out."""
+    own = section_of(config.get("run.algo", "ddpg-cos"))
+    out = {}
+    for key, value in config.items():
+        section, _, field = key.partition(".")
+        if section == "learner" and field in FORMER_DDPG_FIELDS:
+            key, section = f"ddpg.{field}", "ddpg"
+        if section == "acting" or (section in ALGORITHM_SECTIONS and section != own):
+            continue
+        out[key] = value
+    return out
+
+
 class Run:
     """One finished run dir's figures."""
 
     def __init__(self, path):
         self.path = path
-        self.config = flat(tomllib.loads((path / "config.toml").read_text()))
+        self.config = normalized(flat(tomllib.loads((path / "config.toml").read_text())))
         self.summary = json.loads((path / "summary.json").read_text())
         evals = read_csv(path / "evals.csv")
         if not evals or not {"env_steps", "mean_return"} <= set(evals[0]):
@@ -136,7 +159,7 @@ def label_groups(runs):
         # this algorithm.
         algo = members[0].algo
         shared = set.intersection(*(set(r.config) for r in members)) - PER_RUN
-        keys = sorted(k for k in shared if k.split(".")[0] in ("run", "learner", "actor", "gym") or k.startswith(f"{algo}."))
+        keys = sorted(k for k in shared if k.split(".")[0] in ("run", "learner", "actor", "gym") or k.startswith(f"{section_of(algo)}."))
         varying = [k for k in keys if len({json.dumps(r.config.get(k), sort_keys=True) for r in members}) > 1]
         for run in members:
             run.varying = {k: run.config.get(k) for k in varying}

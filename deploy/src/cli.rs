@@ -7,8 +7,10 @@ use cocrit_protocol::config::ActorCount;
 use cocrit_protocol::messages::TransitionRow;
 use cocrit_protocol::shm_budget::{self, RunSizes};
 use cocrit_protocol::shm_fault;
+use cocrit_learner::algorithms::settings;
+use cocrit_learner::config_file;
 use cocrit_protocol::{Algo, EnvShape, LearnerDevice, RunConfig};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Start a cocrit training run: one learner, N actors and one evaluator on this machine.
 #[derive(Parser, Debug, Clone)]
@@ -25,8 +27,8 @@ pub struct Args {
     /// which registers PyBullet's envs)
     #[arg(long, value_name = "MODULE", requires = "gym_env")]
     pub gym_module: Option<String>,
-    /// Algorithm: ddpg, ddpg-c, ddpg-os, ddpg-cos, td3, sac or d4pg [default: ddpg-cos]
-    #[arg(long)]
+    /// Algorithm (each has its own config section: `[ddpg]` for the first four) [default: ddpg-cos]
+    #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(Algo::ALL.map(Algo::name)))]
     pub algo: Option<String>,
     /// Actor processes: a number or `auto` (cores - 1, at least 1) [default: auto]
     #[arg(long)]
@@ -60,7 +62,7 @@ pub struct Args {
     /// else the CPU) [default: cpu]
     #[arg(long)]
     pub device: Option<String>,
-    /// TOML config with [run], [learner] and [actor] sections; flags override it
+    /// TOML config with [run], [learner], [actor] and the algorithm's own section ([ddpg], [td3], ...; the book's configuration reference); flags override it
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Continue the run in RUN_DIR from its newest valid checkpoint (its config.toml is used;
@@ -105,22 +107,28 @@ impl Args {
     pub fn resolve(&self) -> Result<Plan> {
         let listen = self.listen_plan()?;
         if let Some(run_dir) = &self.resume {
-            let config = RunConfig::from_file(&run_dir.join("config.toml")).with_context(|| format!("{} is not a run dir to resume", run_dir.display()))?;
-            config.validate()?;
+            let config = resumed_config(run_dir)?;
             check_replay_memory(&config, available_memory())?;
             let actors = config.run.actors.resolve(std::thread::available_parallelism().map_or(1, |n| n.get()));
             return Ok(Plan { config, actors, run_dir: run_dir.clone(), resume: true, listen });
         }
+        let algo = self.algo.as_deref().map(Algo::parse).transpose()?;
         let mut config = match &self.config {
-            Some(path) => RunConfig::from_file(path)?,
+            Some(path) => {
+                let loaded = config_file::load_as(path, algo)?;
+                for change in &loaded.changes {
+                    eprintln!("{}: {change} (this version's format)", path.display());
+                }
+                loaded.config
+            }
             None => RunConfig::default(),
         };
+        if let Some(algo) = algo {
+            config.run.algo = algo;
+        }
         let run = &mut config.run;
         if let Some(env) = &self.env {
             run.env = env.clone();
-        }
-        if let Some(algo) = &self.algo {
-            run.algo = Algo::parse(algo)?;
         }
         if let Some(actors) = &self.actors {
             run.actors = ActorCount::parse(actors)?;
@@ -160,6 +168,7 @@ impl Args {
         }
         env_spec(&config)?;
         config.validate()?;
+        let mut config = settings::resolve(config)?;
         check_replay_memory(&config, available_memory())?;
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let actors = config.run.actors.resolve(cores);
@@ -188,6 +197,30 @@ impl Args {
         }
         Ok(Some(Listen { endpoint: endpoint.clone(), certs: self.certs.clone() }))
     }
+}
+
+/// The config of the run dir to resume, checked, with `[acting]` computed again from the
+/// algorithm's section. A config.toml of an older format (or whose `[acting]` no longer follows
+/// its section) is rewritten in this version's, the original kept beside it as
+/// `config.toml.orig`, and each change is printed.
+fn resumed_config(run_dir: &Path) -> Result<RunConfig> {
+    let path = run_dir.join("config.toml");
+    let loaded = config_file::load(&path).with_context(|| format!("{} is not a run dir to resume", run_dir.display()))?;
+    let mut config = loaded.config.clone();
+    config.acting = None;
+    let config = settings::resolve(config).with_context(|| format!("resuming {}", run_dir.display()))?;
+    if config != loaded.config {
+        let original = run_dir.join("config.toml.orig");
+        if !original.exists() {
+            std::fs::copy(&path, &original).with_context(|| format!("keeping {} as {}", path.display(), original.display()))?;
+        }
+        std::fs::write(&path, config.to_toml()).with_context(|| format!("writing {}", path.display()))?;
+        for change in &loaded.changes {
+            eprintln!("{}: {change}", path.display());
+        }
+        eprintln!("{}: rewritten in this version's format (the original kept as {})", path.display(), original.display());
+    }
+    Ok(config)
 }
 
 /// The run's env (a registered one or the `[gym]` section's), or an error naming the field.
@@ -231,7 +264,7 @@ pub fn check_shared_memory(config: &RunConfig, actors: usize, free: Option<u64>)
         obs_dim: spec.obs_dim,
         act_dim: spec.act_dim,
         batch_rows: if config.run.algo.on_policy() { 0 } else { config.actor.batch_rows },
-        segment_steps: config.on_policy_segments().map_or(0, |(steps, _)| steps),
+        segment_steps: config.acting()?.segment_steps,
         param_count: layout.param_count(),
         eval_episodes: config.run.eval_episodes as usize,
         max_episode_steps: spec.max_episode_steps,
@@ -298,6 +331,7 @@ mod tests {
     fn a_run_whose_shared_memory_exceeds_dev_shms_free_space_is_refused_with_the_fields_named() {
         let mut config = RunConfig::default();
         config.run.env = "half_cheetah".into();
+        let mut config = settings::resolve(config).unwrap();
         // Measured: 40.8 MiB for one actor and 10 test episodes.
         check_shared_memory(&config, 1, Some(42 << 20)).unwrap();
         let e = check_shared_memory(&config, 1, Some(40 << 20)).unwrap_err().to_string();
@@ -324,6 +358,41 @@ mod tests {
         ] {
             assert!(help.contains(&expected), "help lacks {expected}:\n{help}");
         }
+        assert!(help.contains(&format!("[possible values: {}]", Algo::ALL.map(Algo::name).join(", "))), "help lists exactly the algorithms there are:\n{help}");
+    }
+
+    #[test]
+    fn the_algorithms_section_is_completed_checked_and_recorded_with_what_the_actors_need() {
+        let dir = temp_dir("sections");
+        std::fs::create_dir_all(&dir).unwrap();
+        let cfg = dir.join("c.toml");
+        std::fs::write(&cfg, "[run]\nsteps = 5000\nwarmup = 1000\n[d4pg]\nn_step = 3\n").unwrap();
+        let plan = args(&["--config", cfg.to_str().unwrap(), "--algo", "d4pg", "--run-dir", dir.join("d4pg").to_str().unwrap()]).resolve().unwrap();
+        let written = std::fs::read_to_string(dir.join("d4pg/config.toml")).unwrap();
+        assert!(written.contains("[d4pg]") && written.contains("atoms = 51") && written.contains("[acting]"), "{written}");
+        assert_eq!(plan.config.acting().unwrap().n_step, 3, "the actors' N comes from [d4pg]");
+        let e = args(&["--config", cfg.to_str().unwrap(), "--algo", "td3", "--run-dir", dir.join("td3").to_str().unwrap()]).resolve().unwrap_err().to_string();
+        assert!(e.contains("[d4pg] is another algorithm's section") && e.contains("[td3]"), "{e}");
+        std::fs::write(&cfg, "[run]\nsteps = 5000\nwarmup = 1000\n[ddpg]\ncompat_lambda = 3.0\n").unwrap();
+        let e = args(&["--config", cfg.to_str().unwrap(), "--run-dir", dir.join("bad").to_str().unwrap()]).resolve().unwrap_err().to_string();
+        assert!(e.contains("ddpg.compat_lambda") && e.contains("[0, 1]"), "{e}");
+        assert!(!dir.join("td3").exists() && !dir.join("bad").exists(), "a refused run leaves no run dir behind");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_former_run_dirs_config_is_resumed_in_this_versions_format_and_the_original_kept() {
+        let dir = temp_dir("former");
+        std::fs::create_dir_all(&dir).unwrap();
+        let former = "[run]\nalgo = \"ddpg-c\"\nsteps = 5000\nwarmup = 1000\nactors = 1\n[learner]\ncompat_lambda = 0.3\n[actor]\n[td3]\n[sac]\n[d4pg]\n[ppo]\n[a2c]\n";
+        std::fs::write(dir.join("config.toml"), former).unwrap();
+        let plan = args(&["--resume", dir.to_str().unwrap()]).resolve().unwrap();
+        assert_eq!(plan.config.algorithm["compat_lambda"].as_float(), Some(0.3), "the setting that applied is kept");
+        assert_eq!(std::fs::read_to_string(dir.join("config.toml.orig")).unwrap(), former, "the original is kept");
+        assert_eq!(RunConfig::from_file(&dir.join("config.toml")).unwrap(), plan.config, "the rewritten config is today's, with [acting]");
+        let again = args(&["--resume", dir.to_str().unwrap()]).resolve().unwrap();
+        assert_eq!(again.config, plan.config, "a second resume changes nothing");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
@@ -357,8 +426,8 @@ mod tests {
         let dir = temp_dir("bad");
         let e = args(&["--env", "moon_lander", "--run-dir", dir.to_str().unwrap()]).resolve().unwrap_err().to_string();
         assert!(e.contains("moon_lander") && e.contains("inverted_pendulum_swingup"), "{e}");
-        let e = args(&["--algo", "trpo", "--run-dir", dir.to_str().unwrap()]).resolve().unwrap_err().to_string();
-        assert!(e.contains("run.algo") && e.contains("ddpg"), "{e}");
+        let e = Args::try_parse_from(["launch.sh", "--algo", "trpo"]).unwrap_err().to_string();
+        assert!(e.contains("'trpo'") && e.contains(&Algo::ALL.map(Algo::name).join(", ")), "the refusal lists every algorithm: {e}");
         let e = args(&["--actors", "0", "--run-dir", dir.to_str().unwrap()]).resolve().unwrap_err().to_string();
         assert!(e.contains("run.actors"), "{e}");
         let e = args(&["--lockstep", "--actors", "2", "--run-dir", dir.to_str().unwrap()]).resolve().unwrap_err().to_string();

@@ -20,8 +20,7 @@
 
 use crate::networks::ActorNet;
 use crate::replay::{Batch, ReplayBuffer};
-use cocrit_protocol::EnergyReduction;
-use cocrit_protocol::config::LearnerSection;
+use crate::algorithms::ddpg::config::{DdpgConfig, EnergyReduction};
 use tch::{Kind, Tensor};
 
 /// Transitions per forward pass of the baseline computation.
@@ -36,7 +35,7 @@ pub struct Weighting {
 }
 
 impl Weighting {
-    pub fn of(config: &LearnerSection) -> Self {
+    pub fn of(config: &DdpgConfig) -> Self {
         Self { lambda: config.compat_lambda, reduction: config.energy_reduction, warmup_rows_in_baseline: config.warmup_rows_in_baseline }
     }
 

@@ -10,6 +10,7 @@ pub mod backprop;
 pub mod checkpoint;
 pub mod compat;
 pub mod compatible;
+pub mod config_file;
 pub mod data_path;
 pub mod denormals;
 pub mod device;

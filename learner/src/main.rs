@@ -3,7 +3,6 @@
 
 use anyhow::Result;
 use clap::Parser;
-use cocrit_protocol::RunConfig;
 use std::path::PathBuf;
 
 #[derive(Parser, Debug)]
@@ -25,7 +24,7 @@ fn main() -> Result<()> {
     cocrit_protocol::logging::init();
     cocrit_protocol::shm_fault::install().map_err(anyhow::Error::msg)?;
     let _span = tracing::info_span!("learner").entered();
-    let config = RunConfig::from_file(&args.run_dir.join("config.toml"))?;
+    let config = cocrit_learner::config_file::load(&args.run_dir.join("config.toml"))?.config;
     config.validate()?;
     cocrit_learner::shell::run(&args.run_dir, &config, args.epoch, args.resume)
 }

@@ -1,9 +1,12 @@
 //! The run configuration: one serde struct per process role, every field documented with its
 //! default (the paper's value where the paper gives one, see `../shared/PAPER.md`).
 //!
-//! A config file is TOML with the sections `[run]`, `[learner]` and `[actor]` (and `[gym]`,
-//! which the launcher writes for a Gymnasium env); unknown
-//! fields, wrong types and out-of-range values are refused with the field named.
+//! A config file is TOML with the sections `[run]`, `[learner]` and `[actor]`, and the chosen
+//! algorithm's own section (`[ddpg]`, `[td3]`, ...), which this crate carries without knowing its
+//! fields: the algorithm declares and checks them in the learner
+//! (`learner/src/algorithms/<algo>/config.rs`). The launcher adds `[acting]` (what the actors need
+//! of the algorithm) and, for a Gymnasium env, `[gym]`. Unknown sections and fields, wrong types
+//! and out-of-range values are refused with the field named.
 
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -32,19 +35,17 @@ pub enum Algo {
     DdpgOs,
     /// DDPG with both: the paper's DDPG-COS.
     DdpgCos,
-    /// Twin delayed DDPG (Fujimoto et al. 2018), settings in `[td3]`.
+    /// Twin delayed DDPG (Fujimoto et al. 2018).
     Td3,
-    /// Soft actor-critic with automatic entropy temperature (Haarnoja et al. 2018), settings
-    /// in `[sac]`.
+    /// Soft actor-critic with automatic entropy temperature (Haarnoja et al. 2018).
     Sac,
     /// Distributed distributional DDPG (Barth-Maron et al. 2018): a categorical critic and
-    /// N-step returns, settings in `[d4pg]`.
+    /// N-step returns.
     D4pg,
     /// Advantage actor-critic (Mnih et al. 2016), synchronous: a Gaussian policy and a value
-    /// network trained on the actors' newest segments, settings in `[a2c]`.
+    /// network trained on the actors' newest segments.
     A2c,
-    /// Proximal policy optimization (Schulman et al. 2017), clipped objective, settings in
-    /// `[ppo]`.
+    /// Proximal policy optimization (Schulman et al. 2017), clipped objective.
     Ppo,
 }
 
@@ -78,6 +79,15 @@ impl Algo {
         }
     }
 
+    /// The name of the algorithm's own config section: `ddpg` for DDPG and its three variants
+    /// (one implementation), else the algorithm's name.
+    pub fn section(self) -> &'static str {
+        match self {
+            Self::Ddpg | Self::DdpgC | Self::DdpgOs | Self::DdpgCos => "ddpg",
+            other => other.name(),
+        }
+    }
+
     /// Whether the algorithm learns from the current policy's segments (A2C, PPO) rather than
     /// from a replay buffer.
     pub fn on_policy(self) -> bool {
@@ -104,19 +114,6 @@ impl Algo {
     pub fn clips_to_q_max(self) -> bool {
         matches!(self, Self::DdpgOs | Self::DdpgCos)
     }
-}
-
-/// How the energy's squared distance is reduced over action dimensions.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum EnergyReduction {
-    /// Mean over dimensions: the energy's scale does not depend on the action size.
-    Mean,
-    /// Sum over dimensions.
-    Sum,
-    /// Not reduced: eq. 22 read literally in PyTorch, one energy and one clipped rate per
-    /// action dimension, the baseline the mean over every element.
-    Elementwise,
 }
 
 /// How every linear layer of actor and critic is initialized.
@@ -248,9 +245,9 @@ impl<'de> Deserialize<'de> for ActorCount {
 pub struct RunSection {
     /// Environment name (see `deploy/env.sh list`). Default `inverted_pendulum_swingup`.
     pub env: String,
-    /// Algorithm: `ddpg`, `ddpg-c`, `ddpg-os`, `ddpg-cos` (the paper's), `td3`, `sac` or `d4pg`
-    /// (Table I's off-policy baselines, settings in `[td3]`, `[sac]`, `[d4pg]`). Default
-    /// `ddpg-cos`.
+    /// Algorithm: `ddpg`, `ddpg-c`, `ddpg-os`, `ddpg-cos` (the paper's), `td3`, `sac`, `d4pg`
+    /// (Table I's off-policy baselines), `a2c` or `ppo` (its on-policy ones); each has its own
+    /// section (`[ddpg]` for the first four). Default `ddpg-cos`.
     pub algo: Algo,
     /// Seed of the whole run; actor i uses a stream derived from it. Default 0.
     pub seed: u64,
@@ -317,7 +314,7 @@ pub struct LearnerSection {
     pub log_every: u64,
     /// libtorch intra-op threads. Default 1. Rule: more only where idle cores are left beyond
     /// the actors (threads + actors <= cores): measured on 2 cores with an actor running, a
-    /// second thread made updates 14-18x slower (README, "Learner throughput").
+    /// second thread made updates 14-18x slower (`deploy/reports/learner_throughput.md`).
     pub threads: usize,
     /// Where the networks, optimizer state and minibatches live: `cpu` (default), `cuda` (an
     /// error without a GPU) or `auto` (CUDA when there is a GPU, else the CPU).
@@ -325,20 +322,6 @@ pub struct LearnerSection {
     /// Critic steps per update, each on its own minibatch, before the one actor step
     /// (Fig. 4 of the paper varies it). Default 1.
     pub critic_steps_per_update: usize,
-    /// Compatible critic: rate = clip(e / baseline, 1 - lambda, 1 + lambda) (the paper: 0.7).
-    pub compat_lambda: f64,
-    /// Compatible critic: env steps between baseline recomputations over the whole replay
-    /// buffer, f in the paper (3000); also computed once before the first update.
-    pub baseline_every: u64,
-    /// Compatible critic: reduction of the energy's squared distance over action dimensions:
-    /// `elementwise` (default; eq. 22 literally: a rate per action dimension, the loss weighs
-    /// each TD error by the mean of its row's rates), `mean` or `sum`.
-    pub energy_reduction: EnergyReduction,
-    /// Compatible critic: whether the warm-up's uniformly random rows enter the baseline and
-    /// get rates. Default false, as in the paper, whose actor acts from step 1 and has no
-    /// warm-up rows: they are left out of the baseline's mean and weigh 1 (with no other rows
-    /// in the buffer yet there is no baseline and every row weighs 1).
-    pub warmup_rows_in_baseline: bool,
     /// Compute the CKA and NBS compatibility scores of actor and critic at every evaluation
     /// (compat.csv). Default true.
     pub compat_scores: bool,
@@ -367,172 +350,11 @@ impl Default for LearnerSection {
             threads: 1,
             device: LearnerDevice::Cpu,
             critic_steps_per_update: 1,
-            compat_lambda: 0.7,
-            baseline_every: 3_000,
-            energy_reduction: EnergyReduction::Elementwise,
-            warmup_rows_in_baseline: false,
             compat_scores: true,
             compat_buckets: 256,
             compat_samples: 0,
             checkpoint_every: 100_000,
         }
-    }
-}
-
-/// TD3's own settings (Fujimoto et al. 2018, Section 5 and Appendix; the paper's Table I
-/// runs it with the shared settings of `[learner]`: network, batch, gamma, tau, learning rates).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct Td3Section {
-    /// Standard deviation of the target policy smoothing noise, in action units. Default 0.2.
-    pub policy_noise: f64,
-    /// The smoothing noise is clipped to +-this. Default 0.5.
-    pub noise_clip: f64,
-    /// Critic updates per actor and target update. Default 2.
-    pub policy_delay: u64,
-}
-
-impl Default for Td3Section {
-    fn default() -> Self {
-        Self { policy_noise: 0.2, noise_clip: 0.5, policy_delay: 2 }
-    }
-}
-
-/// How SAC's entropy temperature alpha is set.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum EntropyTarget {
-    /// -|A|, the action dimension (Haarnoja et al. 2018b; SB3's and CleanRL's default).
-    Auto,
-    /// A number of nats.
-    #[serde(untagged)]
-    Nats(f64),
-}
-
-/// SAC's own settings (Haarnoja et al. 2018b, "Soft Actor-Critic Algorithms and
-/// Applications": automatic temperature; the shared settings come from `[learner]`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct SacSection {
-    /// Target entropy of the temperature loss: `"auto"` (default, -|A|) or a number.
-    pub target_entropy: EntropyTarget,
-    /// The temperature alpha before the first update. Default 1.0 (SB3's).
-    pub initial_alpha: f64,
-    /// Adam learning rate of log alpha. Default 3e-4 (the actor's and critics' in the paper).
-    pub alpha_lr: f64,
-    /// Clamp of the policy's log standard deviation. Default [-20, 2].
-    pub log_std_min: f64,
-    pub log_std_max: f64,
-}
-
-impl Default for SacSection {
-    fn default() -> Self {
-        Self { target_entropy: EntropyTarget::Auto, initial_alpha: 1.0, alpha_lr: 3e-4, log_std_min: -20.0, log_std_max: 2.0 }
-    }
-}
-
-impl SacSection {
-    /// The target entropy for actions of `act_dim` dimensions.
-    pub fn target_entropy_for(&self, act_dim: usize) -> f64 {
-        match self.target_entropy {
-            EntropyTarget::Auto => -(act_dim as f64),
-            EntropyTarget::Nats(h) => h,
-        }
-    }
-}
-
-/// D4PG's own settings (Barth-Maron et al. 2018: 51 atoms, N = 5; the exploration is
-/// `[actor]`'s Gaussian noise, the rest the shared `[learner]` settings).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct D4pgSection {
-    /// Env steps each transition row spans (the actors' N-step adder). Default 5.
-    pub n_step: u32,
-    /// Atoms of the categorical critic, evenly spaced on [v_min, v_max]. Default 51.
-    pub atoms: usize,
-    /// The support's bounds: returns beyond them count as at them. Set them per env to cover
-    /// its discounted returns (rewards / (1 - gamma) at most: 20 per unit of reward at gamma
-    /// 0.95). Default -100 and 100 (our envs' discounted returns at gamma 0.95 stay within
-    /// them; the paper's suite used -150 and 150).
-    pub v_min: f64,
-    pub v_max: f64,
-}
-
-impl Default for D4pgSection {
-    fn default() -> Self {
-        Self { n_step: 5, atoms: 51, v_min: -100.0, v_max: 100.0 }
-    }
-}
-
-/// PPO's own settings (Schulman et al. 2017; the paper's clip 0.2, GAE lambda 0.95 and
-/// trajectory length, SB3's defaults where it is silent; gamma and the network sizes come from
-/// `[learner]`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct PpoSection {
-    /// Env steps each actor collects per policy iteration. Default 2048 (SB3's; the paper
-    /// writes 2049).
-    pub segment_steps: usize,
-    /// Passes over each iteration's data. Default 10.
-    pub epochs: usize,
-    /// Steps per gradient step. Default 64.
-    pub minibatch_size: usize,
-    /// The probability ratio is clipped to [1 - clip_range, 1 + clip_range]. Default 0.2.
-    pub clip_range: f64,
-    /// GAE's lambda. Default 0.95.
-    pub gae_lambda: f64,
-    /// Advantages normalized per minibatch (mean 0, std 1). Default true.
-    pub normalize_advantages: bool,
-    /// Weight of the entropy bonus. Default 0.0.
-    pub entropy_coef: f64,
-    /// Weight of the value loss. Default 0.5.
-    pub value_coef: f64,
-    /// The gradient's global norm is clipped to this. Default 0.5.
-    pub max_grad_norm: f64,
-    /// Adam's learning rate (policy, log std and value network alike). Default 3e-4.
-    pub learning_rate: f64,
-    /// The Gaussian's log std before the first update. Default 0.0.
-    pub initial_log_std: f64,
-    /// Policy versions a segment may lag behind the learner's and still be trained on.
-    /// Default 0: only segments of the current policy (the actors wait for new weights).
-    pub max_policy_lag: u64,
-}
-
-impl Default for PpoSection {
-    fn default() -> Self {
-        Self { segment_steps: 2048, epochs: 10, minibatch_size: 64, clip_range: 0.2, gae_lambda: 0.95, normalize_advantages: true, entropy_coef: 0.0, value_coef: 0.5, max_grad_norm: 0.5, learning_rate: 3e-4, initial_log_std: 0.0, max_policy_lag: 0 }
-    }
-}
-
-/// A2C's own settings (Mnih et al. 2016, synchronous; the paper's entropy beta 1e-3, SB3's
-/// defaults where it is silent; gamma and the network sizes come from `[learner]`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct A2cSection {
-    /// Env steps each actor collects per update. Default 5.
-    pub segment_steps: usize,
-    /// GAE's lambda. Default 0.95 (SB3's A2C uses 1.0, the plain n-step return).
-    pub gae_lambda: f64,
-    /// Advantages normalized per update (mean 0, std 1). Default false (SB3's).
-    pub normalize_advantages: bool,
-    /// Weight of the entropy bonus. Default 1e-3 (the paper's beta).
-    pub entropy_coef: f64,
-    /// Weight of the value loss. Default 0.5.
-    pub value_coef: f64,
-    /// The gradient's global norm is clipped to this. Default 0.5.
-    pub max_grad_norm: f64,
-    /// Adam's learning rate. Default 7e-4 (SB3's, with its RMSprop).
-    pub learning_rate: f64,
-    /// The Gaussian's log std before the first update. Default 0.0.
-    pub initial_log_std: f64,
-    /// Policy versions a segment may lag behind and still be trained on. Default 0
-    /// (synchronous, as the original).
-    pub max_policy_lag: u64,
-}
-
-impl Default for A2cSection {
-    fn default() -> Self {
-        Self { segment_steps: 5, gae_lambda: 0.95, normalize_advantages: false, entropy_coef: 1e-3, value_coef: 0.5, max_grad_norm: 0.5, learning_rate: 7e-4, initial_log_std: 0.0, max_policy_lag: 0 }
     }
 }
 
@@ -589,25 +411,125 @@ pub struct EnvShape {
     pub max_episode_steps: usize,
 }
 
-/// The whole run configuration, as written to `config.toml` in the run dir.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+/// What the actors need of the run's algorithm: computed from the algorithm's own section by
+/// the learner's algorithm and written by the launcher as `[acting]` (not a setting: a file
+/// that sets it is refused; change the algorithm's section instead). It names no algorithm, so
+/// that the actors, the gateway and the Python actors follow an algorithm they do not know.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActingSection {
+    /// Env steps each transition row spans (an N-step adder in the actors); 1 for single steps.
+    pub n_step: u32,
+    /// Steps of the on-policy segments the actors send instead of transitions, per policy
+    /// iteration; 0 for an algorithm that learns from transitions.
+    pub segment_steps: usize,
+    /// Policy versions a segment may lag behind the learner's and still be trained on.
+    pub max_policy_lag: u64,
+    /// Clamp of a squashed Gaussian policy's log standard deviation (unused by other heads).
+    pub log_std_min: f64,
+    pub log_std_max: f64,
+}
+
+impl ActingSection {
+    /// An algorithm that learns from single-step transitions with a policy of any head and the
+    /// usual log std clamp [-20, 2].
+    pub const SINGLE_STEPS: Self = Self { n_step: 1, segment_steps: 0, max_policy_lag: 0, log_std_min: -20.0, log_std_max: 2.0 };
+
+    /// The segments' length and allowed lag, for an on-policy algorithm.
+    pub fn on_policy_segments(&self) -> Option<(usize, u64)> {
+        (self.segment_steps > 0).then_some((self.segment_steps, self.max_policy_lag))
+    }
+}
+
+/// The whole run configuration, as written to `config.toml` in the run dir: the sections this
+/// crate declares (`[run]`, `[learner]`, `[actor]`, `[acting]`, `[gym]`) and the chosen
+/// algorithm's own section (`[ddpg]` for DDPG and its variants, `[td3]`, `[sac]`, `[d4pg]`,
+/// `[a2c]`, `[ppo]`: [`Algo::section`]), carried as TOML: its fields are declared, defaulted and
+/// checked by the algorithm in the learner (`learner/src/algorithms/<algo>/config.rs`).
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct RunConfig {
     pub run: RunSection,
     pub learner: LearnerSection,
     pub actor: ActorSection,
-    pub td3: Td3Section,
-    pub sac: SacSection,
-    pub d4pg: D4pgSection,
-    pub ppo: PpoSection,
-    pub a2c: A2cSection,
+    /// The fields of the algorithm's section, as written (missing ones take the algorithm's
+    /// defaults).
+    pub algorithm: toml::Table,
+    /// What the actors need of the algorithm; present in a run dir's config.toml.
+    pub acting: Option<ActingSection>,
     /// Present when the run's env is a Gymnasium env stepped by Python actors.
-    #[serde(skip_serializing_if = "Option::is_none")]
     pub gym: Option<GymSection>,
 }
 
+/// `config.toml` as serde sees it: the declared sections, and any other table (which must be
+/// the chosen algorithm's section).
+#[derive(Serialize, Deserialize)]
+#[serde(default)]
+struct ConfigFile {
+    run: RunSection,
+    learner: LearnerSection,
+    actor: ActorSection,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    acting: Option<ActingSection>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    gym: Option<GymSection>,
+    #[serde(flatten)]
+    sections: std::collections::BTreeMap<String, toml::Value>,
+}
+
+impl Default for ConfigFile {
+    fn default() -> Self {
+        let c = RunConfig::default();
+        Self { run: c.run, learner: c.learner, actor: c.actor, acting: None, gym: None, sections: Default::default() }
+    }
+}
+
+impl TryFrom<ConfigFile> for RunConfig {
+    type Error = String;
+
+    /// Takes the chosen algorithm's section out of the other tables; any other is refused.
+    fn try_from(file: ConfigFile) -> Result<Self, String> {
+        let own = file.run.algo.section();
+        let others = file.sections.keys().filter(|name| *name != own && Algo::ALL.iter().any(|a| a.section() == name.as_str())).count();
+        if others > 1 {
+            return Err(format!("this config holds the sections of several algorithms, as the config.toml of a run dir made by an older cocrit does: `deploy/launch.sh --resume RUN_DIR` rewrites it in this version's format, or keep [run], [learner], [actor] and [{own}] only"));
+        }
+        let mut algorithm = toml::Table::new();
+        for (name, value) in file.sections {
+            if name != own {
+                return Err(if Algo::ALL.iter().any(|a| a.section() == name) {
+                    format!("[{name}] is another algorithm's section; this run's algo is {} (its section: [{own}]): remove [{name}] or change run.algo", file.run.algo)
+                } else {
+                    format!("unknown section [{name}]; allowed: [run], [learner], [actor], [gym] and the algorithm's own ([{own}] for algo = {})", file.run.algo)
+                });
+            }
+            match value {
+                toml::Value::Table(t) => algorithm = t,
+                other => return Err(format!("`{name}` must be a section ([{name}]), not a {}", other.type_str())),
+            }
+        }
+        Ok(Self { run: file.run, learner: file.learner, actor: file.actor, algorithm, acting: file.acting, gym: file.gym })
+    }
+}
+
+impl<'de> Deserialize<'de> for RunConfig {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        RunConfig::try_from(ConfigFile::deserialize(d)?).map_err(serde::de::Error::custom)
+    }
+}
+
+impl Serialize for RunConfig {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let mut sections = std::collections::BTreeMap::new();
+        if !self.algorithm.is_empty() {
+            sections.insert(self.run.algo.section().to_string(), toml::Value::Table(self.algorithm.clone()));
+        }
+        ConfigFile { run: self.run.clone(), learner: self.learner.clone(), actor: self.actor.clone(), acting: self.acting.clone(), gym: self.gym.clone(), sections }.serialize(s)
+    }
+}
+
 impl RunConfig {
-    /// Parses TOML text; `origin` names the file in error messages.
+    /// Parses TOML text; `origin` names the file in error messages. Besides the declared
+    /// sections only the chosen algorithm's own is allowed.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
         toml::from_str(text).map_err(|e| ConfigError::Parse { path: origin.to_string(), message: e.to_string() })
     }
@@ -639,19 +561,13 @@ impl RunConfig {
         crate::ActorLayout::new(obs_dim, self.learner.hidden, act_dim).with_head(self.run.algo.policy_head())
     }
 
-    /// Env steps each transition row spans: `[d4pg]`'s N for D4PG, else 1.
-    pub fn n_step(&self) -> usize {
-        if self.run.algo == Algo::D4pg { self.d4pg.n_step as usize } else { 1 }
-    }
-
-    /// The on-policy algorithm's segment length and allowed policy lag (`[a2c]`'s or `[ppo]`'s);
-    /// None for the off-policy algorithms.
-    pub fn on_policy_segments(&self) -> Option<(usize, u64)> {
-        match self.run.algo {
-            Algo::A2c => Some((self.a2c.segment_steps, self.a2c.max_policy_lag)),
-            Algo::Ppo => Some((self.ppo.segment_steps, self.ppo.max_policy_lag)),
-            _ => None,
-        }
+    /// What the actors need of the algorithm (`[acting]`), which the launcher writes into the
+    /// run dir's config.toml.
+    pub fn acting(&self) -> Result<&ActingSection, ConfigError> {
+        self.acting.as_ref().ok_or_else(|| ConfigError::Unknown {
+            field: "acting",
+            message: "this config has no [acting] section, which the launcher computes from the algorithm's settings: start runs with deploy/launch.sh (cocrit-launch), which writes it into the run dir's config.toml".into(),
+        })
     }
 
     /// Checks every value's range. Environment names are checked by whoever knows the
@@ -691,50 +607,21 @@ impl RunConfig {
         check("learner.log_every", l.log_every as f64, l.log_every > 0, "an integer > 0")?;
         check("learner.threads", l.threads as f64, (1..=256).contains(&l.threads), "an integer in 1..=256")?;
         check("learner.critic_steps_per_update", l.critic_steps_per_update as f64, (1..=100).contains(&l.critic_steps_per_update), "an integer in 1..=100")?;
-        check("learner.compat_lambda", l.compat_lambda, (0.0..=1.0).contains(&l.compat_lambda), "a number in [0, 1]")?;
-        check("learner.baseline_every", l.baseline_every as f64, l.baseline_every > 0, "an integer > 0")?;
         check("learner.checkpoint_every", l.checkpoint_every as f64, l.checkpoint_every > 0, "an integer > 0")?;
         check("learner.compat_buckets", l.compat_buckets as f64, (2..=4096).contains(&l.compat_buckets), "an integer in 2..=4096")?;
         check("actor.noise_sigma", a.noise_sigma, a.noise_sigma >= 0.0 && a.noise_sigma.is_finite(), "a finite number >= 0")?;
         check("actor.ou_theta", a.ou_theta, a.ou_theta >= 0.0 && a.ou_theta <= 1.0, "a number in [0, 1]")?;
         check("actor.ou_sigma", a.ou_sigma, a.ou_sigma >= 0.0 && a.ou_sigma.is_finite(), "a finite number >= 0")?;
         check("actor.batch_rows", a.batch_rows as f64, (1..=4096).contains(&a.batch_rows), "an integer in 1..=4096")?;
-        let t = &self.td3;
-        check("td3.policy_noise", t.policy_noise, t.policy_noise >= 0.0 && t.policy_noise.is_finite(), "a finite number >= 0")?;
-        check("td3.noise_clip", t.noise_clip, t.noise_clip >= 0.0 && t.noise_clip.is_finite(), "a finite number >= 0")?;
-        check("td3.policy_delay", t.policy_delay as f64, (1..=1000).contains(&t.policy_delay), "an integer in 1..=1000")?;
-        let d = &self.d4pg;
-        check("d4pg.n_step", d.n_step as f64, (1..=crate::messages::TransitionRow::MAX_STEPS).contains(&d.n_step), "an integer in 1..=100")?;
-        check("d4pg.atoms", d.atoms as f64, (2..=1001).contains(&d.atoms), "an integer in 2..=1001")?;
-        check("d4pg.v_min", d.v_min, d.v_min.is_finite() && d.v_min < d.v_max, "a finite number below d4pg.v_max")?;
-        check("d4pg.v_max", d.v_max, d.v_max.is_finite(), "a finite number")?;
-        let p = &self.ppo;
-        check("ppo.segment_steps", p.segment_steps as f64, (1..=1_000_000).contains(&p.segment_steps), "an integer in 1..=1000000")?;
-        check("ppo.epochs", p.epochs as f64, (1..=1000).contains(&p.epochs), "an integer in 1..=1000")?;
-        check("ppo.minibatch_size", p.minibatch_size as f64, (1..=1_000_000).contains(&p.minibatch_size), "an integer in 1..=1000000")?;
-        check("ppo.clip_range", p.clip_range, p.clip_range > 0.0 && p.clip_range <= 1.0, "a number in (0, 1]")?;
-        check("ppo.gae_lambda", p.gae_lambda, (0.0..=1.0).contains(&p.gae_lambda), "a number in [0, 1]")?;
-        check("ppo.entropy_coef", p.entropy_coef, p.entropy_coef >= 0.0 && p.entropy_coef.is_finite(), "a finite number >= 0")?;
-        check("ppo.value_coef", p.value_coef, p.value_coef >= 0.0 && p.value_coef.is_finite(), "a finite number >= 0")?;
-        check("ppo.max_grad_norm", p.max_grad_norm, p.max_grad_norm > 0.0, "a number > 0 (inf: no clipping)")?;
-        check("ppo.learning_rate", p.learning_rate, p.learning_rate > 0.0 && p.learning_rate.is_finite(), "a finite number > 0")?;
-        check("ppo.initial_log_std", p.initial_log_std, p.initial_log_std.abs() <= 10.0, "a number in [-10, 10]")?;
-        let c = &self.a2c;
-        check("a2c.segment_steps", c.segment_steps as f64, (1..=1_000_000).contains(&c.segment_steps), "an integer in 1..=1000000")?;
-        check("a2c.gae_lambda", c.gae_lambda, (0.0..=1.0).contains(&c.gae_lambda), "a number in [0, 1]")?;
-        check("a2c.entropy_coef", c.entropy_coef, c.entropy_coef >= 0.0 && c.entropy_coef.is_finite(), "a finite number >= 0")?;
-        check("a2c.value_coef", c.value_coef, c.value_coef >= 0.0 && c.value_coef.is_finite(), "a finite number >= 0")?;
-        check("a2c.max_grad_norm", c.max_grad_norm, c.max_grad_norm > 0.0, "a number > 0 (inf: no clipping)")?;
-        check("a2c.learning_rate", c.learning_rate, c.learning_rate > 0.0 && c.learning_rate.is_finite(), "a finite number > 0")?;
-        check("a2c.initial_log_std", c.initial_log_std, c.initial_log_std.abs() <= 10.0, "a number in [-10, 10]")?;
-        let s = &self.sac;
-        if let EntropyTarget::Nats(h) = s.target_entropy {
-            check("sac.target_entropy", h, h.is_finite(), "\"auto\" or a finite number")?;
+        if let Some(c) = &self.acting {
+            check("acting.n_step", c.n_step as f64, (1..=crate::messages::TransitionRow::MAX_STEPS).contains(&c.n_step), "an integer in 1..=100")?;
+            check("acting.segment_steps", c.segment_steps as f64, c.segment_steps <= 1_000_000, "an integer in 0..=1000000")?;
+            check("acting.log_std_min", c.log_std_min, c.log_std_min.is_finite() && c.log_std_min < c.log_std_max, "a finite number below acting.log_std_max")?;
+            check("acting.log_std_max", c.log_std_max, c.log_std_max.is_finite(), "a finite number")?;
+            if (c.segment_steps > 0) != r.algo.on_policy() {
+                return Err(ConfigError::Invalid { field: "acting.segment_steps", value: format!("{} with algo = {}", c.segment_steps, r.algo), allowed: "> 0 exactly for the on-policy algorithms (a2c, ppo)" });
+            }
         }
-        check("sac.initial_alpha", s.initial_alpha, s.initial_alpha > 0.0 && s.initial_alpha.is_finite(), "a finite number > 0")?;
-        check("sac.alpha_lr", s.alpha_lr, s.alpha_lr >= 0.0 && s.alpha_lr.is_finite(), "a finite number >= 0 (0 keeps alpha fixed)")?;
-        check("sac.log_std_min", s.log_std_min, s.log_std_min.is_finite() && s.log_std_min < s.log_std_max, "a finite number below sac.log_std_max")?;
-        check("sac.log_std_max", s.log_std_max, s.log_std_max.is_finite() && s.log_std_max <= 10.0, "a finite number <= 10")?;
         if let Some(g) = &self.gym {
             if g.id != r.env {
                 return Err(ConfigError::Invalid { field: "gym.id", value: format!("'{}' with run.env = '{}'", g.id, r.env), allowed: "the same id as run.env" });
@@ -747,7 +634,8 @@ impl RunConfig {
     }
 }
 
-fn check(field: &'static str, value: f64, ok: bool, allowed: &'static str) -> Result<(), ConfigError> {
+/// `Ok` when `ok`, else the refusal of `field = value` with what is allowed.
+pub fn check(field: &'static str, value: f64, ok: bool, allowed: &'static str) -> Result<(), ConfigError> {
     if ok { Ok(()) } else { Err(ConfigError::Invalid { field, value: value.to_string(), allowed }) }
 }
 
@@ -766,7 +654,6 @@ mod tests {
         assert_eq!(c.run.eval_every, 10_000);
         assert_eq!(c.run.eval_episodes, 10);
         assert_eq!(c.learner.init, NetworkInit::Pytorch);
-        assert_eq!((c.learner.energy_reduction, c.learner.warmup_rows_in_baseline), (EnergyReduction::Elementwise, false));
         assert_eq!((c.actor.noise, c.actor.noise_sigma, c.actor.ou_theta, c.actor.ou_sigma), (NoiseKind::Gaussian, 0.1, 0.15, 0.2));
     }
 
@@ -781,6 +668,7 @@ mod tests {
         assert!(Algo::DdpgCos.compatible_critic() && Algo::DdpgCos.clips_to_q_max());
         assert_eq!(RunConfig::default().run.algo, Algo::DdpgCos);
         assert!(Algo::parse("td4").unwrap_err().to_string().contains("ddpg, ddpg-c, ddpg-os, ddpg-cos, td3, sac, d4pg, a2c, ppo"));
+        assert_eq!(Algo::ALLOWED, Algo::ALL.map(Algo::name).join(", "), "the refusal lists exactly the algorithms there are");
         assert_eq!(Algo::ALL.iter().filter(|a| a.policy_head() == crate::layout::PolicyHead::SquashedGaussian).collect::<Vec<_>>(), [&Algo::Sac]);
         let gaussian: Vec<_> = Algo::ALL.into_iter().filter(|a| a.policy_head() == crate::layout::PolicyHead::Gaussian).collect();
         assert_eq!(gaussian, [Algo::A2c, Algo::Ppo]);
@@ -789,71 +677,49 @@ mod tests {
     }
 
     #[test]
-    fn the_algorithms_sections_parse_with_their_defaults_and_refuse_what_is_not_allowed() {
-        let c = RunConfig::default();
-        assert_eq!((c.td3.policy_noise, c.td3.noise_clip, c.td3.policy_delay), (0.2, 0.5, 2));
-        assert_eq!((c.sac.target_entropy, c.sac.initial_alpha, c.sac.log_std_min, c.sac.log_std_max), (EntropyTarget::Auto, 1.0, -20.0, 2.0));
-        assert_eq!(c.sac.target_entropy_for(6), -6.0);
-        let c = RunConfig::from_toml("[sac]\ntarget_entropy = -1.5\n[td3]\npolicy_delay = 3\n", "x").unwrap();
-        assert_eq!((c.sac.target_entropy_for(6), c.td3.policy_delay), (-1.5, 3));
-        assert_eq!(RunConfig::from_toml(&c.to_toml(), "x").unwrap(), c, "the sections survive config.toml");
-        assert_eq!(RunConfig::from_toml("[sac]\ntarget_entropy = \"auto\"\n", "x").unwrap().sac.target_entropy, EntropyTarget::Auto);
-        let e = RunConfig::from_toml("[td3]\ndelay = 2\n", "cfg.toml").unwrap_err().to_string();
-        assert!(e.contains("delay") && e.contains("policy_delay"), "{e}");
-        let e = RunConfig::from_toml("[sac]\ntarget_entropy = \"high\"\n", "cfg.toml").unwrap_err().to_string();
-        assert!(e.contains("target_entropy"), "{e}");
-        assert_eq!((c.d4pg.n_step, c.d4pg.atoms, c.d4pg.v_min, c.d4pg.v_max), (5, 51, -100.0, 100.0));
-        let mut c = RunConfig::default();
-        assert_eq!(c.n_step(), 1, "only D4PG's rows span several steps");
-        c.run.algo = Algo::D4pg;
-        assert_eq!(c.n_step(), 5);
-        c.d4pg.v_min = 100.0;
-        let e = c.validate().unwrap_err().to_string();
-        assert!(e.contains("d4pg.v_min") && e.contains("below d4pg.v_max"), "{e}");
-        c.d4pg.v_min = -1.0;
-        c.d4pg.n_step = 0;
-        assert!(c.validate().unwrap_err().to_string().contains("d4pg.n_step"));
-        let mut c = RunConfig::default();
-        c.td3.policy_delay = 0;
-        assert!(c.validate().unwrap_err().to_string().contains("td3.policy_delay"));
-        let mut c = RunConfig::default();
-        c.sac.log_std_min = 3.0;
-        let e = c.validate().unwrap_err().to_string();
-        assert!(e.contains("sac.log_std_min") && e.contains("below sac.log_std_max"), "{e}");
+    fn only_the_chosen_algorithms_section_is_carried_and_another_is_refused_with_the_fix_named() {
+        let c = RunConfig::from_toml("[run]\nalgo = \"td3\"\n[td3]\npolicy_delay = 3\n", "x").unwrap();
+        assert_eq!(c.algorithm.get("policy_delay").and_then(toml::Value::as_integer), Some(3));
+        assert_eq!(RunConfig::from_toml(&c.to_toml(), "x").unwrap(), c, "the section survives config.toml");
+        assert!(c.to_toml().contains("[td3]"), "{}", c.to_toml());
+        let family = RunConfig::from_toml("[run]\nalgo = \"ddpg-os\"\n[ddpg]\ncompat_lambda = 0.4\n", "x").unwrap();
+        assert_eq!(family.algorithm.get("compat_lambda").and_then(toml::Value::as_float), Some(0.4), "the DDPG family shares [ddpg]");
+        assert_eq!(Algo::ALL.map(Algo::section), ["ddpg", "ddpg", "ddpg", "ddpg", "td3", "sac", "d4pg", "a2c", "ppo"]);
+        let e = RunConfig::from_toml("[run]\nalgo = \"td3\"\n[sac]\ninitial_alpha = 0.5\n", "cfg.toml").unwrap_err().to_string();
+        assert!(e.contains("cfg.toml") && e.contains("[sac] is another algorithm's section") && e.contains("[td3]") && e.contains("remove [sac]"), "{e}");
+        let e = RunConfig::from_toml("[run]\nalgo = \"td3\"\n[sac]\n[d4pg]\n[td3]\n", "config.toml").unwrap_err().to_string();
+        assert!(e.contains("older cocrit") && e.contains("--resume"), "a former run dir's config names the fix: {e}");
+        let e = RunConfig::from_toml("[lerner]\nhidden = 64\n", "cfg.toml").unwrap_err().to_string();
+        assert!(e.contains("unknown section [lerner]") && e.contains("[ddpg] for algo = ddpg-cos"), "{e}");
+        let e = RunConfig::from_toml("ddpg = 3\n", "cfg.toml").unwrap_err().to_string();
+        assert!(e.contains("`ddpg` must be a section"), "{e}");
+        assert!(RunConfig::default().algorithm.is_empty() && !RunConfig::default().to_toml().contains("[ddpg]"), "an empty section is not written");
     }
 
     #[test]
-    fn the_on_policy_sections_parse_with_their_defaults_and_refuse_what_is_not_allowed() {
-        let c = RunConfig::default();
-        let p = &c.ppo;
-        assert_eq!((p.segment_steps, p.epochs, p.minibatch_size, p.clip_range, p.gae_lambda, p.max_policy_lag), (2048, 10, 64, 0.2, 0.95, 0));
-        assert_eq!((p.entropy_coef, p.value_coef, p.max_grad_norm, p.learning_rate, p.normalize_advantages), (0.0, 0.5, 0.5, 3e-4, true));
-        let a = &c.a2c;
-        assert_eq!((a.segment_steps, a.entropy_coef, a.gae_lambda, a.max_grad_norm, a.normalize_advantages), (5, 1e-3, 0.95, 0.5, false));
-        let c = RunConfig::from_toml("[ppo]
-segment_steps = 512
-epochs = 4
-[a2c]
-entropy_coef = 0.01
-", "x").unwrap();
-        assert_eq!((c.ppo.segment_steps, c.ppo.epochs, c.a2c.entropy_coef), (512, 4, 0.01));
-        assert_eq!(RunConfig::from_toml(&c.to_toml(), "x").unwrap(), c, "the sections survive config.toml");
-        let e = RunConfig::from_toml("[ppo]
-clip = 0.1
-", "cfg.toml").unwrap_err().to_string();
-        assert!(e.contains("clip") && e.contains("clip_range"), "{e}");
-        for (toml, field) in [("[ppo]
-clip_range = 0.0
-", "ppo.clip_range"), ("[ppo]
-minibatch_size = 0
-", "ppo.minibatch_size"), ("[a2c]
-gae_lambda = 1.5
-", "a2c.gae_lambda"), ("[a2c]
-segment_steps = 0
-", "a2c.segment_steps")] {
-            let e = RunConfig::from_toml(toml, "x").unwrap().validate().unwrap_err().to_string();
-            assert!(e.contains(field), "{toml}: {e}");
-        }
+    fn the_acting_section_is_required_where_actors_read_it_and_checked() {
+        let mut c = RunConfig::default();
+        let e = c.acting().unwrap_err().to_string();
+        assert!(e.contains("[acting]") && e.contains("deploy/launch.sh"), "{e}");
+        c.acting = Some(ActingSection { n_step: 5, ..ActingSection::SINGLE_STEPS });
+        c.validate().unwrap();
+        assert_eq!(RunConfig::from_toml(&c.to_toml(), "x").unwrap(), c, "[acting] survives config.toml");
+        assert_eq!(c.acting().unwrap().on_policy_segments(), None);
+        c.acting.as_mut().unwrap().n_step = 0;
+        assert!(c.validate().unwrap_err().to_string().contains("acting.n_step"));
+        c.acting = Some(ActingSection { log_std_min: 3.0, ..ActingSection::SINGLE_STEPS });
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("acting.log_std_min") && e.contains("below acting.log_std_max"), "{e}");
+        c.acting = Some(ActingSection { segment_steps: 2048, ..ActingSection::SINGLE_STEPS });
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("acting.segment_steps") && e.contains("algo = ddpg-cos"), "{e}");
+        c.run.algo = Algo::Ppo;
+        c.validate().unwrap();
+        assert_eq!(c.acting().unwrap().on_policy_segments(), Some((2048, 0)));
+        c.acting = Some(ActingSection::SINGLE_STEPS);
+        assert!(c.validate().unwrap_err().to_string().contains("acting.segment_steps"), "an on-policy run needs segments");
+        let e = RunConfig::from_toml("[acting]\nn_step = 1\n", "cfg.toml").unwrap_err().to_string();
+        assert!(e.contains("segment_steps"), "every field of [acting] is required: {e}");
     }
 
     #[test]
@@ -918,10 +784,6 @@ segment_steps = 0
         c.learner.gamma = 1.5;
         assert!(c.validate().unwrap_err().to_string().contains("learner.gamma"));
         let mut c = RunConfig::default();
-        c.learner.compat_lambda = 1.2;
-        let e = c.validate().unwrap_err().to_string();
-        assert!(e.contains("learner.compat_lambda") && e.contains("[0, 1]"), "{e}");
-        let mut c = RunConfig::default();
         c.learner.batch_size = 60_000;
         assert!(c.validate().unwrap_err().to_string().contains("learner.batch_size"));
         let mut c = RunConfig::default();
@@ -933,12 +795,6 @@ segment_steps = 0
         c.run.algo = Algo::Ppo;
         let e = c.validate().unwrap_err().to_string();
         assert!(e.contains("run.lockstep") && e.contains("algo = ppo") && e.contains("synchronous"), "{e}");
-        c.run.lockstep = false;
-        assert_eq!(c.on_policy_segments(), Some((2048, 0)));
-        c.run.algo = Algo::A2c;
-        assert_eq!(c.on_policy_segments(), Some((5, 0)));
-        c.run.algo = Algo::Td3;
-        assert_eq!(c.on_policy_segments(), None);
     }
 
     #[test]
@@ -951,12 +807,10 @@ segment_steps = 0
         assert!(e.contains("ddpg-cos"), "{e}");
         let e = RunConfig::from_toml("[run]\nactors = \"many\"\n", "cfg.toml").unwrap_err().to_string();
         assert!(e.contains("auto"), "{e}");
-        let e = RunConfig::from_toml("[learner]\nenergy_reduction = \"max\"\n", "cfg.toml").unwrap_err().to_string();
-        assert!(e.contains("energy_reduction") && e.contains("elementwise"), "{e}");
         let e = RunConfig::from_toml("[learner]\ninit = \"xavier\"\n", "cfg.toml").unwrap_err().to_string();
         assert!(e.contains("init") && e.contains("pytorch") && e.contains("kaiming"), "{e}");
-        let c = RunConfig::from_toml("[learner]\nenergy_reduction = \"elementwise\"\nwarmup_rows_in_baseline = true\n", "x").unwrap();
-        assert_eq!((c.learner.energy_reduction, c.learner.warmup_rows_in_baseline), (EnergyReduction::Elementwise, true));
+        let e = RunConfig::from_toml("[learner]\ncompat_lambda = 0.5\n", "cfg.toml").unwrap_err().to_string();
+        assert!(e.contains("compat_lambda"), "the compatible critic's settings are [ddpg]'s: {e}");
     }
 
     #[test]

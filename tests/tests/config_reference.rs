@@ -25,11 +25,13 @@ const SECTIONS: &[Section] = &[
     Section { name: "run", file: "protocol/src/config.rs", ty: "RunSection" },
     Section { name: "learner", file: "protocol/src/config.rs", ty: "LearnerSection" },
     Section { name: "actor", file: "protocol/src/config.rs", ty: "ActorSection" },
-    Section { name: "td3", file: "protocol/src/config.rs", ty: "Td3Section" },
-    Section { name: "sac", file: "protocol/src/config.rs", ty: "SacSection" },
-    Section { name: "d4pg", file: "protocol/src/config.rs", ty: "D4pgSection" },
-    Section { name: "a2c", file: "protocol/src/config.rs", ty: "A2cSection" },
-    Section { name: "ppo", file: "protocol/src/config.rs", ty: "PpoSection" },
+    Section { name: "ddpg", file: "learner/src/algorithms/ddpg/config.rs", ty: "DdpgConfig" },
+    Section { name: "td3", file: "learner/src/algorithms/td3/config.rs", ty: "Td3Config" },
+    Section { name: "sac", file: "learner/src/algorithms/sac/config.rs", ty: "SacConfig" },
+    Section { name: "d4pg", file: "learner/src/algorithms/d4pg/config.rs", ty: "D4pgConfig" },
+    Section { name: "a2c", file: "learner/src/algorithms/a2c/config.rs", ty: "A2cConfig" },
+    Section { name: "ppo", file: "learner/src/algorithms/ppo/config.rs", ty: "PpoConfig" },
+    Section { name: "acting", file: "protocol/src/config.rs", ty: "ActingSection" },
     Section { name: "gym", file: "protocol/src/config.rs", ty: "GymSection" },
 ];
 
@@ -139,7 +141,9 @@ fn render(sources: &Sources, defaults: &toml::Table) -> String {
     ));
     out.push_str(
         "A config file (`deploy/launch.sh --config FILE`, and every run dir's `config.toml`) is TOML with the sections below. \
-Every field is optional: a missing one takes the default shown here (`RunConfig::default()`, serialized as a config file writes it). \
+Besides `[run]`, `[learner]` and `[actor]`, a config holds the section of its algorithm only (`[ddpg]` for ddpg, ddpg-c, ddpg-os and ddpg-cos; \
+each algorithm declares and checks its own, in `learner/src/algorithms/<algo>/config.rs`). \
+Every field is optional: a missing one takes the default shown here (`RunConfig::default()` and each algorithm's defaults, serialized as a config file writes them). \
 Command-line flags override the file. Unknown fields, wrong types and out-of-range values are refused with the field named and the allowed values.\n",
     );
     let mut enums_used: Vec<String> = Vec::new();
@@ -201,9 +205,16 @@ Command-line flags override the file. Unknown fields, wrong types and out-of-ran
     out
 }
 
-/// The default config as a config file holds it.
+/// The default config as a config file holds it, with every algorithm's section as the launcher
+/// completes it.
 fn default_tables() -> toml::Table {
-    toml::from_str(&RunConfig::default().to_toml()).expect("the default config's TOML parses")
+    let mut tables: toml::Table = toml::from_str(&RunConfig::default().to_toml()).expect("the default config's TOML parses");
+    for algo in cocrit_protocol::Algo::ALL {
+        let config = RunConfig { run: cocrit_protocol::config::RunSection { algo, ..Default::default() }, ..Default::default() };
+        let resolved = cocrit_learner::algorithms::settings::resolve(config).expect("every algorithm's defaults are valid");
+        tables.insert(algo.section().to_string(), toml::Value::Table(resolved.algorithm));
+    }
+    tables
 }
 
 #[test]

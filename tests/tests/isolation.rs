@@ -2,7 +2,7 @@
 //! run's own stale resources.
 
 use cocrit_protocol::services::clean_dead_nodes;
-use cocrit_protocol::{RunConfig, RunNamespace};
+use cocrit_protocol::{ActingSection, RunConfig, RunNamespace};
 use cocrit_tests::{bin_dir, fresh_run_dir};
 use std::process::{Command, Stdio};
 use std::time::Duration;
@@ -14,7 +14,8 @@ fn cleaning_a_crashed_run_leaves_other_runs_dead_nodes_alone() {
     let mut children = Vec::new();
     for dir in &dirs {
         std::fs::create_dir_all(dir).unwrap();
-        std::fs::write(dir.join("config.toml"), RunConfig::default().to_toml()).unwrap();
+        let config = RunConfig { acting: Some(ActingSection::SINGLE_STEPS), ..Default::default() };
+        std::fs::write(dir.join("config.toml"), config.to_toml()).unwrap();
         let child = Command::new(bin_dir().join("cocrit-actor"))
             .args(["--run-dir", dir.to_str().unwrap(), "--actor-id", "0"])
             .stdin(Stdio::null())

@@ -6,7 +6,7 @@ Rust forward."""
 
 import numpy as np
 
-from . import protocol
+from . import protocol, run_config
 
 
 class WeightsRejected(ValueError):
@@ -30,9 +30,9 @@ class Policy:
     @classmethod
     def for_run(cls, config, obs_dim, act_dim):
         """The policy of a run's config (`config.toml` as a dict): its hidden width, its
-        algorithm's head and `[sac]`'s log std clamp."""
-        sac = config.get("sac", {})
-        return cls(obs_dim, config["learner"]["hidden"], act_dim, protocol.policy_head(config["run"]["algo"]), (sac.get("log_std_min", -20.0), sac.get("log_std_max", 2.0)))
+        algorithm's head and the log std clamp the launcher wrote into `[acting]`."""
+        acting = run_config.acting(config)
+        return cls(obs_dim, config["learner"]["hidden"], act_dim, protocol.policy_head(config["run"]["algo"]), (acting["log_std_min"], acting["log_std_max"]))
 
     def load(self, header, params):
         """Loads weights after checking their header (a `WeightsHeader`) against the layout."""

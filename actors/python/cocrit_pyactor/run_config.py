@@ -18,3 +18,12 @@ def load(run_dir):
     if "gym" not in config:
         raise SystemExit(f"{path} has no [gym] section: its env runs in the Rust actors (start Python actors with deploy/launch.sh --gym-env)")
     return config
+
+
+def acting(config):
+    """What the actors need of the run's algorithm (`[acting]`, which the launcher computes from
+    the algorithm's section): its N-step span and its policy's log std clamp."""
+    try:
+        return config["acting"]
+    except KeyError:
+        raise SystemExit("the run's config.toml has no [acting] section, which the launcher writes: start runs with deploy/launch.sh") from None

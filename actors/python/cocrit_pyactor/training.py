@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from . import gym_env, protocol, seeds
+from . import gym_env, protocol, run_config, seeds
 from .noise import Noise
 from .nstep import NStepAdder
 from .policy import Policy, WeightsRejected
@@ -81,8 +81,8 @@ def run(config, namespace, actor_id, incarnation):
     noise = Noise(actor_cfg, act_dim)
     policy = Policy.for_run(config, obs_dim, act_dim)
     inbox = WeightsInbox()
-    # D4PG's rows span N steps (`[d4pg] n_step`); every other algorithm's one.
-    adder = NStepAdder(config["d4pg"]["n_step"] if config["run"]["algo"] == "d4pg" else 1, gamma)
+    # The rows span `[acting]`'s N steps (D4PG's N; 1 for every other algorithm).
+    adder = NStepAdder(run_config.acting(config)["n_step"], gamma)
     rows_out = []
     batch_version, batch_epoch = None, 0
     rewards, episode_from_warmup = [], False

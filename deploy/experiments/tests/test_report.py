@@ -113,7 +113,7 @@ class SensitivityTest(unittest.TestCase):
             self.assertEqual(report.budget_label(report.runs_of(groups)), "3e+04 env steps", "every figure's title names the budget")
             series = report.sensitivity_series(groups)
             # Best per run, then mean and sample std over seeds per (regime, lambda).
-            self.assertEqual(series, {("ddpg-cos", "learner.compat_lambda"): {
+            self.assertEqual(series, {("ddpg-cos", "ddpg.compat_lambda"): {
                 "energy_reduction=mean": [(0.1, 7.0, 1.4142135623730951, 2), (0.7, 9.0, 0.0, 1)],
                 "energy_reduction=sum": [(0.1, 1.0, 0.0, 1), (0.4, 5.0, 0.0, 1), (0.7, 8.0, 1.4142135623730951, 2)]}})
             out = Path(tmp) / "report"

@@ -8,20 +8,23 @@
 //! with the gradient's global norm clipped and Adam (settings in `[a2c]`: the paper's entropy
 //! beta 1e-3, SB3's defaults otherwise; SB3's A2C steps with RMSprop where this one uses Adam).
 
+pub mod config;
+
 use super::actor_value::{ActorValue, OnPolicyFigures};
 use super::rollout::Rollout;
 use super::OnPolicy;
-use cocrit_protocol::config::{A2cSection, LearnerSection};
+use cocrit_protocol::config::LearnerSection;
+use config::A2cConfig;
 use cocrit_protocol::ActorLayout;
 use tch::{Device, Kind, Tensor};
 
 pub struct A2c {
     pub nets: ActorValue,
-    settings: A2cSection,
+    settings: A2cConfig,
 }
 
 impl A2c {
-    pub fn new(device: Device, layout: ActorLayout, learner: &LearnerSection, settings: &A2cSection) -> Self {
+    pub fn new(device: Device, layout: ActorLayout, learner: &LearnerSection, settings: &A2cConfig) -> Self {
         Self { nets: ActorValue::new(device, layout, learner, settings.learning_rate, settings.initial_log_std, settings.max_grad_norm), settings: settings.clone() }
     }
 
@@ -74,7 +77,7 @@ mod tests {
         let _generator = crate::test_generator::hold();
         tch::manual_seed(14);
         let layout = ActorLayout::new(2, 16, 1).with_head(PolicyHead::Gaussian);
-        let settings = A2cSection { entropy_coef: 0.1, value_coef: 0.25, ..Default::default() };
+        let settings = A2cConfig { entropy_coef: 0.1, value_coef: 0.25, ..Default::default() };
         let mut a2c = A2c::new(Device::Cpu, layout, &LearnerSection::default(), &settings);
         // Two terminal steps: A = r - V_old.
         let (obs, actions) = ([0.5f32, -1.0, 2.0, 0.0], [0.3f32, -0.7]);

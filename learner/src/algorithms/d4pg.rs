@@ -15,6 +15,8 @@
 //! `[actor]`'s Gaussian noise. The overestimation probe and the compatibility scores read the
 //! distribution's mean. Gradients by autograd.
 
+pub mod config;
+
 use super::{Algorithm, Checkpointed, descend};
 use crate::adam::Adam;
 use crate::figures::UpdateFigures;
@@ -23,7 +25,8 @@ use crate::q_max::QMax;
 use crate::replay::Batch;
 use anyhow::Result;
 use cocrit_protocol::ActorLayout;
-use cocrit_protocol::config::{D4pgSection, LearnerSection};
+use cocrit_protocol::config::LearnerSection;
+use config::D4pgConfig;
 use tch::{Device, Kind, Tensor};
 
 /// Projects the distribution of masses `probs` at the points `points` ([rows, K] each) onto
@@ -58,7 +61,7 @@ pub struct D4pg {
 }
 
 impl D4pg {
-    pub fn new(device: Device, layout: ActorLayout, config: &LearnerSection, settings: &D4pgSection) -> Self {
+    pub fn new(device: Device, layout: ActorLayout, config: &LearnerSection, settings: &D4pgConfig) -> Self {
         let actor = ActorNet::new(device, layout, config.init);
         let bounds = (settings.v_min, settings.v_max);
         let critic = CriticNet::categorical(device, layout.obs_dim, layout.act_dim, layout.hidden, config.init, settings.atoms, bounds);
@@ -222,7 +225,7 @@ mod tests {
     fn targets_discount_n_step_rows_by_gamma_to_their_steps_and_stop_at_terminal_states() {
         let _generator = crate::test_generator::hold();
         tch::manual_seed(4);
-        let settings = D4pgSection { atoms: 11, v_min: -10.0, v_max: 10.0, ..Default::default() };
+        let settings = D4pgConfig { atoms: 11, v_min: -10.0, v_max: 10.0, ..Default::default() };
         let d = D4pg::new(Device::Cpu, ActorLayout::new(2, 16, 1), &LearnerSection::default(), &settings);
         let mut buf = ReplayBuffer::new(3, 2, 1);
         let mut row = Vec::new();
@@ -248,7 +251,7 @@ mod tests {
     fn updates_fit_the_distribution_and_q_is_its_mean() {
         let _generator = crate::test_generator::hold();
         tch::manual_seed(5);
-        let settings = D4pgSection { atoms: 21, v_min: -5.0, v_max: 5.0, ..Default::default() };
+        let settings = D4pgConfig { atoms: 21, v_min: -5.0, v_max: 5.0, ..Default::default() };
         let mut d = D4pg::new(Device::Cpu, ActorLayout::new(4, 32, 2), &LearnerSection { critic_lr: 1e-3, ..Default::default() }, &settings);
         let buf = random_buffer(256, 4, 2, 6);
         let batch = buf.gather(&(0..128).collect::<Vec<_>>(), Device::Cpu);

@@ -13,6 +13,8 @@
 //! The gradients come from passes written out (`backprop`) into buffers made once, without
 //! autograd; a test pins a whole update to autograd's.
 
+pub mod config;
+
 use super::{Algorithm, Checkpointed};
 use crate::adam::Adam;
 use crate::backprop::{ActorStepPasses, Pass, Wanted};
@@ -23,6 +25,7 @@ use crate::q_max::QMax;
 use crate::replay::{Batch, ReplayBuffer};
 use anyhow::Result;
 use cocrit_protocol::config::LearnerSection;
+use config::DdpgConfig;
 use cocrit_protocol::{ActorLayout, Algo};
 use tch::{Device, Kind, Tensor};
 
@@ -92,7 +95,7 @@ pub struct Ddpg {
 }
 
 impl Ddpg {
-    pub fn new(device: Device, layout: ActorLayout, config: &LearnerSection, algo: Algo) -> Result<Self> {
+    pub fn new(device: Device, layout: ActorLayout, config: &LearnerSection, settings: &DdpgConfig, algo: Algo) -> Result<Self> {
         let actor = ActorNet::new(device, layout, config.init);
         let critic = CriticNet::new(device, layout.obs_dim, layout.act_dim, layout.hidden, config.init);
         let actor_opt = Adam::new(&actor.mlp.flat, config.actor_lr);
@@ -107,7 +110,7 @@ impl Ddpg {
             gamma: config.gamma,
             tau: config.tau,
             algo,
-            weighting: Weighting::of(config),
+            weighting: Weighting::of(settings),
             baseline: f64::NAN,
             passes: None,
         })
@@ -299,20 +302,20 @@ mod tests {
     #[test]
     fn with_lambda_zero_the_compatible_loss_is_ddpgs() {
         let _generator = crate::test_generator::hold();
-        use cocrit_protocol::EnergyReduction;
+        use super::config::EnergyReduction;
         let layout = ActorLayout::new(4, 32, 2);
         let buf = random_buffer(500, 4, 2, 11);
         let batch = buf.gather(&(0..128).collect::<Vec<_>>(), Device::Cpu);
         let q_max = QMax::default();
         tch::manual_seed(12);
-        let mut plain = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), Algo::Ddpg).unwrap();
+        let mut plain = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), &DdpgConfig::default(), Algo::Ddpg).unwrap();
         let ddpg_loss = plain.critic_loss_of(&batch, &q_max);
         for energy_reduction in [EnergyReduction::Mean, EnergyReduction::Sum, EnergyReduction::Elementwise] {
             for warmup_rows_in_baseline in [true, false] {
                 let compat_with = |compat_lambda: f64| {
-                    let config = LearnerSection { compat_lambda, energy_reduction, warmup_rows_in_baseline, ..Default::default() };
+                    let settings = DdpgConfig { compat_lambda, energy_reduction, warmup_rows_in_baseline, ..Default::default() };
                     tch::manual_seed(12);
-                    let mut compat = Ddpg::new(Device::Cpu, layout, &config, Algo::DdpgC).unwrap();
+                    let mut compat = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), &settings, Algo::DdpgC).unwrap();
                     compat.recompute_baseline(&buf);
                     assert!(compat.baseline > 2.0, "random actions are far from mu: {}", compat.baseline);
                     compat.critic_loss_of(&batch, &q_max)
@@ -336,7 +339,7 @@ mod tests {
         let mut q_max = QMax::default();
         q_max.observe(&cocrit_protocol::EpisodeSummary { max_discounted_return: 3.0, ..Default::default() });
         for algo in Algo::DDPG_FAMILY {
-            let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, algo).unwrap();
+            let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, &DdpgConfig::default(), algo).unwrap();
             ddpg.recompute_baseline(&buf);
             let targets = ddpg.targets_of(&batch, &q_max);
             let top = targets.y.max().double_value(&[]);
@@ -364,7 +367,7 @@ mod tests {
         let batches: Vec<Batch> = (0..5).map(|k| buf.gather(&(k * 50..k * 50 + 50).collect::<Vec<_>>(), Device::Cpu)).collect();
         let distance = |steps: usize| {
             tch::manual_seed(15);
-            let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, Algo::Ddpg).unwrap();
+            let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, &DdpgConfig::default(), Algo::Ddpg).unwrap();
             let before = ddpg.critic.mlp.parameters().iter().map(Tensor::copy).collect::<Vec<_>>();
             ddpg.update(&batches[..steps], &QMax::default());
             before.iter().zip(ddpg.critic.mlp.parameters()).map(|(b, a)| (a - b).square().sum(Kind::Double).double_value(&[])).sum::<f64>()
@@ -380,7 +383,7 @@ mod tests {
         let buf = random_buffer(128, 4, 2, 17);
         let batch = buf.gather(&(0..128).collect::<Vec<_>>(), Device::Cpu);
         for algo in Algo::DDPG_FAMILY {
-            let mut ddpg = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), algo).unwrap();
+            let mut ddpg = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), &DdpgConfig::default(), algo).unwrap();
             ddpg.recompute_baseline(&buf);
             ddpg.ensure_passes(128);
             let critic_gradients_before = ddpg.critic.mlp.flat.gradients().copy();
@@ -432,7 +435,7 @@ mod tests {
     #[test]
     fn the_written_out_gradients_equal_autograds_for_every_variant_and_energy() {
         let _generator = crate::test_generator::hold();
-        use cocrit_protocol::EnergyReduction;
+        use super::config::EnergyReduction;
         let layout = ActorLayout::new(5, 32, 3);
         let buf = random_buffer(400, 5, 3, 18);
         let batch = buf.gather(&(100..228).collect::<Vec<_>>(), Device::Cpu);
@@ -447,8 +450,8 @@ mod tests {
             for energy_reduction in [EnergyReduction::Mean, EnergyReduction::Sum, EnergyReduction::Elementwise] {
                 let case = format!("{algo}, {energy_reduction:?}");
                 tch::manual_seed(19);
-                let config = LearnerSection { energy_reduction, ..Default::default() };
-                let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, algo).unwrap();
+                let settings = DdpgConfig { energy_reduction, ..Default::default() };
+                let mut ddpg = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), &settings, algo).unwrap();
                 ddpg.recompute_baseline(&buf);
                 ddpg.ensure_passes(128);
                 let (critic_loss, actor_loss) = autograd_losses(&ddpg, &batch, &q_max);
@@ -481,8 +484,8 @@ mod tests {
         let batches: Vec<Batch> = (0..4).map(|k| buf.gather(&(k * 128..k * 128 + 128).collect::<Vec<_>>(), Device::Cpu)).collect();
         for algo in Algo::DDPG_FAMILY {
             tch::manual_seed(22);
-            let mut ours = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), algo).unwrap();
-            let mut theirs = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), algo).unwrap();
+            let mut ours = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), &DdpgConfig::default(), algo).unwrap();
+            let mut theirs = Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), &DdpgConfig::default(), algo).unwrap();
             // The same start, copied (tch's generator is shared with the tests running beside
             // this one, so seeding it twice need not give the same draws twice).
             for (mine, other) in ours.networks().into_iter().zip(theirs.networks_mut()) {
@@ -528,7 +531,7 @@ mod tests {
         tch::manual_seed(1);
         let layout = ActorLayout::new(3, 16, 2);
         let config = LearnerSection::default();
-        let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, Algo::Ddpg).unwrap();
+        let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, &DdpgConfig::default(), Algo::Ddpg).unwrap();
         let mut buf = ReplayBuffer::new(64, 3, 2);
         let mut row = Vec::new();
         for k in 0..64 {
@@ -559,7 +562,7 @@ mod tests {
         tch::manual_seed(2);
         let layout = ActorLayout::new(2, 32, 1);
         let config = LearnerSection { critic_lr: 1e-3, ..Default::default() };
-        let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, Algo::Ddpg).unwrap();
+        let mut ddpg = Ddpg::new(Device::Cpu, layout, &config, &DdpgConfig::default(), Algo::Ddpg).unwrap();
         let mut buf = ReplayBuffer::new(256, 2, 1);
         let mut row = Vec::new();
         for k in 0..256 {

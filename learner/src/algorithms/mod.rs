@@ -10,6 +10,9 @@
 //! - `td3`: twin critics, target policy smoothing, delayed actor and target updates;
 //! - `sac`: squashed Gaussian actor, twin critics, automatic entropy temperature;
 //! - `d4pg`: categorical critic, N-step returns (assembled by the actors);
+//! Each algorithm's settings are its own (`<algo>/config.rs`), read from the run config's section
+//! by `settings`.
+//!
 //! - `ppo`, `a2c`: the on-policy methods, a Gaussian actor and a value network (`actor_value`)
 //!   trained on the current policy's segments (`rollout`: GAE), `gaussian` their densities.
 
@@ -21,6 +24,7 @@ pub mod gaussian;
 pub mod ppo;
 pub mod rollout;
 pub mod sac;
+pub mod settings;
 pub mod td3;
 pub mod twin_critics;
 
@@ -30,7 +34,8 @@ use crate::networks::{ActorNet, CriticNet, Mlp};
 use crate::q_max::QMax;
 use crate::replay::{Batch, ReplayBuffer};
 use anyhow::Result;
-use cocrit_protocol::{ActorLayout, Algo, RunConfig};
+use cocrit_protocol::{ActorLayout, RunConfig};
+use settings::AlgorithmSettings;
 use rand_distr::{Distribution, StandardNormal};
 use tch::{Device, Kind, Tensor};
 
@@ -66,7 +71,7 @@ pub trait Algorithm: Checkpointed {
     fn update(&mut self, critic_batches: &[Batch], q_max: &QMax, rng: &mut dyn rand::RngCore) -> UpdateFigures;
 
     /// Work over the whole replay buffer, run before an update whenever the learner's refresh
-    /// schedule (`learner.baseline_every`) is due: the compatible critic's baseline. None where
+    /// schedule (`[ddpg]` `baseline_every`) is due: the compatible critic's baseline. None where
     /// the algorithm has none (the default); else whether to look again at the next update
     /// (nothing could be computed yet) rather than a full interval later.
     fn refresh(&mut self, _replay: &ReplayBuffer) -> Option<bool> {
@@ -100,10 +105,10 @@ pub trait OnPolicy {
 pub fn build_on_policy(device: Device, layout: ActorLayout, config: &RunConfig) -> Result<Box<dyn OnPolicy>> {
     let algo = config.run.algo;
     anyhow::ensure!(layout.head == algo.policy_head(), "{algo} runs a {:?} policy, not {:?}", algo.policy_head(), layout.head);
-    Ok(match algo {
-        Algo::A2c => Box::new(a2c::A2c::new(device, layout, &config.learner, &config.a2c)),
-        Algo::Ppo => Box::new(ppo::Ppo::new(device, layout, &config.learner, &config.ppo)),
-        other => anyhow::bail!("{other} is an off-policy algorithm: the replay learner runs it"),
+    Ok(match AlgorithmSettings::of(config)? {
+        AlgorithmSettings::A2c(settings) => Box::new(a2c::A2c::new(device, layout, &config.learner, &settings)),
+        AlgorithmSettings::Ppo(settings) => Box::new(ppo::Ppo::new(device, layout, &config.learner, &settings)),
+        _ => anyhow::bail!("{algo} is an off-policy algorithm: the replay learner runs it"),
     })
 }
 
@@ -112,12 +117,12 @@ pub fn build_on_policy(device: Device, layout: ActorLayout, config: &RunConfig) 
 pub fn build(device: Device, layout: ActorLayout, config: &RunConfig) -> Result<Box<dyn Algorithm>> {
     let algo = config.run.algo;
     anyhow::ensure!(layout.head == algo.policy_head(), "{algo} runs a {:?} policy, not {:?}", algo.policy_head(), layout.head);
-    Ok(match algo {
-        Algo::Ddpg | Algo::DdpgC | Algo::DdpgOs | Algo::DdpgCos => Box::new(ddpg::Ddpg::new(device, layout, &config.learner, algo)?),
-        Algo::Td3 => Box::new(td3::Td3::new(device, layout, &config.learner, &config.td3)),
-        Algo::Sac => Box::new(sac::Sac::new(device, layout, &config.learner, &config.sac)),
-        Algo::D4pg => Box::new(d4pg::D4pg::new(device, layout, &config.learner, &config.d4pg)),
-        Algo::A2c | Algo::Ppo => anyhow::bail!("{algo} is an on-policy algorithm: the segment learner runs it"),
+    Ok(match AlgorithmSettings::of(config)? {
+        AlgorithmSettings::Ddpg(settings) => Box::new(ddpg::Ddpg::new(device, layout, &config.learner, &settings, algo)?),
+        AlgorithmSettings::Td3(settings) => Box::new(td3::Td3::new(device, layout, &config.learner, &settings)),
+        AlgorithmSettings::Sac(settings) => Box::new(sac::Sac::new(device, layout, &config.learner, &settings)),
+        AlgorithmSettings::D4pg(settings) => Box::new(d4pg::D4pg::new(device, layout, &config.learner, &settings)),
+        AlgorithmSettings::A2c(_) | AlgorithmSettings::Ppo(_) => anyhow::bail!("{algo} is an on-policy algorithm: the segment learner runs it"),
     })
 }
 

@@ -10,10 +10,13 @@
 //! both networks per minibatch (settings in `[ppo]`, SB3's defaults where the papers are silent;
 //! no value clipping and no KL early stop, SB3's defaults too).
 
+pub mod config;
+
 use super::actor_value::{ActorValue, OnPolicyFigures};
 use super::rollout::Rollout;
 use super::OnPolicy;
-use cocrit_protocol::config::{LearnerSection, PpoSection};
+use cocrit_protocol::config::LearnerSection;
+use config::PpoConfig;
 use cocrit_protocol::ActorLayout;
 use rand::seq::SliceRandom;
 use tch::{Device, Kind, Tensor};
@@ -31,11 +34,11 @@ pub struct PpoLosses {
 
 pub struct Ppo {
     pub nets: ActorValue,
-    settings: PpoSection,
+    settings: PpoConfig,
 }
 
 impl Ppo {
-    pub fn new(device: Device, layout: ActorLayout, learner: &LearnerSection, settings: &PpoSection) -> Self {
+    pub fn new(device: Device, layout: ActorLayout, learner: &LearnerSection, settings: &PpoConfig) -> Self {
         Self { nets: ActorValue::new(device, layout, learner, settings.learning_rate, settings.initial_log_std, settings.max_grad_norm), settings: settings.clone() }
     }
 
@@ -142,7 +145,7 @@ mod tests {
     fn the_clipped_objective_against_its_closed_form() {
         let _generator = crate::test_generator::hold();
         tch::manual_seed(11);
-        let settings = PpoSection { normalize_advantages: false, entropy_coef: 0.01, value_coef: 0.5, ..Default::default() };
+        let settings = PpoConfig { normalize_advantages: false, entropy_coef: 0.01, value_coef: 0.5, ..Default::default() };
         let ppo = Ppo::new(Device::Cpu, layout(), &LearnerSection::default(), &settings);
         let all = Tensor::arange(8, (Kind::Int64, Device::Cpu));
         for (offset, expected_clipped) in [(0.0f32, 0.0), (0.1, 0.0), (0.5, 1.0), (-0.5, 1.0)] {
@@ -171,7 +174,7 @@ mod tests {
     fn normalized_advantages_have_mean_zero_and_unit_std_per_minibatch() {
         let _generator = crate::test_generator::hold();
         tch::manual_seed(12);
-        let ppo = Ppo::new(Device::Cpu, layout(), &LearnerSection::default(), &PpoSection::default());
+        let ppo = Ppo::new(Device::Cpu, layout(), &LearnerSection::default(), &PpoConfig::default());
         // Ratio 1 everywhere: L_pi = -mean of the normalized advantages = 0 whatever they were.
         let r = rollout(&ppo, 6, 0.0);
         let l = ppo.losses(&r, &Tensor::from_slice(&[0i64, 1, 2, 4]));
@@ -185,7 +188,7 @@ mod tests {
     fn an_update_takes_epochs_times_minibatches_steps_and_improves_the_surrogate() {
         let _generator = crate::test_generator::hold();
         tch::manual_seed(13);
-        let settings = PpoSection { epochs: 3, minibatch_size: 4, ..Default::default() };
+        let settings = PpoConfig { epochs: 3, minibatch_size: 4, ..Default::default() };
         let mut ppo = Ppo::new(Device::Cpu, layout(), &LearnerSection::default(), &settings);
         let r = rollout(&ppo, 10, 0.0);
         let before = ppo.losses(&r, &Tensor::arange(10, (Kind::Int64, Device::Cpu))).total.double_value(&[]);

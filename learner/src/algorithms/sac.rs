@@ -20,6 +20,8 @@
 //!   dL_pi/dlog sigma = (dL_pi/du sigma eps - alpha / B) [lo <= log sigma <= hi]
 //!   dL_alpha/dlog alpha = -mean (log pi + H_target)
 
+pub mod config;
+
 use super::twin_critics::{TwinCritics, TwinPasses};
 use super::{Algorithm, Checkpointed, standard_normal};
 use crate::adam::Adam;
@@ -32,7 +34,8 @@ use crate::q_max::QMax;
 use crate::replay::Batch;
 use anyhow::Result;
 use cocrit_protocol::ActorLayout;
-use cocrit_protocol::config::{LearnerSection, SacSection};
+use cocrit_protocol::config::LearnerSection;
+use config::SacConfig;
 use tch::{Device, Kind, Tensor};
 
 /// log(2 pi) / 2.
@@ -111,13 +114,13 @@ pub struct Sac {
     gamma: f64,
     tau: f64,
     target_entropy: f64,
-    settings: SacSection,
+    settings: SacConfig,
     /// Made for the first batch size seen, and again when it changes.
     passes: Option<Passes>,
 }
 
 impl Sac {
-    pub fn new(device: Device, layout: ActorLayout, config: &LearnerSection, settings: &SacSection) -> Self {
+    pub fn new(device: Device, layout: ActorLayout, config: &LearnerSection, settings: &SacConfig) -> Self {
         let actor = ActorNet::new(device, layout, config.init);
         let log_alpha = FlatParameters::adopt(vec![Tensor::full([1], settings.initial_alpha.ln(), (Kind::Float, device)).set_requires_grad(true)]);
         Self {
@@ -306,7 +309,7 @@ mod tests {
 
     fn sac(seed: i64, obs_dim: usize, act_dim: usize) -> Sac {
         tch::manual_seed(seed);
-        Sac::new(Device::Cpu, layout(obs_dim, act_dim), &LearnerSection::default(), &SacSection::default())
+        Sac::new(Device::Cpu, layout(obs_dim, act_dim), &LearnerSection::default(), &SacConfig::default())
     }
 
     /// An actor of one action whose Gaussian is N(m, e^s) whatever the state: hidden weights

@@ -14,6 +14,8 @@
 //! reported is that of the latest actor step (as Stable-Baselines3 logs it): nothing runs on
 //! the other steps to report it.
 
+pub mod config;
+
 use super::twin_critics::{TwinCritics, TwinPasses};
 use super::{Algorithm, Checkpointed, standard_normal};
 use crate::adam::Adam;
@@ -25,7 +27,8 @@ use crate::q_max::QMax;
 use crate::replay::Batch;
 use anyhow::Result;
 use cocrit_protocol::ActorLayout;
-use cocrit_protocol::config::{LearnerSection, Td3Section};
+use cocrit_protocol::config::LearnerSection;
+use config::Td3Config;
 use tch::{Device, Kind, Tensor};
 
 /// The buffers of an update's passes (see `backprop`), for batches of one size.
@@ -55,7 +58,7 @@ pub struct Td3 {
     actor_opt: Adam,
     gamma: f64,
     tau: f64,
-    settings: Td3Section,
+    settings: Td3Config,
     /// Critic steps so far: the actor and the targets move when it is a multiple of the delay.
     pub critic_steps: u64,
     /// L_mu of the latest actor step (before the first: of the initial actor, read once).
@@ -65,7 +68,7 @@ pub struct Td3 {
 }
 
 impl Td3 {
-    pub fn new(device: Device, layout: ActorLayout, config: &LearnerSection, settings: &Td3Section) -> Self {
+    pub fn new(device: Device, layout: ActorLayout, config: &LearnerSection, settings: &Td3Config) -> Self {
         let actor = ActorNet::new(device, layout, config.init);
         Self {
             actor_target: actor.duplicate(),
@@ -208,7 +211,7 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
-    fn td3(seed: i64, settings: &Td3Section) -> Td3 {
+    fn td3(seed: i64, settings: &Td3Config) -> Td3 {
         tch::manual_seed(seed);
         Td3::new(Device::Cpu, ActorLayout::new(4, 32, 2), &LearnerSection::default(), settings)
     }
@@ -216,7 +219,7 @@ mod tests {
     #[test]
     fn targets_take_the_twin_minimum_at_the_smoothed_clipped_target_action() {
         let _generator = crate::test_generator::hold();
-        let mut t = td3(1, &Td3Section::default());
+        let mut t = td3(1, &Td3Config::default());
         let buf = random_buffer(64, 4, 2, 2);
         let batch = buf.gather(&(0..64).collect::<Vec<_>>(), Device::Cpu);
         // Noise of 3 standard deviations: 0.6 before the clip at 0.5.
@@ -245,7 +248,7 @@ mod tests {
         let batch = buf.gather(&(0..128).collect::<Vec<_>>(), Device::Cpu);
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         for delay in [1u64, 2, 3] {
-            let mut t = td3(5, &Td3Section { policy_delay: delay, ..Default::default() });
+            let mut t = td3(5, &Td3Config { policy_delay: delay, ..Default::default() });
             let mut actor_moves = 0;
             let mut target_moves = 0;
             for _ in 0..6 {
@@ -267,8 +270,8 @@ mod tests {
         let _generator = crate::test_generator::hold();
         let buf = random_buffer(512, 4, 2, 8);
         let batches: Vec<Batch> = (0..4).map(|k| buf.gather(&(k * 128..k * 128 + 128).collect::<Vec<_>>(), Device::Cpu)).collect();
-        let mut ours = td3(9, &Td3Section::default());
-        let mut theirs = td3(10, &Td3Section::default());
+        let mut ours = td3(9, &Td3Config::default());
+        let mut theirs = td3(10, &Td3Config::default());
         for (mine, other) in ours.networks().into_iter().zip(theirs.networks_mut()) {
             tch::no_grad(|| other.1.flat.copy_from(&mine.1.flat));
         }
@@ -308,7 +311,7 @@ mod tests {
         let buf = random_buffer(256, 4, 2, 12);
         let batch = buf.gather(&(0..128).collect::<Vec<_>>(), Device::Cpu);
         let mut rng = ChaCha8Rng::seed_from_u64(13);
-        let mut t = td3(14, &Td3Section { policy_delay: 3, ..Default::default() });
+        let mut t = td3(14, &Td3Config { policy_delay: 3, ..Default::default() });
         let mut losses = Vec::new();
         for _ in 0..6 {
             losses.push(t.update(std::slice::from_ref(&batch), &QMax::default(), &mut rng).actor_loss.double_value(&[]));
@@ -329,7 +332,7 @@ mod tests {
         // Single-step episodes, r = 1 - |a - 0.5|^2: Q approaches r, mu(s) approaches 0.5.
         tch::manual_seed(6);
         let config = LearnerSection { actor_lr: 3e-3, critic_lr: 1e-3, ..Default::default() };
-        let mut t = Td3::new(Device::Cpu, ActorLayout::new(4, 32, 2), &config, &Td3Section::default());
+        let mut t = Td3::new(Device::Cpu, ActorLayout::new(4, 32, 2), &config, &Td3Config::default());
         let mut buf = ReplayBuffer::new(512, 4, 2);
         let mut row = Vec::new();
         let mut rng = ChaCha8Rng::seed_from_u64(7);

@@ -58,7 +58,7 @@ impl Network {
         let (dir, name) = spec.rsplit_once(':').with_context(|| format!("'{spec}' is not DIR:NET (DIR a run dir or a checkpoint; NET: {NETWORKS})"))?;
         let dir = PathBuf::from(dir);
         let (run_dir, networks) = locate(&dir);
-        let config = RunConfig::from_file(&run_dir.join("config.toml"))?;
+        let config = cocrit_learner::config_file::load(&run_dir.join("config.toml"))?.config;
         let env = cocrit_learner::env_shape(&config)?;
         let layout = config.actor_layout(env.obs_dim, env.act_dim);
         let path = networks.join(format!("{name}.safetensors"));
@@ -104,7 +104,7 @@ fn load_replay(dir: &Path) -> Result<ReplayBuffer> {
             checkpoint::DataPathState::Segments => bail!("{} is an on-policy run's checkpoint: it holds no replay buffer", dir.display()),
         };
     }
-    let config = RunConfig::from_file(&dir.join("config.toml"))?;
+    let config = cocrit_learner::config_file::load(&dir.join("config.toml"))?.config;
     let env = cocrit_learner::env_shape(&config)?;
     let path = dir.join("networks").join("replay.safetensors");
     let tensors = Tensor::read_safetensors(&path).map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;

@@ -9,6 +9,7 @@
 //! queue fills and the actors wait in `send`, so no data is dropped.
 
 use super::DataPath;
+use crate::algorithms::settings::AlgorithmSettings;
 use crate::algorithms::{self, Algorithm, Checkpointed};
 use crate::checkpoint::{DataPathState, ReplayState};
 use crate::compat;
@@ -54,7 +55,7 @@ pub struct ReplayPath {
     algo: Box<dyn Algorithm>,
     replay: ReplayBuffer,
     q_max: QMax,
-    /// The algorithm's work over the whole buffer (`learner.baseline_every`).
+    /// The algorithm's work over the whole buffer (the compatible critic's baseline).
     refresh: Schedule,
     last_compat: Option<compat::Scores>,
     batches: Vec<Batch>,
@@ -80,7 +81,7 @@ impl ReplayPath {
             algo: algorithms::build(device, layout, config)?,
             replay: ReplayBuffer::new(lc.replay_capacity, obs_dim, act_dim),
             q_max: QMax::default(),
-            refresh: Schedule::new(lc.baseline_every, 0),
+            refresh: Schedule::new(AlgorithmSettings::of(config)?.refresh_every(), 0),
             last_compat: None,
             batches: (0..lc.critic_steps_per_update).map(|_| Batch::new(lc.batch_size, obs_dim, act_dim, device)).collect(),
             buffer_shape: (lc.replay_capacity, obs_dim, act_dim),

@@ -12,6 +12,7 @@
 
 use super::DataPath;
 use crate::algorithms::rollout::Rollout;
+use crate::algorithms::settings::AlgorithmSettings;
 use crate::algorithms::{self, Checkpointed, OnPolicy};
 use crate::checkpoint::DataPathState;
 use crate::metrics::{OnPolicySummary, OnPolicyTrainRow, SupervisorCounts};
@@ -19,7 +20,7 @@ use crate::overestimation::Estimator;
 use crate::shell::{Ports, Shell};
 use anyhow::{Context, Result};
 use cocrit_protocol::messages::{SegmentHeader, SegmentStep};
-use cocrit_protocol::{ActorLayout, Algo, RunConfig};
+use cocrit_protocol::{ActorLayout, RunConfig};
 use std::path::Path;
 use std::time::Instant;
 use tch::{Device, Kind};
@@ -70,8 +71,9 @@ impl SegmentPath {
     /// The path of the on-policy algorithm `config.run.algo` names, freshly initialized (from
     /// tch's generator: seed it first) for the actor `layout`.
     pub fn new(device: Device, layout: ActorLayout, config: &RunConfig) -> Result<Self> {
-        let (segment_steps, max_policy_lag) = config.on_policy_segments().with_context(|| format!("{} is not an on-policy algorithm", config.run.algo))?;
-        let gae_lambda = if config.run.algo == Algo::A2c { config.a2c.gae_lambda } else { config.ppo.gae_lambda };
+        let settings = AlgorithmSettings::of(config)?;
+        let (segment_steps, max_policy_lag) = settings.acting().on_policy_segments().with_context(|| format!("{} is not an on-policy algorithm", config.run.algo))?;
+        let gae_lambda = settings.gae_lambda().with_context(|| format!("{} has no GAE lambda", config.run.algo))?;
         Ok(Self {
             algo: algorithms::build_on_policy(device, layout, config)?,
             segment_steps,
@@ -326,6 +328,7 @@ impl DataPath for SegmentPath {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use cocrit_protocol::Algo;
     use crate::shell::Learner;
     use crate::shell::memory_ports::MemoryPorts;
     use cocrit_protocol::config::ActorCount;
@@ -343,7 +346,8 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         let mut config = RunConfig::default();
-        (config.run.algo, config.run.actors, config.learner.hidden, config.ppo.segment_steps) = (Algo::Ppo, ActorCount::Fixed(4), 8, 3);
+        (config.run.algo, config.run.actors, config.learner.hidden) = (Algo::Ppo, ActorCount::Fixed(4), 8);
+        config.algorithm.insert("segment_steps".into(), 3.into());
         let env = crate::env_shape(&config).unwrap();
         let (o, a) = (env.obs_dim, env.act_dim);
         let path = SegmentPath::new(Device::Cpu, config.actor_layout(o, a), &config).unwrap();

@@ -160,7 +160,8 @@ fn a_stop_request_ends_the_loop_with_a_checkpoint_where_it_stands() {
 /// A PPO run of two actors and segments of 3 steps, evaluations every 6 steps.
 fn segment_config(steps: u64) -> RunConfig {
     let mut c = RunConfig::default();
-    (c.run.algo, c.run.actors, c.run.steps, c.run.eval_every, c.learner.hidden, c.ppo.segment_steps) = (Algo::Ppo, ActorCount::Fixed(2), steps, 6, 8, 3);
+    (c.run.algo, c.run.actors, c.run.steps, c.run.eval_every, c.learner.hidden) = (Algo::Ppo, ActorCount::Fixed(2), steps, 6, 8);
+    c.algorithm.insert("segment_steps".into(), 3.into());
     (c.learner.log_every, c.learner.checkpoint_every) = (9, 9);
     c
 }

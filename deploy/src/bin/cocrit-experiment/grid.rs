@@ -11,14 +11,18 @@
 //! v_min = -25.0
 //! [[variants]]                                # optional: the cells once per variant, its
 //! name = "lambda-0.1"                         # overrides on top (the name joins the cell's)
-//! config.learner.compat_lambda = 0.1
+//! config.ddpg.compat_lambda = 0.1
 //! ```
 //!
 //! A cell's config is the default `RunConfig` with the grid's `config`, then its env's
-//! `env_config`, then its variant's, then its env, algo and seed, parsed and validated as a config file is: an unknown field, a wrong
-//! type or a value out of range is refused with the cell and the field named.
+//! `env_config`, then its variant's, then its env, algo and seed, parsed and validated as a
+//! config file is (the algorithm's section by the algorithm): an unknown field, a wrong type or
+//! a value out of range is refused with the cell and the field named. An algorithm's section
+//! (`[ddpg]`, `[d4pg]`, ...) applies to that algorithm's cells only.
 
 use anyhow::{Context, Result, bail};
+use cocrit_learner::algorithms::settings;
+use cocrit_learner::config_file;
 use cocrit_protocol::{Algo, RunConfig};
 use serde::Deserialize;
 use std::path::Path;
@@ -132,9 +136,13 @@ impl Grid {
                         merge(&mut table, &variant.config);
                         let run = toml::Table::from_iter([("env".to_string(), toml::Value::from(env.as_str())), ("algo".into(), algo.name().into()), ("seed".into(), toml::Value::Integer(seed as i64))]);
                         merge(&mut table, &toml::Table::from_iter([("run".to_string(), toml::Value::Table(run))]));
+                        for other in Algo::ALL.map(Algo::section).into_iter().filter(|s| *s != algo.section()) {
+                            table.remove(other);
+                        }
                         let origin = format!("grid {origin}, cell {name}");
-                        let config = RunConfig::from_toml(&toml::to_string(&table).expect("a table serializes"), &origin).map_err(|e| anyhow::anyhow!("{e}"))?;
+                        let config = config_file::from_toml(&toml::to_string(&table).expect("a table serializes"), &origin).map_err(|e| anyhow::anyhow!("{e}"))?.config;
                         config.validate().map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
+                        settings::resolve(config.clone()).map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
                         cells.push(Cell { name, config });
                     }
                 }
@@ -174,11 +182,16 @@ eval_every = 10000
 eval_episodes = 3
 [[variants]]
 name = "lambda-0.1"
-config.learner.compat_lambda = 0.1
+config.ddpg.compat_lambda = 0.1
 [[variants]]
 name = "lambda-1"
-config.learner.compat_lambda = 1.0
+config.ddpg.compat_lambda = 1.0
 "#;
+
+    /// `[ddpg]`'s compat_lambda of a cell.
+    fn lambda(config: &RunConfig) -> f64 {
+        config.algorithm["compat_lambda"].as_float().unwrap()
+    }
 
     #[test]
     fn cells_cross_envs_algos_variants_and_seeds_with_their_overrides() {
@@ -188,13 +201,19 @@ config.learner.compat_lambda = 1.0
         let first = &grid.cells[0];
         assert_eq!(first.name, "half_cheetah-ddpg-lambda-0.1-s0");
         assert_eq!((first.config.run.env.as_str(), first.config.run.algo, first.config.run.seed), ("half_cheetah", Algo::Ddpg, 0));
-        assert_eq!((first.config.run.steps, first.config.learner.compat_lambda), (200_000, 0.1));
+        assert_eq!((first.config.run.steps, lambda(&first.config)), (200_000, 0.1));
         let last = grid.cells.last().unwrap();
         assert_eq!(last.name, "inverted_pendulum_swingup-ddpg-cos-lambda-1-s1");
-        assert_eq!((last.config.learner.compat_lambda, last.config.learner.hidden), (1.0, 256), "the rest stays the default");
+        assert_eq!((lambda(&last.config), last.config.learner.hidden), (1.0, 256), "the rest stays the default");
         assert_eq!((first.config.run.eval_episodes, last.config.run.eval_episodes), (10, 3), "one env's overrides");
         let plain = Grid::parse("name = \"t\"\nenvs = [\"hopper\"]\nalgos = [\"td3\"]\nseeds = [4]\n", "t.toml").unwrap();
         assert_eq!(plain.cells.iter().map(|c| c.name.as_str()).collect::<Vec<_>>(), ["hopper-td3-s4"]);
+    }
+
+    #[test]
+    fn a_former_grid_with_the_compatible_critic_in_learner_still_parses() {
+        let former = Grid::parse(&GRID.replace("config.ddpg.", "config.learner."), "g.toml").unwrap();
+        assert_eq!(former.cells.iter().map(|c| lambda(&c.config)).collect::<Vec<_>>(), Grid::parse(GRID, "g.toml").unwrap().cells.iter().map(|c| lambda(&c.config)).collect::<Vec<_>>());
     }
 
     #[test]
@@ -202,7 +221,7 @@ config.learner.compat_lambda = 1.0
         let cases = [
             (GRID.replace("\"half_cheetah\",", "\"cheetah\","), vec!["g.toml", "envs", "cheetah", "half_cheetah"]),
             (GRID.replace("\"ddpg-cos\"", "\"ppo9\""), vec!["algos", "ppo9", "td3"]),
-            (GRID.replace("compat_lambda = 1.0", "compat_lambda = 1.5"), vec!["cell half_cheetah-ddpg-lambda-1-s0", "learner.compat_lambda", "[0, 1]"]),
+            (GRID.replace("compat_lambda = 1.0", "compat_lambda = 1.5"), vec!["cell half_cheetah-ddpg-lambda-1-s0", "ddpg.compat_lambda", "[0, 1]"]),
             (GRID.replace("compat_lambda = 0.1", "compat_lambada = 0.1"), vec!["cell half_cheetah-ddpg-lambda-0.1-s0", "compat_lambada"]),
             (GRID.replace("eval_every = 10000", "eval_every = \"often\""), vec!["cell", "eval_every"]),
             (GRID.replace("seeds = [0, 1]", "seeds = []"), vec!["`seeds` is empty"]),
@@ -233,7 +252,9 @@ config.learner.compat_lambda = 1.0
         assert_eq!(counts, expected.map(|(n, c)| (n.to_string(), c)).into_iter().collect());
         let table = Grid::from_file(&dir.join("table1.toml")).unwrap();
         let swingup_d4pg = table.cells.iter().find(|c| c.name == "inverted_pendulum_swingup-d4pg-s0").unwrap();
-        assert_eq!((swingup_d4pg.config.d4pg.v_min, swingup_d4pg.config.run.steps), (-25.0, 2_000_000));
+        assert_eq!((swingup_d4pg.config.algorithm["v_min"].as_float(), swingup_d4pg.config.run.steps), (Some(-25.0), 2_000_000));
+        let swingup_ddpg = table.cells.iter().find(|c| c.name == "inverted_pendulum_swingup-ddpg-s0").unwrap();
+        assert!(swingup_ddpg.config.algorithm.is_empty(), "[d4pg] applies to the d4pg cells only");
     }
 
     #[test]
@@ -241,7 +262,7 @@ config.learner.compat_lambda = 1.0
         let grid = Grid::parse(GRID, "g.toml").unwrap();
         let c = with_budget(&grid.cells[0].config, 20_000);
         assert_eq!((c.run.steps, c.run.eval_every, c.run.warmup, c.learner.log_every, c.learner.checkpoint_every), (20_000, 1000, 1000, 100, 10_000));
-        assert_eq!((c.learner.baseline_every, c.learner.compat_lambda), (3000, 0.1));
+        assert_eq!((c.algorithm.get("baseline_every"), lambda(&c)), (None, 0.1), "the section as the grid gave it");
         c.validate().unwrap();
         let tiny = with_budget(&grid.cells[0].config, 3);
         assert_eq!((tiny.run.steps, tiny.run.eval_every, tiny.run.warmup), (3, 1, 0));
