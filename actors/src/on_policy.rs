@@ -2,8 +2,8 @@
 //! warm-up: the learner sends its initial networks as version 1), collect a segment of
 //! `segment_steps` steps (`segments`), send it stamped with the policy version that made it,
 //! then wait for weights new enough that the next segment is fresh: version > v - max lag
-//! (`[a2c]`/`[ppo]` `max_policy_lag`, default 0: the next version), or any weights of a newer
-//! learner epoch. The wait is timed and travels in the next segment's header.
+//! (`[acting]` `max_policy_lag`, from the algorithm's section; default 0: the next version), or
+//! any weights of a newer learner epoch. The wait is timed and travels in the next segment's header.
 //!
 //! Episodes run across segment boundaries: a segment that ends mid-episode bootstraps from its
 //! last step's V(s'), and the next segment goes on from that state with the new weights.

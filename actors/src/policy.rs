@@ -23,7 +23,7 @@ pub struct Policy {
     hidden_b: Vec<f32>,
     /// The last layer's outputs (a squashed Gaussian's mean, then its log std).
     head_out: Vec<f32>,
-    /// The clamp of a squashed Gaussian's log std (`[sac]`'s).
+    /// The clamp of a squashed Gaussian's log std (`[acting]`'s, from `[sac]`).
     log_std_range: (f32, f32),
 }
 
