@@ -8,6 +8,7 @@ use cocrit_protocol::messages::TransitionRow;
 use cocrit_protocol::shm_budget::{self, RunSizes};
 use cocrit_protocol::shm_fault;
 use cocrit_learner::algorithms::settings;
+use cocrit_learner::checkpoint::{WrittenFor, resume};
 use cocrit_learner::config_file;
 use cocrit_protocol::{Algo, EnvShape, LearnerDevice, RunConfig};
 use std::path::{Path, PathBuf};
@@ -67,8 +68,12 @@ pub struct Args {
     pub config: Option<PathBuf>,
     /// Continue the run in RUN_DIR from its newest valid checkpoint (its config.toml is used;
     /// no other flag may be given)
-    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["env", "gym_env", "gym_module", "algo", "actors", "steps", "seed", "run_dir", "warmup", "eval_every", "eval_episodes", "checkpoint_every", "lockstep", "device", "config"])]
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["env", "gym_env", "gym_module", "algo", "actors", "steps", "seed", "run_dir", "warmup", "eval_every", "eval_episodes", "checkpoint_every", "lockstep", "device", "config", "resume_from_scratch"])]
     pub resume: Option<PathBuf>,
+    /// Start the run in RUN_DIR over with its config.toml, when it has no checkpoint to resume
+    /// from: the run dir as it is is kept, renamed RUN_DIR.before-<time> (no other flag may be given)
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["env", "gym_env", "gym_module", "algo", "actors", "steps", "seed", "run_dir", "warmup", "eval_every", "eval_episodes", "checkpoint_every", "lockstep", "device", "config"])]
+    pub resume_from_scratch: Option<PathBuf>,
     /// Also take actors on other hosts (`deploy/actors.sh --connect ENDPOINT --run NAME`): the
     /// Zenoh endpoint to listen on, e.g. tls/0.0.0.0:7447 [default: this host's actors only]
     #[arg(long, value_name = "ENDPOINT")]
@@ -106,11 +111,35 @@ impl Args {
     /// Merges config file and flags, validates, and creates the run dir with its config.
     pub fn resolve(&self) -> Result<Plan> {
         let listen = self.listen_plan()?;
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         if let Some(run_dir) = &self.resume {
-            let config = resumed_config(run_dir)?;
+            if crate::ownership::is_held(run_dir) {
+                bail!("{}", crate::ownership::in_use(run_dir));
+            }
+            let resumed = resumed_config(run_dir)?;
+            let env = env_spec(&resumed.config)?;
+            // The launcher's own look at the checkpoints: a refusal here starts nothing.
+            resume::resume_point(run_dir, &WrittenFor::of(&resumed.config, &env))?;
+            check_replay_memory(&resumed.config, available_memory())?;
+            resumed.rewrite_if_changed(run_dir)?;
+            let actors = resumed.config.run.actors.resolve(cores);
+            return Ok(Plan { config: resumed.config, actors, run_dir: run_dir.clone(), resume: true, listen });
+        }
+        if let Some(run_dir) = &self.resume_from_scratch {
+            if crate::ownership::is_held(run_dir) {
+                bail!("{}", crate::ownership::in_use(run_dir));
+            }
+            let resumed = resumed_config(run_dir)?;
+            let config = resumed.config;
             check_replay_memory(&config, available_memory())?;
-            let actors = config.run.actors.resolve(std::thread::available_parallelism().map_or(1, |n| n.get()));
-            return Ok(Plan { config, actors, run_dir: run_dir.clone(), resume: true, listen });
+            let actors = config.run.actors.resolve(cores);
+            check_shared_memory(&config, actors, shm_fault::space(shm_fault::SHM_DIR).map(|(free, _)| free))?;
+            let name = run_dir.file_name().and_then(|n| n.to_str()).with_context(|| format!("{} names no run dir", run_dir.display()))?;
+            let kept = run_dir.with_file_name(format!("{name}.before-{}", chrono::Local::now().format("%Y%m%d-%H%M%S")));
+            std::fs::rename(run_dir, &kept).with_context(|| format!("renaming {} to {}", run_dir.display(), kept.display()))?;
+            create_run_dir(run_dir, &config)?;
+            eprintln!("starting {} over from its config; the run dir as it was is kept as {}", run_dir.display(), kept.display());
+            return Ok(Plan { config, actors, run_dir: run_dir.clone(), resume: false, listen });
         }
         let algo = self.algo.as_deref().map(Algo::parse).transpose()?;
         let mut config = match &self.config {
@@ -170,9 +199,9 @@ impl Args {
         config.validate()?;
         let mut config = settings::resolve(config)?;
         check_replay_memory(&config, available_memory())?;
-        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let actors = config.run.actors.resolve(cores);
         config.run.actors = ActorCount::Fixed(actors);
+        check_shared_memory(&config, actors, shm_fault::space(shm_fault::SHM_DIR).map(|(free, _)| free))?;
 
         let run_dir = self.run_dir.clone().unwrap_or_else(|| {
             let stamp = chrono::Local::now().format("%Y%m%d-%H%M%S");
@@ -185,8 +214,7 @@ impl Args {
             }
             bail!("run dir {} already exists; pick a new --run-dir (a run never overwrites another)", run_dir.display());
         }
-        std::fs::create_dir_all(run_dir.join("logs")).with_context(|| format!("creating run dir {}", run_dir.display()))?;
-        std::fs::write(run_dir.join("config.toml"), config.to_toml()).context("writing config.toml")?;
+        create_run_dir(&run_dir, &config)?;
         Ok(Plan { config, actors, run_dir, resume: false, listen })
     }
 
@@ -199,28 +227,60 @@ impl Args {
     }
 }
 
-/// The config of the run dir to resume, checked, with `[acting]` computed again from the
-/// algorithm's section. A config.toml of an older format (or whose `[acting]` no longer follows
-/// its section) is rewritten in this version's, the original kept beside it as
-/// `config.toml.orig`, and each change is printed.
-fn resumed_config(run_dir: &Path) -> Result<RunConfig> {
+/// A new run dir with its `logs/` and `config.toml`; on a failure, nothing is left of it.
+fn create_run_dir(run_dir: &Path, config: &RunConfig) -> Result<()> {
     let path = run_dir.join("config.toml");
-    let loaded = config_file::load(&path).with_context(|| format!("{} is not a run dir to resume", run_dir.display()))?;
+    let created = std::fs::create_dir_all(run_dir.join("logs"))
+        .with_context(|| format!("creating run dir {}", run_dir.display()))
+        .and_then(|()| std::fs::write(&path, config.to_toml()).with_context(|| format!("writing {}", path.display())));
+    if created.is_err() {
+        let _ = std::fs::remove_dir_all(run_dir);
+    }
+    created
+}
+
+/// The config of a run dir to resume, checked and with `[acting]` computed again from the
+/// algorithm's section, and what its file needs to be in this version's format.
+struct Resumed {
+    config: RunConfig,
+    /// The file's config as it was read (before `[acting]` was computed again).
+    read: RunConfig,
+    changes: Vec<String>,
+}
+
+fn resumed_config(run_dir: &Path) -> Result<Resumed> {
+    let path = run_dir.join("config.toml");
+    if !path.exists() {
+        bail!("{} is not a run dir to resume: it has no config.toml", run_dir.display());
+    }
+    let loaded = config_file::load_run_dir(&path)?;
     let mut config = loaded.config.clone();
     config.acting = None;
     let config = settings::resolve(config).with_context(|| format!("resuming {}", run_dir.display()))?;
-    if config != loaded.config {
+    env_spec(&config)?;
+    Ok(Resumed { config, read: loaded.config, changes: loaded.changes })
+}
+
+impl Resumed {
+    /// A config.toml of an older format (or whose `[acting]` no longer follows its section) is
+    /// rewritten in this version's, the original kept beside it as `config.toml.orig`, and each
+    /// change is printed.
+    fn rewrite_if_changed(&self, run_dir: &Path) -> Result<()> {
+        if self.config == self.read {
+            return Ok(());
+        }
+        let path = run_dir.join("config.toml");
         let original = run_dir.join("config.toml.orig");
         if !original.exists() {
             std::fs::copy(&path, &original).with_context(|| format!("keeping {} as {}", path.display(), original.display()))?;
         }
-        std::fs::write(&path, config.to_toml()).with_context(|| format!("writing {}", path.display()))?;
-        for change in &loaded.changes {
+        std::fs::write(&path, self.config.to_toml()).with_context(|| format!("writing {}", path.display()))?;
+        for change in &self.changes {
             eprintln!("{}: {change}", path.display());
         }
         eprintln!("{}: rewritten in this version's format (the original kept as {})", path.display(), original.display());
+        Ok(())
     }
-    Ok(config)
 }
 
 /// The run's env (a registered one or the `[gym]` section's), or an error naming the field.
@@ -272,12 +332,13 @@ pub fn check_shared_memory(config: &RunConfig, actors: usize, free: Option<u64>)
     let needed = shm_budget::run_bytes(&sizes);
     match free {
         Some(free) if needed > free => bail!(
-            "the run needs {:.1} MiB of shared memory but {} has {:.1} MiB free (it grows with `run.eval_episodes` = {}, `learner.hidden` = {} and `run.actors` = {actors}); free space there (stale iox2_* files of other programs), enlarge it (mount -o remount,size=1G {0}, or docker --shm-size) or lower those fields",
+            "the run needs {:.1} MiB of shared memory but {} has {:.1} MiB free (it grows with `run.eval_episodes` = {}, `learner.hidden` = {} and `run.actors` = {actors}); free space there (stale iox2_* files of other programs), enlarge it (mount -o remount,size=1G {shm_dir}, or docker --shm-size) or lower those fields",
             needed as f64 / MIB,
             shm_fault::SHM_DIR,
             free as f64 / MIB,
             config.run.eval_episodes,
             config.learner.hidden,
+            shm_dir = shm_fault::SHM_DIR,
         ),
         _ => Ok(()),
     }
@@ -384,14 +445,20 @@ mod tests {
     fn a_former_run_dirs_config_is_resumed_in_this_versions_format_and_the_original_kept() {
         let dir = temp_dir("former");
         std::fs::create_dir_all(&dir).unwrap();
-        let former = "[run]\nalgo = \"ddpg-c\"\nsteps = 5000\nwarmup = 1000\nactors = 1\n[learner]\ncompat_lambda = 0.3\n[actor]\n[td3]\n[sac]\n[d4pg]\n[ppo]\n[a2c]\n";
+        let former = "[run]\nenv = \"inverted_pendulum_swingup\"\nalgo = \"ddpg-c\"\nseed = 0\nsteps = 5000\nwarmup = 1000\nactors = 1\n[learner]\ncompat_lambda = 0.3\n[actor]\n[td3]\n[sac]\n[d4pg]\n[ppo]\n[a2c]\n";
         std::fs::write(dir.join("config.toml"), former).unwrap();
-        let plan = args(&["--resume", dir.to_str().unwrap()]).resolve().unwrap();
-        assert_eq!(plan.config.algorithm["compat_lambda"].as_float(), Some(0.3), "the setting that applied is kept");
+        let resumed = resumed_config(&dir).unwrap();
+        assert_eq!(resumed.config.algorithm["compat_lambda"].as_float(), Some(0.3), "the setting that applied is kept");
+        assert_eq!(std::fs::read_to_string(dir.join("config.toml")).unwrap(), former, "nothing is rewritten before the resume is accepted");
+        resumed.rewrite_if_changed(&dir).unwrap();
         assert_eq!(std::fs::read_to_string(dir.join("config.toml.orig")).unwrap(), former, "the original is kept");
-        assert_eq!(RunConfig::from_file(&dir.join("config.toml")).unwrap(), plan.config, "the rewritten config is today's, with [acting]");
-        let again = args(&["--resume", dir.to_str().unwrap()]).resolve().unwrap();
-        assert_eq!(again.config, plan.config, "a second resume changes nothing");
+        assert_eq!(RunConfig::from_file(&dir.join("config.toml")).unwrap(), resumed.config, "the rewritten config is today's, with [acting]");
+        let again = resumed_config(&dir).unwrap();
+        assert_eq!(again.config, resumed.config);
+        assert_eq!(again.config, again.read, "a second resume changes nothing");
+        // Without a checkpoint the launcher refuses the resume, naming the way out.
+        let e = args(&["--resume", dir.to_str().unwrap()]).resolve().unwrap_err().to_string();
+        assert!(e.contains("there is no checkpoint in") && e.contains("--resume-from-scratch"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -18,7 +18,8 @@ use crate::cli::Plan;
 use crate::ownership::RunLock;
 use anyhow::{Context, Result, bail};
 use cocrit_protocol::RunNamespace;
-use cocrit_protocol::restart::{MAX_EARLY_DEATHS, RestartRule, Verdict};
+use cocrit_learner::checkpoint;
+use cocrit_protocol::restart::{EXIT_REFUSED, MAX_EARLY_DEATHS, RestartRule, Verdict};
 use cocrit_protocol::services::clean_dead_nodes;
 use cocrit_protocol::shm_fault;
 use std::os::unix::process::ExitStatusExt;
@@ -115,8 +116,15 @@ impl Counts {
     }
 }
 
-/// Runs the plan to its end; returns the launcher's exit code.
-pub async fn supervise(plan: Plan, lock: &RunLock) -> Result<i32> {
+/// What the checks before a start found: where the binaries are and the run's namespace.
+pub struct Prepared {
+    bin_dir: PathBuf,
+    namespace: RunNamespace,
+}
+
+/// The checks before anything starts: the binaries are there, the run's stale shared memory
+/// is removed, and what the run needs of /dev/shm is free.
+pub async fn prepare(plan: &Plan) -> Result<Prepared> {
     let exe = std::env::current_exe().context("locating the launcher binary")?;
     let bin_dir = exe.parent().context("launcher binary has no folder")?.to_path_buf();
     let gateway = plan.listen.as_ref().map(|_| "cocrit-gateway");
@@ -132,6 +140,22 @@ pub async fn supervise(plan: Plan, lock: &RunLock) -> Result<i32> {
     }
     // After the clean-up, which may have freed some of it.
     crate::cli::check_shared_memory(&plan.config, plan.actors, shm_fault::space(shm_fault::SHM_DIR).map(|(free, _)| free))?;
+    Ok(Prepared { bin_dir, namespace })
+}
+
+/// Runs the plan to its end; returns the launcher's exit code.
+pub async fn supervise(plan: Plan, prepared: Prepared, lock: &RunLock) -> i32 {
+    match run(plan, prepared, lock).await {
+        Ok(code) => code,
+        Err(e) => {
+            tracing::error!("{e:#}");
+            1
+        }
+    }
+}
+
+async fn run(plan: Plan, prepared: Prepared, lock: &RunLock) -> Result<i32> {
+    let Prepared { bin_dir, namespace } = prepared;
     tracing::info!(run_dir = %plan.run_dir.display(), env = %plan.config.run.env, algo = %plan.config.run.algo, actors = plan.actors, "starting run");
 
     let (tx, mut rx) = mpsc::unbounded_channel();
@@ -194,6 +218,13 @@ pub async fn supervise(plan: Plan, lock: &RunLock) -> Result<i32> {
                     sup.stop_all(&mut rx).await;
                     break 1;
                 }
+                if exit.role == Role::Learner && code == Some(EXIT_REFUSED) {
+                    let log = sup.log_path(Role::Learner);
+                    let why = last_error(&log).unwrap_or_else(|| "no cause in its log".into());
+                    tracing::error!("the learner stopped for a reason no restart mends: {why} (see {})", log.display());
+                    sup.stop_all(&mut rx).await;
+                    break EXIT_REFUSED;
+                }
                 if exit.role == Role::Learner && code != Some(0) {
                     tracing::warn!(status = ?exit.status, "the learner died; restarting it from its newest checkpoint");
                     if let Err(e) = sup.restart(Role::Learner, exit.lived) {
@@ -240,7 +271,9 @@ impl Supervisor {
             Role::Learner => {
                 let mut c = Command::new(self.bin_dir.join("cocrit-learner"));
                 c.args(["--run-dir", &run_dir, "--epoch", &self.learner_epoch.to_string()]);
-                if self.plan.resume || self.learner_restarts > 0 {
+                // A run with checkpoints continues from them: a learner that started afresh
+                // would overwrite it (and refuses to).
+                if self.plan.resume || !checkpoint::list(&self.plan.run_dir)?.is_empty() {
                     c.arg("--resume");
                 }
                 c

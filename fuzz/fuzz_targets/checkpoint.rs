@@ -2,7 +2,7 @@
 #![no_main]
 
 use arbitrary::Arbitrary;
-use cocrit_learner::checkpoint::{self, AlgorithmState, Counters, DataPathState, LearnerState, LoopState, OptimizerState, ReplayState};
+use cocrit_learner::checkpoint::{self, AlgorithmState, Counters, DataPathState, LearnerState, LoopState, OptimizerState, ReplayState, WrittenFor};
 use cocrit_learner::compat::Scores;
 use cocrit_learner::evaluation::Evaluations;
 use cocrit_learner::metrics::EvalRow;
@@ -54,6 +54,7 @@ fn valid_state() -> LearnerState {
     overestimation.record(Probe::new(1.0, 0.5), 50);
     let opt = OptimizerState { step: 3, exp_avg: vec![vec![0.1, 0.2], vec![]], exp_avg_sq: vec![vec![0.01, 0.04], vec![]] };
     LearnerState {
+        written_for: WrittenFor { algo: "ddpg-cos".into(), env: "hopper".into(), obs_dim: 3, act_dim: 1, hidden: 8, policy_params: 49, policy_layout: 7 },
         run: LoopState {
             counters: Counters { env_steps: 300, updates: 150, episodes: 2, rejected_transitions: 1, lag_sum: 4.0, lag_batches: 2 },
             epoch: 1,

@@ -29,6 +29,53 @@ pub fn load_as(path: &Path, algo: Option<Algo>) -> Result<Loaded, ConfigError> {
     parse(&text, &origin, algo)
 }
 
+/// Reads a run dir's `config.toml`, which the launcher wrote with every setting it resolved: one
+/// that lacks any (empty, truncated, or a line deleted) is refused with the missing ones named,
+/// rather than run with defaults on top of the run's checkpoint. A file of the former format is
+/// held to the settings that name the run (`run.env`, `run.algo`, `run.steps`, `run.seed`), since
+/// settings added since then are missing from it by right.
+pub fn load_run_dir(path: &Path) -> Result<Loaded, ConfigError> {
+    let loaded = load(path)?;
+    let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Parse { path: path.display().to_string(), message: format!("reading it: {e}") })?;
+    let given: toml::Table = text.parse().map_err(|e: toml::de::Error| ConfigError::Parse { path: path.display().to_string(), message: e.to_string() })?;
+    // Every setting the launcher writes: the algorithm's section and `[acting]` completed.
+    let mut resolved = loaded.config.clone();
+    resolved.acting = None;
+    let resolved = crate::algorithms::settings::resolve(resolved).map_err(|e| ConfigError::Parse { path: path.display().to_string(), message: format!("{e:#}") })?;
+    let written: toml::Table = resolved.to_toml().parse().expect("a RunConfig's TOML parses");
+    let mut missing = Vec::new();
+    if loaded.changes.is_empty() {
+        missing_keys(&written, &given, "", &mut missing);
+    } else {
+        missing.extend(["env", "algo", "steps", "seed"].into_iter().filter(|k| given.get("run").and_then(|r| r.get(*k)).is_none()).map(|k| format!("run.{k}")));
+    }
+    if missing.is_empty() {
+        return Ok(loaded);
+    }
+    let shown = missing.iter().take(6).cloned().collect::<Vec<_>>().join(", ");
+    let more = if missing.len() > 6 { format!(" and {} more", missing.len() - 6) } else { String::new() };
+    Err(ConfigError::Parse {
+        path: path.display().to_string(),
+        message: format!(
+            "lacks {shown}{more} ({} of the settings the launcher wrote): this run dir's config is empty, truncated or cut short by hand, and resuming with defaults in their place would change the run. Restore the file (config.toml.orig beside it, if the launcher kept one, or a copy), or start a new run",
+            missing.len()
+        ),
+    })
+}
+
+/// The dotted keys of `written` that `given` lacks.
+fn missing_keys(written: &toml::Table, given: &toml::Table, prefix: &str, missing: &mut Vec<String>) {
+    for (key, value) in written {
+        let dotted = format!("{prefix}{key}");
+        match (value, given.get(key)) {
+            (toml::Value::Table(inner), Some(toml::Value::Table(theirs))) => missing_keys(inner, theirs, &format!("{dotted}."), missing),
+            (toml::Value::Table(inner), None) => missing_keys(inner, &toml::Table::new(), &format!("{dotted}."), missing),
+            (_, None) => missing.push(dotted),
+            _ => {}
+        }
+    }
+}
+
 /// Parses config text; `origin` names the file in error messages.
 pub fn from_toml(text: &str, origin: &str) -> Result<Loaded, ConfigError> {
     parse(text, origin, None)
@@ -143,5 +190,36 @@ mod tests {
         assert!(e.contains("cfg.toml"), "{e}");
         let e = load(Path::new("/no/such/config.toml")).unwrap_err().to_string();
         assert!(e.contains("/no/such/config.toml") && e.contains("reading it"), "{e}");
+    }
+
+    #[test]
+    fn a_run_dirs_config_that_lacks_a_setting_is_refused_with_the_missing_ones_named() {
+        let dir = std::env::temp_dir().join(format!("cocrit-config-file-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("config.toml");
+        let complete = crate::algorithms::settings::resolve(RunConfig::default()).unwrap().to_toml();
+        std::fs::write(&path, &complete).unwrap();
+        assert_eq!(load_run_dir(&path).unwrap().config.to_toml(), complete);
+        std::fs::write(&path, "").unwrap();
+        let e = load_run_dir(&path).unwrap_err().to_string();
+        assert!(e.contains("config.toml") && e.contains("lacks acting.") && e.contains(" more (") && e.contains("empty, truncated"), "{e}");
+        let without_section = &complete[..complete.find("[ddpg]").unwrap()];
+        std::fs::write(&path, without_section).unwrap();
+        let e = load_run_dir(&path).unwrap_err().to_string();
+        assert!(e.contains("lacks ddpg.baseline_every"), "the algorithm's section, written last, is missed too: {e}");
+        let cut = &complete[..complete.find("[actor]").unwrap()];
+        std::fs::write(&path, cut).unwrap();
+        let e = load_run_dir(&path).unwrap_err().to_string();
+        assert!(e.contains("actor.batch_rows") && !e.contains("run.env"), "a file cut short lacks what came after the cut: {e}");
+        std::fs::write(&path, complete.replace("hidden = 256\n", "")).unwrap();
+        let e = load_run_dir(&path).unwrap_err().to_string();
+        assert!(e.contains("lacks learner.hidden (1 of"), "{e}");
+        // A former run dir's config is held to the settings that name the run.
+        std::fs::write(&path, FORMER_RUN_CONFIG.replace("ALGO", "ddpg")).unwrap();
+        let e = load_run_dir(&path).unwrap_err().to_string();
+        assert!(e.contains("lacks run.steps (1 of"), "{e}");
+        std::fs::write(&path, FORMER_RUN_CONFIG.replace("ALGO", "ddpg").replace("seed = 3", "seed = 3\nsteps = 50000")).unwrap();
+        load_run_dir(&path).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -122,8 +122,19 @@ impl Mlp {
         self.vs.save(path).map_err(|e| anyhow::anyhow!("saving {}: {e}", path.display()))
     }
 
-    /// Reads variables written by [`Self::save`] into a network of the same shape.
+    /// Reads variables written by [`Self::save`] into a network of the same shape; a file of
+    /// another shape is refused with the first variable that differs named, both shapes given.
     pub fn load(&mut self, path: &std::path::Path) -> anyhow::Result<()> {
+        let mut saved = Tensor::read_safetensors(path).map_err(|e| anyhow::anyhow!("loading {}: {e}", path.display()))?;
+        saved.sort_by(|a, b| a.0.cmp(&b.0));
+        let ours = self.vs.variables();
+        for (name, tensor) in &saved {
+            match ours.get(name) {
+                Some(var) if var.size() == tensor.size() => {}
+                Some(var) => anyhow::bail!("{} holds {name} of shape {:?}, and this run's network has {:?}: it was written for other sizes (run.env, learner.hidden)", path.display(), tensor.size(), var.size()),
+                None => anyhow::bail!("{} holds {name}, which this run's network lacks", path.display()),
+            }
+        }
         self.vs.load(path).map_err(|e| anyhow::anyhow!("loading {}: {e}", path.display()))
     }
 

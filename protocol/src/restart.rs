@@ -12,6 +12,11 @@ use std::time::Duration;
 pub const EARLY_DEATH: Duration = Duration::from_secs(3);
 /// Early deaths in a row after which a process is not started again.
 pub const MAX_EARLY_DEATHS: u32 = 5;
+/// The exit status of a process that stopped for a reason no restart mends (a config that does
+/// not match the run's checkpoint, no checkpoint to resume, no GPU for `learner.device =
+/// "cuda"`, a full disk): its supervisor stops the run with the cause instead of starting it
+/// again. The launcher exits with it too when it refuses a run.
+pub const EXIT_REFUSED: i32 = 2;
 
 /// What to do with a process that died.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

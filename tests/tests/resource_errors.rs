@@ -8,6 +8,12 @@ use std::process::{Command, Stdio};
 
 /// Runs the launcher on a small swingup run; returns its exit success and its stderr.
 fn launch_capturing(shell_prefix: Option<&str>, run_dir: &std::path::Path) -> (bool, String) {
+    let (code, stderr) = launch_with_code(shell_prefix, run_dir);
+    (code == Some(0), stderr)
+}
+
+/// [`launch_capturing`] with the exit code, and `RUST_BACKTRACE=1` as a user debugging it has.
+fn launch_with_code(shell_prefix: Option<&str>, run_dir: &std::path::Path) -> (Option<i32>, String) {
     let launcher = bin_dir().join("cocrit-launch");
     let args = format!("{} --steps 2000 --warmup 500 --run-dir {}", launcher.display(), run_dir.display());
     let mut cmd = match shell_prefix {
@@ -22,8 +28,8 @@ fn launch_capturing(shell_prefix: Option<&str>, run_dir: &std::path::Path) -> (b
             c
         }
     };
-    let out = cmd.stdin(Stdio::null()).output().expect("starting the launcher");
-    (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned())
+    let out = cmd.env("RUST_BACKTRACE", "1").stdin(Stdio::null()).output().expect("starting the launcher");
+    (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
 }
 
 /// Whether this machine lets a test mount a private tmpfs over /dev/shm (root, `unshare`).
@@ -43,11 +49,12 @@ fn a_dev_shm_too_small_for_the_run_is_refused_before_it_starts() {
     }
     // A private mount namespace with a 256 KiB /dev/shm: the swing-up run needs ~28 MiB.
     let run_dir = fresh_run_dir("shm-small");
-    let (ok, stderr) = launch_capturing(Some("mount -t tmpfs -o size=256k tmpfs /dev/shm"), &run_dir);
-    assert!(!ok, "the run cannot start: {stderr}");
+    let (code, stderr) = launch_with_code(Some("mount -t tmpfs -o size=256k tmpfs /dev/shm"), &run_dir);
+    assert_eq!(code, Some(2), "a refusal before the start: {stderr}");
     assert!(stderr.contains("the run needs 2") && stderr.contains("MiB of shared memory but /dev/shm has 0.2 MiB free"), "{stderr}");
-    assert!(!stderr.contains("restarting it"), "nothing is started: {stderr}");
-    std::fs::remove_dir_all(&run_dir).unwrap();
+    assert!(stderr.contains("mount -o remount,size=1G /dev/shm"), "the advice names the path: {stderr}");
+    assert!(!stderr.contains("restarting it") && !stderr.to_lowercase().contains("backtrace"), "nothing is started, and one line says why: {stderr}");
+    assert!(!run_dir.exists(), "a refused run leaves no run dir behind");
 }
 
 #[test]

@@ -61,8 +61,9 @@ struct Args {
 }
 
 /// A learner state around `replay` as the replay path would checkpoint it.
-fn checkpoint_state(replay: ReplayBuffer, rng: ChaCha8Rng) -> checkpoint::LearnerState {
+fn checkpoint_state(replay: ReplayBuffer, rng: ChaCha8Rng, written_for: checkpoint::WrittenFor) -> checkpoint::LearnerState {
     checkpoint::LearnerState {
+        written_for,
         run: checkpoint::LoopState {
             counters: checkpoint::Counters { env_steps: replay.len() as u64, ..Default::default() },
             epoch: 1,
@@ -168,7 +169,8 @@ fn main() -> Result<()> {
 
     let run_dir = std::env::temp_dir().join(format!("cocrit-bench-checkpoint-{}", std::process::id()));
     std::fs::create_dir_all(&run_dir)?;
-    let mut state = checkpoint_state(replay, rng);
+    let env = cocrit_protocol::EnvShape { name: spec.name.into(), obs_dim: spec.obs_dim, act_dim: spec.act_dim, max_episode_steps: spec.max_episode_steps };
+    let mut state = checkpoint_state(replay, rng, checkpoint::WrittenFor::of(&run_config, &env));
     let t0 = Instant::now();
     let dir = checkpoint::write(&run_dir, learner.as_ref(), &mut state)?;
     let write_s = t0.elapsed().as_secs_f64();

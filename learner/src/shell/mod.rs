@@ -15,7 +15,7 @@ mod tests;
 pub use eval_book::EvalBook;
 pub use ports::{Ports, ServicePorts};
 
-use crate::checkpoint::{self, AlgorithmState, Counters, LearnerState, LoopState};
+use crate::checkpoint::{self, AlgorithmState, Counters, LearnerState, LoopState, WrittenFor};
 use crate::data_path::{DataPath, replay::ReplayPath, segments::SegmentPath};
 use crate::metrics::{self, RunLog};
 use crate::schedule::Schedule;
@@ -31,11 +31,24 @@ use std::time::{Duration, Instant};
 /// How long an idle learner sleeps before looking at its queues again, at most.
 const IDLE_WAIT: Duration = Duration::from_millis(2);
 
+/// Context of an error for which the learner refuses to start: no restart would mend it (see
+/// [`cocrit_protocol::restart::EXIT_REFUSED`]). `main` exits with that status when an error
+/// carries it.
+#[derive(Debug, Clone, Copy)]
+pub struct CannotStart;
+
+impl std::fmt::Display for CannotStart {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("the learner cannot start")
+    }
+}
+
 /// Runs the learner of the run in `run_dir` to completion, on the data path its algorithm
 /// takes; writes its summary. With `resume`, it continues from the run's newest valid
-/// checkpoint (or starts afresh if there is none).
+/// checkpoint, written for this config, and refuses to start without one; without, it refuses
+/// a run dir that has checkpoints (a fresh start would overwrite the run).
 pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Result<()> {
-    let env = crate::env_shape(config)?;
+    let env = crate::env_shape(config).context(CannotStart)?;
     let lc = &config.learner;
     let layout = config.actor_layout(env.obs_dim, env.act_dim);
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -49,7 +62,7 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
     crate::denormals::flush_to_zero();
     tch::set_num_threads(lc.threads as i32);
     tch::manual_seed(config.run.seed as i64);
-    let device = crate::device::resolve(lc.device)?;
+    let device = crate::device::resolve(lc.device).context(CannotStart)?;
     if config.run.algo.on_policy() {
         let ports = ServicePorts::open(run_dir, layout.param_count(), RunServices::segments)?;
         let path = SegmentPath::new(device, layout, config)?;
@@ -217,7 +230,8 @@ impl<X: Ports> Shell<X> {
     /// the algorithm's state.
     fn write_checkpoint(&mut self, path: &mut impl DataPath) -> Result<()> {
         let t0 = Instant::now();
-        let mut state = LearnerState { run: self.loop_state(), data_path: path.lend_state(), algorithm: AlgorithmState::named(self.config.run.algo.name()) };
+        let written_for = WrittenFor::of(&self.config, &self.env);
+        let mut state = LearnerState { written_for, run: self.loop_state(), data_path: path.lend_state(), algorithm: AlgorithmState::named(self.config.run.algo.name()) };
         let written = checkpoint::write(&self.run_dir, path.algorithm(), &mut state);
         path.return_state(state.data_path);
         let dir = written?;
@@ -241,12 +255,23 @@ impl<P: DataPath, X: Ports<Input = P::Input>> Learner<P, X> {
     pub fn start(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool, env: EnvShape, actors: usize, mut path: P, ports: X) -> Result<Self> {
         let mut started = Instant::now();
         let lc = &config.learner;
-        let restored = if resume { checkpoint::newest_valid(run_dir)? } else { None };
+        for partial in checkpoint::retention::remove_partial(run_dir)? {
+            tracing::warn!("removed the partial checkpoint {} (a write that was cut off)", partial.display());
+        }
+        let restored = if resume {
+            Some(checkpoint::resume::resume_point(run_dir, &WrittenFor::of(config, &env)).context(CannotStart)?)
+        } else {
+            let found = checkpoint::list(run_dir)?;
+            if let Some(newest) = found.first() {
+                return Err(anyhow::anyhow!("{} has {} checkpoint(s), the newest {}: a start without --resume would overwrite the run", run_dir.display(), found.len(), newest.display()).context(CannotStart));
+            }
+            None
+        };
         let mut loop_state = None;
         let log = match restored {
             Some((dir, state)) => {
-                checkpoint::restore(&dir, path.algorithm_mut(), config.run.algo.name(), &state.algorithm)?;
-                path.restore(state.data_path)?;
+                checkpoint::restore(&dir, path.algorithm_mut(), config.run.algo.name(), &state.algorithm).context(CannotStart)?;
+                path.restore(state.data_path).context(CannotStart)?;
                 let run = state.run;
                 let log = RunLog::resume(run_dir, config.run.steps, path.scores_compatibility(), run.counters.env_steps, &run.evaluations.rows)?;
                 record_resume(run_dir, epoch, &dir, &run.counters, path.resume_record())?;
@@ -255,12 +280,7 @@ impl<P: DataPath, X: Ports<Input = P::Input>> Learner<P, X> {
                 loop_state = Some(run);
                 log
             }
-            None => {
-                if resume {
-                    tracing::warn!("no valid checkpoint to resume from: starting the run afresh");
-                }
-                RunLog::create(run_dir, config.run.steps, path.scores_compatibility())?
-            }
+            None => RunLog::create(run_dir, config.run.steps, path.scores_compatibility())?,
         };
         let mut shell = Shell {
             run_dir: run_dir.to_path_buf(),

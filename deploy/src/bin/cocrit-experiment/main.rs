@@ -4,7 +4,9 @@
 //!
 //! - a cell whose run dir holds a `summary.json` is finished and skipped;
 //! - a cell whose run dir holds a `config.toml` but no summary was interrupted: it is resumed
-//!   from its newest checkpoint (`cocrit-launch --resume`);
+//!   from its newest checkpoint (`cocrit-launch --resume`, which refuses, naming why, where no
+//!   checkpoint verifies), or, cut off before its first checkpoint, started over with its
+//!   config (`--resume-from-scratch`, which keeps the cut-off run dir beside it);
 //! - any other cell starts afresh from its config, written to `RUNS_ROOT/<grid>/.cells/`.
 //!
 //! A cell that fails is reported with the last error line of its logs and the grid goes on; the
@@ -91,7 +93,8 @@ fn start(cell: &Cell, dir: &Path, cells_dir: &Path, launcher: &Path) -> Result<s
     let mut command = Command::new(launcher);
     let resumed = dir.join("config.toml").exists();
     if resumed {
-        command.arg("--resume").arg(dir);
+        let checkpointed = cocrit_learner::checkpoint::list(dir).is_ok_and(|found| !found.is_empty());
+        command.arg(if checkpointed { "--resume" } else { "--resume-from-scratch" }).arg(dir);
     } else if dir.exists() {
         return Ok(Err(Outcome::Failed(format!("{} exists without a config.toml: not a run this grid can resume; remove it to start the cell afresh", dir.display()))));
     } else {
