@@ -82,10 +82,10 @@ impl SegmentRecorder {
     fn truncate_last(&mut self) {
         // A step ends in [reward, terminated, truncated, log_prob, value, next_value].
         let (terminated, truncated) = (self.width - 5, self.width - 4);
-        if let Some(row) = self.rows.rchunks_exact_mut(self.width).next() {
-            if row[terminated] == 0.0 {
-                row[truncated] = 1.0;
-            }
+        if let Some(row) = self.rows.rchunks_exact_mut(self.width).next()
+            && row[terminated] == 0.0
+        {
+            row[truncated] = 1.0;
         }
     }
 }
