@@ -1,5 +1,7 @@
 //! Helpers for the multi-process integration tests: where the release binaries are, temporary
-//! run dirs, and reading what a run left behind.
+//! run dirs, reading what a run left behind, and network namespaces as hosts ([`netns`]).
+
+pub mod netns;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
