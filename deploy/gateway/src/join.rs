@@ -3,10 +3,12 @@
 //! forwards their transition batches and episode summaries to the learner's host (at most two
 //! per actor unacknowledged, so a slow link or a busy learner makes the actors wait as a full
 //! local queue would), and publishes the learner's weights to them. Ends when the learner's
-//! host says the run ended. Counts go to `gateway.json` in this host's run dir.
+//! host says the run ended. Until it is in, it asks again every [`JOIN_RETRY`] and says why it
+//! is not (the learner's host's refusal, or why there is no link: [`crate::reach`]). Counts go
+//! to `gateway.json` in this host's run dir.
 
 use crate::serve::{self, JoinReply, JoinRequest};
-use crate::counts;
+use crate::{counts, reach};
 use crate::session::{self, zenoh_error, Certificates, Side};
 use crate::wire::{self, Keys, Message};
 use anyhow::{Context, Result};
@@ -42,11 +44,18 @@ const ACK_TIMEOUT: Duration = Duration::from_secs(30);
 const RESEND_DELAY: Duration = Duration::from_millis(200);
 /// How long a join waits for an answer before asking again.
 const JOIN_TIMEOUT: Duration = Duration::from_secs(3);
+/// How long a host that is not in waits before asking again.
+const JOIN_RETRY: Duration = Duration::from_secs(2);
+/// How often the log says again why the host is not in, while the reason is the same.
+const REASON_AGAIN: Duration = Duration::from_secs(30);
 const IDLE: Duration = Duration::from_millis(1);
 const COUNTS_EVERY: Duration = Duration::from_secs(1);
 
 #[derive(Debug, Default, Serialize)]
 struct Counts {
+    /// Why this host is not in the run yet (None once it is), and how often it asked.
+    cannot_join: Option<String>,
+    join_attempts: u64,
     first_actor_id: u32,
     actors: u32,
     transition_batches_acknowledged: u64,
@@ -100,8 +109,8 @@ struct InFlight {
 pub fn run(args: JoinArgs) -> Result<()> {
     let keys = Keys::new(&args.run)?;
     std::fs::create_dir_all(args.run_dir.join("logs")).with_context(|| format!("creating {}", args.run_dir.display()))?;
-    let session = session::open(session::config(&Side::Connect(args.connect.clone()), args.certificates.as_ref(), &keys.all())?)?;
-    let joined = join(&session, &keys, &args)?;
+    let mut counts = Counts { actors: args.actors, ..Default::default() };
+    let (session, joined) = join(&keys, &args, &mut counts)?;
     std::fs::write(args.run_dir.join("config.toml"), &joined.config_toml)?;
     let config = RunConfig::from_file(&args.run_dir.join("config.toml"))?;
     let expected = serve::expected(&config)?;
@@ -122,7 +131,7 @@ pub fn run(args: JoinArgs) -> Result<()> {
 
     let joined_at = Instant::now();
     let mut actors = Actors::start(&args, joined.first_actor_id)?;
-    let mut counts = Counts { first_actor_id: joined.first_actor_id, actors: args.actors, ..Default::default() };
+    (counts.cannot_join, counts.first_actor_id) = (None, joined.first_actor_id);
     let window = TRANSITION_QUEUE_DEPTH * args.actors as usize;
     let mut in_flight: VecDeque<InFlight> = VecDeque::new();
     let mut counts_written = Instant::now();
@@ -226,7 +235,7 @@ pub fn run(args: JoinArgs) -> Result<()> {
 /// REASON" (diagnostics; what any sample from this host would meet).
 pub fn send_raw(connect: &str, run: &str, certificates: Option<&Certificates>, payload: Vec<u8>) -> Result<String> {
     let keys = Keys::new(run)?;
-    let session = session::open(session::config(&Side::Connect(connect.to_string()), certificates, &keys.all())?)?;
+    let session = session::open(session::config(&Side::Connect(connect.to_string()), certificates, &keys)?)?;
     let deadline = Instant::now() + Duration::from_secs(20);
     while Instant::now() < deadline {
         let replies = session.get(keys.upstream()).payload(payload.clone()).timeout(JOIN_TIMEOUT).wait().map_err(zenoh_error("sending"))?;
@@ -241,24 +250,59 @@ pub fn send_raw(connect: &str, run: &str, certificates: Option<&Certificates>, p
     anyhow::bail!("no answer from {connect} within 20 s")
 }
 
-/// Asks to join until the learner's host answers; its refusal ends this host's part.
-fn join(session: &zenoh::Session, keys: &Keys, args: &JoinArgs) -> Result<JoinReply> {
+/// Opens the session and asks to join until the learner's host admits this host. Each time it
+/// is not in, the reason (why no link comes up, or the learner's host's refusal) goes to
+/// `gateway.json`, and to the log when it is new or was last logged [`REASON_AGAIN`] ago.
+fn join(keys: &Keys, args: &JoinArgs, counts: &mut Counts) -> Result<(zenoh::Session, JoinReply)> {
+    let config = session::config(&Side::Connect(args.connect.clone()), args.certificates.as_ref(), keys)?;
     let request = serde_json::to_vec(&JoinRequest { host: args.host.clone(), actors: args.actors, protocol_version: cocrit_protocol::PROTOCOL_VERSION })?;
-    let mut told = None::<Instant>;
+    let mut not_in = NotIn { args, logged: None };
+    let session = loop {
+        counts.join_attempts += 1;
+        match session::open(config.clone()) {
+            Ok(session) => break session,
+            Err(_) => not_in.tell(reach::why_no_link(&args.connect, args.certificates.as_ref()), counts)?,
+        }
+    };
     loop {
         let replies = session.get(keys.join()).payload(request.clone()).timeout(JOIN_TIMEOUT).wait().map_err(zenoh_error("asking to join"))?;
-        if let Ok(reply) = replies.recv() {
-            return match reply.result() {
-                Ok(sample) => serde_json::from_slice(&sample.payload().to_bytes()).context("the learner's host answered the join with something other than a join reply"),
-                Err(e) => anyhow::bail!("the learner's host refused this host: {}", e.payload().try_to_string().unwrap_or_default()),
-            };
-        }
-        if told.is_none_or(|t| t.elapsed() >= Duration::from_secs(30)) {
-            tracing::info!(connect = %args.connect, "waiting for the learner's host to answer");
-            told = Some(Instant::now());
-        }
-        std::thread::sleep(Duration::from_millis(500));
+        let reason = match replies.recv() {
+            Ok(reply) => match reply.result() {
+                Ok(sample) => return Ok((session, serde_json::from_slice(&sample.payload().to_bytes()).context("the learner's host answered the join with something other than a join reply")?)),
+                Err(e) => format!("the learner's host refuses this host: {}", e.payload().try_to_string().unwrap_or_default()),
+            },
+            Err(_) if linked(&session) => format!("linked to {}, but nothing there answers joins of run '{}' (a gateway of another cocrit version?)", args.connect, args.run),
+            Err(_) => reach::why_no_link(&args.connect, args.certificates.as_ref()),
+        };
+        not_in.tell(reason, counts)?;
+        counts.join_attempts += 1;
     }
+}
+
+/// Tells why this host is not in the run yet, then waits [`JOIN_RETRY`] before the next try.
+struct NotIn<'a> {
+    args: &'a JoinArgs,
+    /// The reason last logged, and when.
+    logged: Option<(String, Instant)>,
+}
+
+impl NotIn<'_> {
+    fn tell(&mut self, reason: String, counts: &mut Counts) -> Result<()> {
+        if self.logged.as_ref().is_none_or(|(last, at)| *last != reason || at.elapsed() >= REASON_AGAIN) {
+            tracing::warn!(connect = %self.args.connect, run = %self.args.run, attempts = counts.join_attempts, "cannot join: {reason}; asking again every {} s", JOIN_RETRY.as_secs());
+            self.logged = Some((reason.clone(), Instant::now()));
+        }
+        counts.cannot_join = Some(reason);
+        counts::write(&self.args.run_dir, counts)?;
+        std::thread::sleep(JOIN_RETRY);
+        Ok(())
+    }
+}
+
+/// Whether the session has a link to the learner's host (a peer or a router).
+fn linked(session: &zenoh::Session) -> bool {
+    let info = session.info();
+    info.peers_zid().wait().next().is_some() || info.routers_zid().wait().next().is_some()
 }
 
 /// Validates weights from the learner's host and hands them to the local actors.

@@ -7,6 +7,7 @@
 
 mod counts;
 mod join;
+mod reach;
 mod serve;
 mod session;
 mod wire;
@@ -14,6 +15,7 @@ mod wire;
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
+use tracing_subscriber::Layer;
 
 #[derive(Parser, Debug)]
 #[command(about = "Bridges a cocrit run's services between hosts over Zenoh")]
@@ -93,15 +95,27 @@ impl Security {
     }
 }
 
+/// The joining side's log filter when `RUST_LOG` is not set.
+const JOIN_LOG: &str = "info,zenoh=warn,zenoh::net::runtime::orchestrator=error";
+
 fn hostname() -> Result<String> {
     let name = std::fs::read_to_string("/proc/sys/kernel/hostname").map_err(|e| anyhow::anyhow!("reading this host's name: {e} (pass --host NAME)"))?;
     Ok(name.trim().to_string())
 }
 
 fn main() -> Result<()> {
-    cocrit_protocol::logging::init();
-    match Args::parse().side {
-        SideArgs::Serve { run_dir, listen, security } => serve::run(serve::ServeArgs { certificates: security.certificates("learner")?, run_dir, listen }),
+    let args = Args::parse();
+    let handshake_refusals = serve::HandshakeRefusals::default();
+    match args.side {
+        // Zenoh's TLS listener logs each handshake it refuses: the gateway counts them instead.
+        SideArgs::Serve { .. } => cocrit_protocol::logging::init_with("info", |stderr| stderr.with_filter(serve::HandshakeRefusals::quiet()).and_then(handshake_refusals.counter())),
+        // A host that is not in says why itself; Zenoh's lines of each try (its id, a timeout,
+        // the closed session) only bury that.
+        SideArgs::Join { .. } => cocrit_protocol::logging::init_with(JOIN_LOG, |stderr| stderr),
+        SideArgs::SendRaw { .. } => cocrit_protocol::logging::init(),
+    }
+    match args.side {
+        SideArgs::Serve { run_dir, listen, security } => serve::run(serve::ServeArgs { certificates: security.certificates("learner")?, run_dir, listen, handshake_refusals }),
         SideArgs::Join { connect, run, actors, run_dir, host, security } => {
             let host = match host {
                 Some(h) => h,

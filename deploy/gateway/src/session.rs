@@ -1,8 +1,10 @@
 //! The Zenoh session between the learner's host (which listens) and the others (which
 //! connect): TLS with client certificates unless `--insecure`, no scouting (only the named
 //! endpoint), a short link lease so that a cut link is noticed within seconds, and on the
-//! listening side access control that allows the run's keys and nothing else.
+//! listening side access control that allows the run's keys and, of other runs, only joins
+//! (which it answers with a refusal).
 
+use crate::wire::Keys;
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 
@@ -15,12 +17,15 @@ pub const LEASE_MS: u64 = 3000;
 pub const HEARTBEAT_EVERY: std::time::Duration = std::time::Duration::from_millis(500);
 pub const HOST_SILENCE: std::time::Duration = std::time::Duration::from_millis(LEASE_MS);
 
+/// How long a connecting side's opening waits for its first link.
+pub const FIRST_LINK_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(3);
+
 /// How this side reaches the other.
 #[derive(Debug, Clone)]
 pub enum Side {
     /// The learner's host: listens on the endpoint.
     Listen(String),
-    /// A remote host: connects to the endpoint (and keeps trying while it is unreachable).
+    /// A remote host: connects to the endpoint (and after a cut keeps trying until it is back).
     Connect(String),
 }
 
@@ -57,9 +62,10 @@ fn check_endpoint(endpoint: &str, secure: bool) -> Result<()> {
     }
 }
 
-/// The session's configuration. `certificates` None means plain TCP (`--insecure`);
-/// `allowed_keys` is the key expression access control admits on the listening side.
-pub fn config(side: &Side, certificates: Option<&Certificates>, allowed_keys: &str) -> Result<zenoh::Config> {
+/// The session's configuration. `certificates` None means plain TCP (`--insecure`); on the
+/// listening side access control admits the keys of `keys`' run, and queries for the join key
+/// of any run.
+pub fn config(side: &Side, certificates: Option<&Certificates>, keys: &Keys) -> Result<zenoh::Config> {
     let mut c = zenoh::Config::default();
     let json = |v: serde_json::Value| v.to_string();
     let mut set = |key: &str, value: serde_json::Value| c.insert_json5(key, &json(value)).map_err(|e| anyhow::anyhow!("zenoh config {key}: {e}"));
@@ -79,9 +85,11 @@ pub fn config(side: &Side, certificates: Option<&Certificates>, allowed_keys: &s
         Side::Connect(e) => {
             set("mode", "client".into())?;
             set("connect/endpoints", serde_json::json!([e]))?;
-            // Keep trying while the learner's host is unreachable, at start and after a cut.
+            // A first link that is not up within FIRST_LINK_TIMEOUT fails the opening (the
+            // joining side says why and opens again); a link cut later Zenoh retries for as
+            // long as it takes.
             set("connect/exit_on_failure", false.into())?;
-            set("connect/timeout_ms", (-1).into())?;
+            set("connect/timeout_ms", (FIRST_LINK_TIMEOUT.as_millis() as u64).into())?;
         }
     }
     if let Some(certs) = certificates {
@@ -105,15 +113,31 @@ pub fn config(side: &Side, certificates: Option<&Certificates>, allowed_keys: &s
             serde_json::json!({
                 "enabled": true,
                 "default_permission": "deny",
-                "rules": [{
-                    "id": "the-run",
-                    "messages": ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable"],
-                    "flows": ["egress", "ingress"],
-                    "permission": "allow",
-                    "key_exprs": [allowed_keys],
-                }],
+                "rules": [
+                    {
+                        "id": "the-run",
+                        "messages": ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable"],
+                        "flows": ["egress", "ingress"],
+                        "permission": "allow",
+                        "key_exprs": [keys.all()],
+                    },
+                    {
+                        "id": "joins-of-other-runs-in",
+                        "messages": ["query"],
+                        "flows": ["ingress"],
+                        "permission": "allow",
+                        "key_exprs": [Keys::joins_of_any_run()],
+                    },
+                    {
+                        "id": "joins-of-other-runs-out",
+                        "messages": ["reply", "declare_queryable"],
+                        "flows": ["egress"],
+                        "permission": "allow",
+                        "key_exprs": [Keys::joins_of_any_run()],
+                    },
+                ],
                 "subjects": [{ "id": "every-peer" }],
-                "policies": [{ "rules": ["the-run"], "subjects": ["every-peer"] }],
+                "policies": [{ "rules": ["the-run", "joins-of-other-runs-in", "joins-of-other-runs-out"], "subjects": ["every-peer"] }],
             }),
         )?;
     }
@@ -152,7 +176,7 @@ mod tests {
 
     #[test]
     fn an_insecure_listener_configures_and_a_missing_certificate_is_named() {
-        assert!(config(&Side::Listen("tcp/127.0.0.1:7447".into()), None, "cocrit/r/**").is_ok());
+        assert!(config(&Side::Listen("tcp/127.0.0.1:7447".into()), None, &Keys::new("r").unwrap()).is_ok());
         let dir = std::env::temp_dir().join(format!("cocrit-no-certs-{}", std::process::id()));
         let e = Certificates::in_dir(&dir, "learner").unwrap_err().to_string();
         assert!(e.contains("ca.pem") && e.contains("deploy/certs.sh"), "{e}");

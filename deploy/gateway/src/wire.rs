@@ -27,6 +27,11 @@ impl Keys {
         format!("{ROOT}/{}/{tail}", self.run)
     }
 
+    /// The run's name.
+    pub fn run(&self) -> &str {
+        &self.run
+    }
+
     /// Every key of the run (what access control allows).
     pub fn all(&self) -> String {
         self.key("**")
@@ -35,6 +40,17 @@ impl Keys {
     /// Queried by a joining host: the run's config and the host's actor ids.
     pub fn join(&self) -> String {
         self.key("join")
+    }
+
+    /// The join key of every run: the learner's host answers them all, so that a host that
+    /// names another run is told so instead of hearing nothing.
+    pub fn joins_of_any_run() -> String {
+        format!("{ROOT}/*/join")
+    }
+
+    /// The run a join key names (`cocrit/<run>/join`), or None for a key that is not one.
+    pub fn run_of_join(key: &str) -> Option<&str> {
+        key.strip_prefix(ROOT)?.strip_prefix('/')?.strip_suffix("/join").filter(|run| !run.is_empty() && !run.contains('/'))
     }
 
     /// Queried with every transition batch and episode summary of a remote actor; the reply
@@ -239,6 +255,10 @@ mod tests {
     #[test]
     fn run_names_that_cannot_be_keys_are_refused() {
         assert_eq!(Keys::new("idp-s0_2.1").unwrap().upstream(), "cocrit/idp-s0_2.1/upstream");
+        assert_eq!(Keys::run_of_join(&Keys::new("idp-s0").unwrap().join()), Some("idp-s0"));
+        for not_a_join in ["cocrit/a/b/join", "cocrit/a/upstream", "other/a/join", "cocrit//join"] {
+            assert_eq!(Keys::run_of_join(not_a_join), None, "{not_a_join}");
+        }
         for bad in ["", "a/b", "a*", "run name", "x$"] {
             let e = Keys::new(bad).unwrap_err().to_string();
             assert!(e.contains("letters, digits"), "{bad}: {e}");

@@ -6,15 +6,18 @@
 //!
 //! [`Gateway`] holds one session's ports and state; its loop only dispatches each event (a
 //! host joins, a sample comes up, samples go on to the learner, weights go down, a host asks
-//! for the newest weights, a heartbeat, the liveness and counts ticks) to its handler.
+//! for the newest weights, a heartbeat, TLS handshakes refused, the liveness and counts ticks)
+//! to its handler.
 
 mod admission;
 mod liveness;
+mod refusals;
 mod replies;
 mod upstream;
 mod weights;
 
 pub use admission::{JoinReply, JoinRequest};
+pub use refusals::HandshakeRefusals;
 
 use crate::counts;
 use crate::session::{self, zenoh_error, Certificates, Side};
@@ -26,6 +29,7 @@ use cocrit_protocol::services::{self, Ipc, RunServices, SliceSubscriber};
 use cocrit_protocol::{RunConfig, RunNamespace};
 use iceoryx2::port::notifier::Notifier;
 use liveness::HostLiveness;
+use refusals::{RefusalLog, Refused};
 use replies::Replies;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -57,6 +61,16 @@ struct Counts {
     weights_forwarded: u64,
     /// The last reason a sample was refused.
     last_rejection: Option<String>,
+    /// TLS handshakes refused before a host could ask anything (a certificate of another CA,
+    /// a plain TCP client, noise): in all, and per reason.
+    refused_handshakes: u64,
+    handshake_refusals: BTreeMap<String, u64>,
+    /// Joins that name a run other than this one (a wrong `--run`).
+    unknown_run_joins: u64,
+    /// Joins of this run refused (another protocol version, a different actor count on a
+    /// rejoin), and the last reason of either kind.
+    refused_joins: u64,
+    last_join_refusal: Option<String>,
     /// Each admitted host's first actor id and actor count.
     hosts: BTreeMap<String, (u32, u32)>,
 }
@@ -70,6 +84,8 @@ pub struct ServeArgs {
     pub run_dir: PathBuf,
     pub listen: String,
     pub certificates: Option<Certificates>,
+    /// What the logging layer counts of Zenoh's refused TLS handshakes.
+    pub handshake_refusals: HandshakeRefusals,
 }
 
 /// The run's name: its run dir's last path component.
@@ -109,8 +125,8 @@ struct RemoteLinks {
 
 impl RemoteLinks {
     fn open(keys: &Keys, listen: &str, certificates: Option<&Certificates>) -> Result<Self> {
-        let session = session::open(session::config(&Side::Listen(listen.to_string()), certificates, &keys.all())?)?;
-        let joins = session.declare_queryable(keys.join()).wait().map_err(zenoh_error("join queryable"))?;
+        let session = session::open(session::config(&Side::Listen(listen.to_string()), certificates, keys)?)?;
+        let joins = session.declare_queryable(Keys::joins_of_any_run()).wait().map_err(zenoh_error("join queryable"))?;
         let upstream = session.declare_queryable(keys.upstream()).wait().map_err(zenoh_error("upstream queryable"))?;
         let newest = session.declare_queryable(keys.newest_weights()).wait().map_err(zenoh_error("weights queryable"))?;
         let weights_out = session.declare_publisher(keys.weights()).congestion_control(zenoh::qos::CongestionControl::Drop).wait().map_err(zenoh_error("weights publisher"))?;
@@ -143,6 +159,8 @@ struct Gateway {
     replies: Replies,
     weights: WeightsDownstream,
     liveness: HostLiveness,
+    handshake_refusals: HandshakeRefusals,
+    refusal_log: RefusalLog,
     counts_written: Instant,
 }
 
@@ -189,6 +207,8 @@ impl Gateway {
             replies: Replies::default(),
             weights: WeightsDownstream::default(),
             liveness: HostLiveness::default(),
+            handshake_refusals: args.handshake_refusals,
+            refusal_log: RefusalLog::default(),
             counts_written: Instant::now(),
         })
     }
@@ -213,6 +233,7 @@ impl Gateway {
             while let Ok(Some(sample)) = self.remote.heartbeats.try_recv() {
                 self.on_heartbeat(&sample);
             }
+            self.on_refused_handshakes();
             self.on_liveness_tick();
             self.on_counts_tick()?;
             if !moved {
@@ -223,15 +244,49 @@ impl Gateway {
     }
 
     /// A host asks to join: admitted (its range of actor ids and the run's config) or refused
-    /// with the reason.
+    /// with the reason; a join for another run is refused with this run's name.
     fn on_join(&mut self, query: Query) -> Result<()> {
-        let (host, reply) = admission::admit(&payload(&query), &self.config_toml, self.local_actors, &mut self.counts);
+        let key = query.key_expr().as_str().to_string();
+        let named = Keys::run_of_join(&key).unwrap_or(&key);
+        let ours = named == self.keys.run();
+        let (host, reply) = if ours {
+            admission::admit(&payload(&query), &self.config_toml, self.local_actors, &mut self.counts)
+        } else {
+            let run = self.keys.run();
+            (UNKNOWN_HOST.to_string(), Err(anyhow::anyhow!("no run named '{named}' here: this learner's host serves run '{run}' (deploy/actors.sh --run {run})")))
+        };
         let answer = match reply {
             Ok(reply) => Ok(serde_json::to_vec(&reply)?),
-            Err(e) => Err(e.to_string()),
+            Err(e) => {
+                let reason = e.to_string();
+                if ours {
+                    self.counts.refused_joins += 1;
+                } else {
+                    self.counts.unknown_run_joins += 1;
+                }
+                self.log_refusal(Refused::Join, &reason, 1);
+                self.counts.last_join_refusal = Some(reason.clone());
+                Err(reason)
+            }
         };
-        self.replies.send(&host, query, self.keys.join(), answer);
+        self.replies.send(&host, query, key, answer);
         Ok(())
+    }
+
+    /// Logs `n` refusals of `what` for `reason`, at most once per reason per minute.
+    fn log_refusal(&mut self, what: Refused, reason: &str, n: u64) {
+        if let Some(line) = self.refusal_log.note(what, reason, n, Instant::now()) {
+            tracing::warn!("{line}");
+        }
+    }
+
+    /// The TLS handshakes Zenoh's listener refused since the last look: counted per reason.
+    fn on_refused_handshakes(&mut self) {
+        for (reason, n) in self.handshake_refusals.take() {
+            self.counts.refused_handshakes += n;
+            *self.counts.handshake_refusals.entry(reason.clone()).or_default() += n;
+            self.log_refusal(Refused::Handshake, &reason, n);
+        }
     }
 
     /// A sample comes up: queued for the learner (acknowledged once it is there), or refused
@@ -248,7 +303,7 @@ impl Gateway {
             }
             Screened::Invalid(reason) => {
                 self.counts.rejected_samples += 1;
-                tracing::warn!("refused a remote sample: {reason}");
+                self.log_refusal(Refused::Sample, &reason, 1);
                 let refusal = format!("refused: {reason}");
                 self.counts.last_rejection = Some(reason);
                 refusal
@@ -312,9 +367,12 @@ impl Gateway {
         }
     }
 
-    /// Writes the counts every [`COUNTS_EVERY`].
+    /// Writes the counts every [`COUNTS_EVERY`], and logs the refusals not logged for a minute.
     fn on_counts_tick(&mut self) -> Result<()> {
         if self.counts_written.elapsed() >= COUNTS_EVERY {
+            for line in self.refusal_log.due(Instant::now()) {
+                tracing::warn!("{line}");
+            }
             counts::write(&self.run_dir, &self.counts)?;
             self.counts_written = Instant::now();
         }
