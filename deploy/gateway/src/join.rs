@@ -7,6 +7,7 @@
 //! is not (the learner's host's refusal, or why there is no link: [`crate::reach`]). Counts go
 //! to `gateway.json` in this host's run dir.
 
+use crate::identity::HostKey;
 use crate::serve::{self, JoinReply, JoinRequest};
 use crate::{counts, reach};
 use crate::session::{self, zenoh_error, Certificates, Side};
@@ -255,7 +256,11 @@ pub fn send_raw(connect: &str, run: &str, certificates: Option<&Certificates>, p
 /// `gateway.json`, and to the log when it is new or was last logged [`REASON_AGAIN`] ago.
 fn join(keys: &Keys, args: &JoinArgs, counts: &mut Counts) -> Result<(zenoh::Session, JoinReply)> {
     let config = session::config(&Side::Connect(args.connect.clone()), args.certificates.as_ref(), keys)?;
-    let request = serde_json::to_vec(&JoinRequest { host: args.host.clone(), actors: args.actors, protocol_version: cocrit_protocol::PROTOCOL_VERSION })?;
+    let proof = match &args.certificates {
+        Some(certs) => Some(HostKey::load(certs)?.prove(&args.run, &args.host, args.actors)?),
+        None => None,
+    };
+    let request = serde_json::to_vec(&JoinRequest { host: args.host.clone(), actors: args.actors, protocol_version: cocrit_protocol::PROTOCOL_VERSION, proof })?;
     let mut not_in = NotIn { args, logged: None };
     let session = loop {
         counts.join_attempts += 1;

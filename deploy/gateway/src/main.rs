@@ -6,6 +6,7 @@
 //! samples out and the weights in. TLS with client certificates unless `--insecure`.
 
 mod counts;
+mod identity;
 mod join;
 mod reach;
 mod serve;
@@ -51,7 +52,8 @@ enum SideArgs {
         /// This host's part of the run (config, logs, counts); must not be another run's.
         #[arg(long)]
         run_dir: PathBuf,
-        /// This host's name in the run (its certificate is DIR/NAME.pem); default: the hostname.
+        /// This host's name in the run: its certificate DIR/NAME.pem must name it (deploy/certs.sh
+        /// --host NAME); default: the hostname.
         #[arg(long)]
         host: Option<String>,
         #[command(flatten)]

@@ -1,8 +1,10 @@
 //! Who may send samples: a joining host's request, the answer it gets (the run's config and a
-//! range of actor ids), and which admitted host an actor id belongs to. A host that rejoins
-//! under its name gets its range again; the ranges start past the run's local actors.
+//! range of actor ids), and which admitted host an actor id belongs to. With TLS a host joins
+//! only under the name in its certificate. A host that rejoins under its name gets its range
+//! again; the ranges start past the run's local actors.
 
 use super::Counts;
+use crate::identity::{NameCheck, NameProof};
 use anyhow::Result;
 use serde::{Deserialize, Serialize};
 
@@ -12,6 +14,9 @@ pub struct JoinRequest {
     pub host: String,
     pub actors: u32,
     pub protocol_version: u32,
+    /// With TLS: that `host` is the name in the host's certificate.
+    #[serde(default)]
+    pub proof: Option<NameProof>,
 }
 
 /// What it is given.
@@ -26,19 +31,23 @@ pub struct JoinReply {
 /// Where replies go that no admitted host can be told from (refusals, weights on request).
 pub const UNKNOWN_HOST: &str = "";
 
-/// Admits the host whose join request is `bytes`: the host's name (or [`UNKNOWN_HOST`] for a
-/// request that is not one) and its answer. A new host's range starts past every admitted
-/// host's and past the `local_actors` of the learner's host.
-pub fn admit(bytes: &[u8], config_toml: &str, local_actors: u32, counts: &mut Counts) -> (String, Result<JoinReply>) {
+/// Admits the host whose join request for `run` is `bytes`: the host's name (or
+/// [`UNKNOWN_HOST`] for a request that is not one) and its answer. With `names` (TLS) the
+/// host's name must be its certificate's. A new host's range starts past every admitted host's
+/// and past the `local_actors` of the learner's host.
+pub fn admit(bytes: &[u8], run: &str, names: Option<&NameCheck>, config_toml: &str, local_actors: u32, counts: &mut Counts) -> (String, Result<JoinReply>) {
     match serde_json::from_slice::<JoinRequest>(bytes) {
-        Ok(request) => (request.host.clone(), admit_request(request, config_toml, local_actors, counts)),
-        Err(_) => (UNKNOWN_HOST.to_string(), Err(anyhow::anyhow!("a join request that is not JSON {{host, actors, protocol_version}}"))),
+        Ok(request) => (request.host.clone(), admit_request(request, run, names, config_toml, local_actors, counts)),
+        Err(_) => (UNKNOWN_HOST.to_string(), Err(anyhow::anyhow!("a join request that is not JSON {{host, actors, protocol_version, proof}}"))),
     }
 }
 
-fn admit_request(request: JoinRequest, config_toml: &str, local_actors: u32, counts: &mut Counts) -> Result<JoinReply> {
+fn admit_request(request: JoinRequest, run: &str, names: Option<&NameCheck>, config_toml: &str, local_actors: u32, counts: &mut Counts) -> Result<JoinReply> {
     anyhow::ensure!(request.protocol_version == cocrit_protocol::PROTOCOL_VERSION, "host '{}' speaks cocrit protocol version {}, the learner's host {}: build both from the same source", request.host, request.protocol_version, cocrit_protocol::PROTOCOL_VERSION);
     anyhow::ensure!((1..=cocrit_protocol::MAX_ACTORS as u32).contains(&request.actors), "host '{}' asks for {} actors; allowed: 1..={}", request.host, request.actors, cocrit_protocol::MAX_ACTORS);
+    if let Some(names) = names {
+        names.check(run, &request.host, request.actors, request.proof.as_ref()).map_err(anyhow::Error::msg)?;
+    }
     let first_actor_id = match counts.hosts.get(&request.host) {
         Some(&(first, n)) => {
             anyhow::ensure!(n == request.actors, "host '{}' joined with {n} actors before and now asks for {}: rejoin with {n}, or use another host name", request.host, request.actors);
@@ -70,7 +79,12 @@ mod tests {
     use super::*;
 
     fn request(host: &str, actors: u32) -> Vec<u8> {
-        serde_json::to_vec(&JoinRequest { host: host.into(), actors, protocol_version: cocrit_protocol::PROTOCOL_VERSION }).unwrap()
+        serde_json::to_vec(&JoinRequest { host: host.into(), actors, protocol_version: cocrit_protocol::PROTOCOL_VERSION, proof: None }).unwrap()
+    }
+
+    /// Admits `bytes` to run "r" of an insecure learner's host.
+    fn admit(bytes: &[u8], config_toml: &str, local_actors: u32, counts: &mut Counts) -> (String, Result<JoinReply>) {
+        super::admit(bytes, "r", None, config_toml, local_actors, counts)
     }
 
     fn first_id(answer: (String, Result<JoinReply>)) -> u32 {
@@ -115,7 +129,7 @@ mod tests {
         let (host, reply) = admit(b"hello", "", 0, &mut counts);
         assert_eq!(host, UNKNOWN_HOST);
         assert!(reply.unwrap_err().to_string().contains("not JSON"));
-        let other = serde_json::to_vec(&JoinRequest { host: "a".into(), actors: 1, protocol_version: cocrit_protocol::PROTOCOL_VERSION + 1 }).unwrap();
+        let other = serde_json::to_vec(&JoinRequest { host: "a".into(), actors: 1, protocol_version: cocrit_protocol::PROTOCOL_VERSION + 1, proof: None }).unwrap();
         let (host, reply) = admit(&other, "", 0, &mut counts);
         assert_eq!(host, "a", "a refusal of a named host goes to its reply thread");
         assert!(reply.unwrap_err().to_string().contains("protocol version"));

@@ -20,6 +20,7 @@ pub use admission::{JoinReply, JoinRequest};
 pub use refusals::HandshakeRefusals;
 
 use crate::counts;
+use crate::identity::NameCheck;
 use crate::session::{self, zenoh_error, Certificates, Side};
 use crate::wire::{self, Expected, Keys};
 use admission::UNKNOWN_HOST;
@@ -67,8 +68,8 @@ struct Counts {
     handshake_refusals: BTreeMap<String, u64>,
     /// Joins that name a run other than this one (a wrong `--run`).
     unknown_run_joins: u64,
-    /// Joins of this run refused (another protocol version, a different actor count on a
-    /// rejoin), and the last reason of either kind.
+    /// Joins of this run refused (another protocol version, a name that is not the host
+    /// certificate's, a different actor count on a rejoin), and the last reason of either kind.
     refused_joins: u64,
     last_join_refusal: Option<String>,
     /// Each admitted host's first actor id and actor count.
@@ -147,6 +148,8 @@ struct Gateway {
     batch_rows: usize,
     /// The learner's host's own actors: remote actor ids start past them.
     local_actors: u32,
+    /// With TLS: what ties a joining host's name to its certificate.
+    name_check: Option<NameCheck>,
     services: RunServices,
     remote: RemoteLinks,
     /// The learner's weights (a latest-value service).
@@ -179,6 +182,7 @@ impl Gateway {
         let weights_in = services::slice_subscriber(&services.weights()?)?;
         let wakeup = services.learner_wakeup()?.notifier_builder().create().map_err(|e| anyhow::anyhow!("learner wake-up notifier: {e:?}"))?;
 
+        let name_check = args.certificates.as_ref().map(|certs| NameCheck::load(&certs.ca)).transpose()?;
         let remote = RemoteLinks::open(&keys, &args.listen, args.certificates.as_ref())?;
         tracing::info!(run = %keys.all(), listen = %args.listen, secure = args.certificates.is_some(), "gateway listening for remote actor hosts");
 
@@ -193,6 +197,7 @@ impl Gateway {
         Ok(Self {
             local_actors: config.run.actors.resolve(cores) as u32,
             batch_rows: config.actor.batch_rows,
+            name_check,
             run_dir: args.run_dir,
             keys,
             config_toml,
@@ -250,7 +255,7 @@ impl Gateway {
         let named = Keys::run_of_join(&key).unwrap_or(&key);
         let ours = named == self.keys.run();
         let (host, reply) = if ours {
-            admission::admit(&payload(&query), &self.config_toml, self.local_actors, &mut self.counts)
+            admission::admit(&payload(&query), self.keys.run(), self.name_check.as_ref(), &self.config_toml, self.local_actors, &mut self.counts)
         } else {
             let run = self.keys.run();
             (UNKNOWN_HOST.to_string(), Err(anyhow::anyhow!("no run named '{named}' here: this learner's host serves run '{run}' (deploy/actors.sh --run {run})")))
