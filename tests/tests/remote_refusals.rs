@@ -50,10 +50,10 @@ impl Learner {
 
     /// Starts a joining host named `host` in namespace `k` with `args` after the usual ones;
     /// its log and run dir are under the scratch folder, named `files`.
-    fn join(&self, k: usize, files: &str, host: &str, args: &[&str]) -> Child {
+    fn join(&self, k: usize, files: &str, host: &str, args: &[&str]) -> Joining {
         let dir = self.scratch.join(files);
         let common = ["join", "--actors", "1", "--host", host, "--run-dir", dir.to_str().unwrap()];
-        self.hosts.spawn(k, &bin_dir().join("cocrit-gateway"), &[&common[..], args].concat(), &self.log(files))
+        Joining(self.hosts.spawn(k, &bin_dir().join("cocrit-gateway"), &[&common[..], args].concat(), &self.log(files)))
     }
 
     fn log(&self, files: &str) -> PathBuf {
@@ -65,16 +65,34 @@ impl Learner {
     }
 
     /// Asks the run to end (SIGTERM to the launcher, as Ctrl-C does) and waits for it.
-    fn stop(mut self) -> (PathBuf, PathBuf) {
-        nix::sys::signal::kill(nix::unistd::Pid::from_raw(self.launcher.id() as i32), nix::sys::signal::Signal::SIGTERM).unwrap();
-        wait_with_limit(&mut self.launcher, Duration::from_secs(60));
-        (self.run_dir, self.scratch)
+    fn stop(&mut self) {
+        if matches!(self.launcher.try_wait(), Ok(None)) {
+            let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(self.launcher.id() as i32), nix::sys::signal::Signal::SIGTERM);
+            wait_with_limit(&mut self.launcher, Duration::from_secs(60));
+        }
+    }
+}
+
+/// A test that fails leaves no run behind.
+impl Drop for Learner {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+/// A joining host's process, killed when dropped (a failed test leaves none behind).
+struct Joining(Child);
+
+impl Drop for Joining {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
     }
 }
 
 /// Waits until the log of the host with files `host` says `why`, and checks that it keeps
 /// asking: alive, its `gateway.json` giving the same reason after two more tries.
-fn says_why_and_keeps_asking(learner: &Learner, child: &mut Child, host: &str, why: &str) {
+fn says_why_and_keeps_asking(learner: &Learner, Joining(child): &mut Joining, host: &str, why: &str) {
     let t0 = Instant::now();
     let log = learner.log(host);
     loop {
@@ -100,11 +118,6 @@ fn says_why_and_keeps_asking(learner: &Learner, child: &mut Child, host: &str, w
         std::thread::sleep(Duration::from_millis(200));
     }
     eprintln!("{host} said why after {:.1} s: {why}", said.as_secs_f64());
-}
-
-fn stop_host(mut child: Child) {
-    let _ = child.kill();
-    let _ = child.wait();
 }
 
 #[test]
@@ -159,10 +172,8 @@ fn a_host_that_cannot_join_says_why_within_seconds_and_keeps_asking() {
 
     // Nothing of the run is lost to them: it ends with every sample of host-a's in.
     assert!(wait_with_limit(&mut learner.launcher, LIMIT).success(), "logs in {} and {}", learner.run_dir.display(), learner.scratch.display());
-    assert!(wait_with_limit(&mut host_a, Duration::from_secs(30)).success(), "host-a did not end with the run");
-    for child in refused {
-        stop_host(child);
-    }
+    assert!(wait_with_limit(&mut host_a.0, Duration::from_secs(30)).success(), "host-a did not end with the run");
+    drop(refused);
     let s = summary(&learner.run_dir);
     assert_eq!((s["completed"].as_bool(), s["remote_actors"].as_u64()), (Some(true), Some(1)), "{s}");
     assert!(s["remote_env_steps"].as_u64().unwrap() > 0, "{s}");
@@ -184,12 +195,12 @@ fn the_learners_host_counts_refused_handshakes_and_logs_each_reason_once() {
         eprintln!("skipped: network namespaces are not available here ({why})");
         return;
     }
-    let learner = Learner::start("refusals-noise", 1, "1000000");
+    let mut learner = Learner::start("refusals-noise", 1, "1000000");
     // 300 connections from host 1, each 64 random bytes and closed.
     let noise = format!("ok=0; for i in $(seq 300); do if head -c 64 /dev/urandom 2>/dev/null >/dev/tcp/10.231.1.1/{PORT}; then ok=$((ok+1)); fi; done; echo $ok");
     let log = learner.scratch.join("noise.log");
     let mut child = learner.hosts.spawn(1, Path::new("/bin/bash"), &["-c", &noise], &log);
-    assert!(wait_with_limit(&mut child, Duration::from_secs(120)).success());
+    assert!(wait_with_limit(&mut child, Duration::from_secs(120)).success(), "the noise did not end");
     let sent: u64 = std::fs::read_to_string(&log).unwrap().trim().parse().unwrap();
     assert!(sent >= 290, "only {sent} of 300 connections were made");
 
@@ -208,15 +219,15 @@ fn the_learners_host_counts_refused_handshakes_and_logs_each_reason_once() {
     assert_eq!(reasons.values().map(|n| n.as_u64().unwrap()).sum::<u64>(), sent, "{g}");
     eprintln!("{sent} connections refused after {:.1} s: {reasons:?}", t0.elapsed().as_secs_f64());
 
-    let (run_dir, scratch) = learner.stop();
-    let text = std::fs::read_to_string(run_dir.join("logs").join("gateway.log")).unwrap();
+    learner.stop();
+    let text = std::fs::read_to_string(learner.run_dir.join("logs").join("gateway.log")).unwrap();
     let lines: Vec<&str> = text.lines().filter(|l| l.contains("TLS handshake")).collect();
     assert_eq!(lines.len(), reasons.len(), "one line per reason within a minute:\n{}", lines.join("\n"));
     assert!(!text.contains("Hint: increase the system open file limit"), "Zenoh's own warnings are in the log:\n{text}");
-    let g = read_json(&run_dir.join("gateway.json"));
+    let g = learner.gateway();
     assert_eq!(g["refused_handshakes"].as_u64(), Some(sent), "the final counts keep them: {g}");
-    let _ = std::fs::remove_dir_all(&run_dir);
-    let _ = std::fs::remove_dir_all(&scratch);
+    let _ = std::fs::remove_dir_all(&learner.run_dir);
+    let _ = std::fs::remove_dir_all(&learner.scratch);
 }
 
 #[test]
@@ -225,7 +236,7 @@ fn a_host_joins_only_under_the_name_in_its_certificate() {
         eprintln!("skipped: network namespaces are not available here ({why})");
         return;
     }
-    let learner = Learner::start("refusals-name", 1, "1000000");
+    let mut learner = Learner::start("refusals-name", 1, "1000000");
     // host-a's valid certificate and key, saved as host-c's.
     for ext in ["pem", "key"] {
         std::fs::copy(learner.certs.join(format!("host-a.{ext}")), learner.certs.join(format!("host-c.{ext}"))).unwrap();
@@ -241,17 +252,17 @@ fn a_host_joins_only_under_the_name_in_its_certificate() {
     assert!(g["hosts"].as_object().unwrap().is_empty() && g["hosts_joined"] == 0, "a host joined under a name not its certificate's: {g}");
 
     // Under its certificate's name the same files join.
-    stop_host(host_c);
+    drop(host_c);
     let mut host_a = learner.join(1, "host-a", "host-a", &["--connect", &tls, "--run", &run, "--certs", &good]);
     let t0 = Instant::now();
     while learner.gateway()["hosts"].get("host-a").is_none() {
         assert!(t0.elapsed() < SAYS_WHY_WITHIN, "host-a did not join: {}", std::fs::read_to_string(learner.log("host-a")).unwrap());
         std::thread::sleep(Duration::from_millis(200));
     }
-    let (run_dir, scratch) = learner.stop();
-    assert!(wait_with_limit(&mut host_a, Duration::from_secs(30)).success(), "host-a did not end with the run");
-    let g = read_json(&run_dir.join("gateway.json"));
+    learner.stop();
+    assert!(wait_with_limit(&mut host_a.0, Duration::from_secs(30)).success(), "host-a did not end with the run");
+    let g = learner.gateway();
     assert_eq!((g["hosts_joined"].as_u64(), g["hosts"].as_object().unwrap().len()), (Some(1), 1), "{g}");
-    let _ = std::fs::remove_dir_all(&run_dir);
-    let _ = std::fs::remove_dir_all(&scratch);
+    let _ = std::fs::remove_dir_all(&learner.run_dir);
+    let _ = std::fs::remove_dir_all(&learner.scratch);
 }
