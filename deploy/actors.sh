@@ -9,9 +9,9 @@
 #
 # ENDPOINT: the learner's host's, e.g. tls/10.0.0.1:7447. NAME: the run's name, printed by the
 # launcher at its start (its run dir's last path component). --actors auto (the default): one
-# per core. --host: this host's name in the run and in its certificate DIR/NAME.pem (default:
-# the hostname). --run-dir: this host's part of the run (config, logs, counts in gateway.json;
-# default runs/remote-NAME-HOST).
+# per core. --host: this host's name in the run, the name its certificate DIR/NAME.pem was
+# made for (deploy/certs.sh --host NAME; default: the hostname). --run-dir: this host's part
+# of the run (config, logs, counts in gateway.json; default runs/remote-NAME-HOST).
 set -eo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/setup.sh"
 cd "$COCRIT_ROOT"
@@ -24,7 +24,7 @@ while [[ $# -gt 0 ]]; do
         --run-dir) run_dir="$2"; shift 2 ;;
         --connect|--certs) args+=("$1" "$2"); shift 2 ;;
         --insecure) args+=(--insecure); shift ;;
-        -h|--help) sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        -h|--help) sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
         *) echo "actors.sh: unknown argument '$1' (allowed: --connect ENDPOINT, --run NAME, --actors N|auto, --host NAME, --certs DIR, --insecure, --run-dir DIR)" >&2; exit 2 ;;
     esac
 done
