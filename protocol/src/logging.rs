@@ -1,23 +1,34 @@
 //! Logging set-up shared by every cocrit binary: tracing to stderr (`RUST_LOG` filters,
-//! default `info`), colours only on a terminal, and iceoryx2's own logger limited to errors.
-//! A process whose stderr is a terminal (the learner of a launch in one, which keeps it for its
-//! progress bar) can write the same lines, without colours, to its log file as well.
+//! default `info` unless the binary gives another), colours only on a terminal, and iceoryx2's
+//! own logger limited to errors. A process whose stderr is a terminal (the learner of a launch
+//! in one, which keeps it for its progress bar) can write the same lines, without colours, to
+//! its log file as well.
 
 use std::io::IsTerminal;
 use std::path::Path;
 use std::sync::Mutex;
-use tracing_subscriber::prelude::*;
+use tracing_subscriber::layer::SubscriberExt;
+use tracing_subscriber::util::SubscriberInitExt;
+use tracing_subscriber::{EnvFilter, Layer, Registry};
+
+/// The stderr layer, as every binary logs.
+pub type StderrLayer = Box<dyn Layer<Registry> + Send + Sync>;
 
 pub fn init() {
-    init_with_copy(None);
+    init_with("info", |stderr| stderr);
 }
 
-/// [`init`], and where `copy` names a file, every line appended to it too (uncoloured). A file
-/// that cannot be opened is said on stderr, and the lines go to stderr only.
-pub fn init_with_copy(copy: Option<&Path>) {
+/// As [`init`], with `default` as the filter when `RUST_LOG` is not set and `compose` making
+/// the logging layers out of the stderr layer (filtering it, or adding layers beside it).
+pub fn init_with<L: Layer<Registry> + Send + Sync + 'static>(default: &str, compose: impl FnOnce(StderrLayer) -> L) {
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
-    let filter = || tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
-    let to_stderr = tracing_subscriber::fmt::layer().with_ansi(std::io::stderr().is_terminal()).with_writer(std::io::stderr).with_filter(filter());
+    let stderr = tracing_subscriber::fmt::layer().with_ansi(std::io::stderr().is_terminal()).with_writer(std::io::stderr).with_filter(filter(default));
+    tracing_subscriber::registry().with(compose(Box::new(stderr))).init();
+}
+
+/// As [`init`], and where `copy` names a file, every line appended to it too (uncoloured). A
+/// file that cannot be opened is said on stderr, and the lines go to stderr only.
+pub fn init_with_copy(copy: Option<&Path>) {
     let file = copy.and_then(|path| match std::fs::OpenOptions::new().create(true).append(true).open(path) {
         Ok(file) => Some(file),
         Err(e) => {
@@ -25,6 +36,13 @@ pub fn init_with_copy(copy: Option<&Path>) {
             None
         }
     });
-    let to_file = file.map(|file| tracing_subscriber::fmt::layer().with_ansi(false).with_writer(Mutex::new(file)).with_filter(filter()));
-    tracing_subscriber::registry().with(to_stderr).with(to_file).init();
+    init_with("info", move |stderr| {
+        let to_file = file.map(|file| tracing_subscriber::fmt::layer().with_ansi(false).with_writer(Mutex::new(file)).with_filter(filter("info")));
+        stderr.and_then(to_file)
+    });
+}
+
+/// `RUST_LOG`'s filter, or `default` where it is not set.
+fn filter(default: &str) -> EnvFilter {
+    EnvFilter::try_from_default_env().unwrap_or_else(|_| default.into())
 }
