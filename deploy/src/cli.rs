@@ -141,6 +141,31 @@ impl Args {
             eprintln!("starting {} over from its config; the run dir as it was is kept as {}", run_dir.display(), kept.display());
             return Ok(Plan { config, actors, run_dir: run_dir.clone(), resume: false, listen });
         }
+        let mut config = self.fresh_config()?;
+        check_replay_memory(&config, available_memory())?;
+        let actors = config.run.actors.resolve(cores);
+        config.run.actors = ActorCount::Fixed(actors);
+        check_shared_memory(&config, actors, shm_fault::space(shm_fault::SHM_DIR).map(|(free, _)| free))?;
+
+        let run_dir = self.run_dir.clone().unwrap_or_else(|| {
+            let stamp = chrono::Local::now().format("%Y%m%d-%H%M%S");
+            // A Gymnasium id may hold a namespace (`cocrit/Hopper-v0`): one folder all the same.
+            PathBuf::from("runs").join(format!("{}-{}-s{}-{stamp}", config.run.env.replace('/', "_"), config.run.algo, config.run.seed))
+        });
+        if run_dir.exists() {
+            if crate::ownership::is_held(&run_dir) {
+                bail!("{}", crate::ownership::in_use(&run_dir));
+            }
+            bail!("run dir {} already exists; pick a new --run-dir (a run never overwrites another)", run_dir.display());
+        }
+        create_run_dir(&run_dir, &config)?;
+        Ok(Plan { config, actors, run_dir, resume: false, listen })
+    }
+
+    /// The config of a new run: the config file (or the defaults) with the flags over it,
+    /// validated and with the algorithm's section completed; nothing is checked against this
+    /// machine and nothing is written.
+    pub fn fresh_config(&self) -> Result<RunConfig> {
         let algo = self.algo.as_deref().map(Algo::parse).transpose()?;
         let mut config = match &self.config {
             Some(path) => {
@@ -197,25 +222,7 @@ impl Args {
         }
         env_spec(&config)?;
         config.validate()?;
-        let mut config = settings::resolve(config)?;
-        check_replay_memory(&config, available_memory())?;
-        let actors = config.run.actors.resolve(cores);
-        config.run.actors = ActorCount::Fixed(actors);
-        check_shared_memory(&config, actors, shm_fault::space(shm_fault::SHM_DIR).map(|(free, _)| free))?;
-
-        let run_dir = self.run_dir.clone().unwrap_or_else(|| {
-            let stamp = chrono::Local::now().format("%Y%m%d-%H%M%S");
-            // A Gymnasium id may hold a namespace (`cocrit/Hopper-v0`): one folder all the same.
-            PathBuf::from("runs").join(format!("{}-{}-s{}-{stamp}", config.run.env.replace('/', "_"), config.run.algo, config.run.seed))
-        });
-        if run_dir.exists() {
-            if crate::ownership::is_held(&run_dir) {
-                bail!("{}", crate::ownership::in_use(&run_dir));
-            }
-            bail!("run dir {} already exists; pick a new --run-dir (a run never overwrites another)", run_dir.display());
-        }
-        create_run_dir(&run_dir, &config)?;
-        Ok(Plan { config, actors, run_dir, resume: false, listen })
+        Ok(settings::resolve(config)?)
     }
 
     fn listen_plan(&self) -> Result<Option<Listen>> {
@@ -296,9 +303,9 @@ fn check_replay_memory(config: &RunConfig, available: Option<u64>) -> Result<()>
         return Ok(());
     }
     let spec = env_spec(config)?;
-    let row_bytes = (TransitionRow::width(spec.obs_dim, spec.act_dim) * std::mem::size_of::<f32>()) as u64;
+    let row_bytes = replay_row_bytes(&spec);
     let capacity = config.learner.replay_capacity as u64;
-    let needed = capacity.saturating_mul(row_bytes);
+    let needed = replay_bytes(config)?;
     match available {
         Some(available) if needed > available => bail!(
             "config field `learner.replay_capacity` = {capacity}: the replay buffer needs {:.1} GiB ({row_bytes} bytes a row on {}), more than the {:.1} GiB this machine has available; allowed here: at most {} rows",
@@ -309,6 +316,18 @@ fn check_replay_memory(config: &RunConfig, available: Option<u64>) -> Result<()>
         ),
         _ => Ok(()),
     }
+}
+
+fn replay_row_bytes(spec: &EnvShape) -> u64 {
+    (TransitionRow::width(spec.obs_dim, spec.act_dim) * std::mem::size_of::<f32>()) as u64
+}
+
+/// The bytes of the run's full replay buffer (0 for the on-policy algorithms, which keep none).
+pub fn replay_bytes(config: &RunConfig) -> Result<u64> {
+    if config.run.algo.on_policy() {
+        return Ok(0);
+    }
+    Ok((config.learner.replay_capacity as u64).saturating_mul(replay_row_bytes(&env_spec(config)?)))
 }
 
 const GIB: f64 = (1u64 << 30) as f64;

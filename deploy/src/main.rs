@@ -4,12 +4,8 @@
 //! (bad flags or config, no checkpoint to resume, too little memory or shared memory) exits with
 //! status 2 and one line naming the cause, and leaves no new run dir behind.
 
-mod cli;
-mod ownership;
-mod python;
-mod supervisor;
-
 use clap::Parser;
+use cocrit_launch::{cli, ownership, supervisor};
 use cocrit_protocol::restart::EXIT_REFUSED;
 
 fn refuse(e: anyhow::Error) -> ! {

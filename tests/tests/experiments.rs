@@ -1,5 +1,6 @@
 //! A grid on real processes (`cocrit-experiment`, `deploy/experiment.sh`): two tiny cells run
-//! side by side to their summaries, scaled by `--budget`; run again, both are skipped.
+//! side by side to their summaries, scaled by `--budget`; run again, both are skipped. A plan
+//! file's cells get their line's flags; a cell failing twice the same way is held back.
 
 use cocrit_tests::{bin_dir, csv_rows, fresh_run_dir, summary, wait_with_limit};
 use std::process::{Command, Stdio};
@@ -39,5 +40,57 @@ fn a_grid_runs_its_cells_in_parallel_at_the_budget_and_skips_them_once_finished(
     assert!(run().success());
     let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("tiny/grid.json")).unwrap()).unwrap();
     assert!(record["cells"].as_array().unwrap().iter().all(|c| c["outcome"]["status"] == "skipped"), "finished cells are not run again: {record}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A launcher that records its arguments: a run named `bad` fails with an error line, any other
+/// writes its run dir with a summary.
+fn fake_launcher(dir: &std::path::Path) -> std::path::PathBuf {
+    let path = dir.join("fake-launch.sh");
+    let script = r#"#!/usr/bin/env bash
+echo "$@" >> "$(dirname "$0")/calls.txt"
+run="$2"
+case "$run" in */bad) echo "2026-12-23T00:00:00Z ERROR cocrit_launch: learner died: out of cheese"; exit 3;; esac
+mkdir -p "$run" && echo '[run]' > "$run/config.toml" && echo '{}' > "$run/summary.json"
+"#;
+    std::fs::write(&path, script).unwrap();
+    std::fs::set_permissions(&path, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    path
+}
+
+#[test]
+fn a_plan_runs_its_lines_flags_and_a_cell_failing_twice_the_same_way_is_held_back() {
+    let dir = fresh_run_dir("plan");
+    std::fs::create_dir_all(&dir).unwrap();
+    let plan = dir.join("two.plan");
+    std::fs::write(&plan, "# a frozen launcher gets the flags as they are\nok --algo td3 --steps 20000 --actors 1\nbad --steps 30000\n").unwrap();
+    let launcher = fake_launcher(&dir);
+    let run = |extra: &[&str]| {
+        Command::new(bin_dir().join("cocrit-experiment"))
+            .args([plan.to_str().unwrap(), "--runs-root", dir.join("runs").to_str().unwrap()])
+            .args(extra)
+            .env("COCRIT_LAUNCH", &launcher)
+            .stdin(Stdio::null())
+            .output()
+            .unwrap()
+    };
+    let calls = || std::fs::read_to_string(dir.join("calls.txt")).unwrap_or_default().lines().map(str::to_string).collect::<Vec<_>>();
+    let first = run(&[]);
+    let said = String::from_utf8_lossy(&first.stderr).into_owned();
+    assert!(!first.status.success() && said.contains("cell bad: failed: 2026-12-23T00:00:00Z ERROR cocrit_launch: learner died: out of cheese"), "{said}");
+    let root = dir.join("runs/two");
+    assert_eq!(calls()[0], format!("--run-dir {} --algo td3 --steps 20000 --actors 1", root.join("ok").display()), "the plan's flags, as they are");
+    assert!(root.join("ok/summary.json").exists());
+
+    assert!(!run(&[]).status.success());
+    assert_eq!(calls().len(), 3, "the failed cell was tried again, the finished one skipped: {:?}", calls());
+    let third = run(&[]);
+    let said = String::from_utf8_lossy(&third.stderr).into_owned();
+    assert!(!third.status.success() && said.contains("failed twice the same way, not started again") && said.contains("out of cheese") && said.contains("--retry-failed"), "{said}");
+    assert_eq!(calls().len(), 3, "held back: not started");
+    assert!(!run(&["--retry-failed"]).status.success());
+    assert_eq!(calls().len(), 4, "--retry-failed starts it again");
+    let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(root.join("grid.json")).unwrap()).unwrap();
+    assert_eq!((record["cells"][0]["outcome"]["status"].as_str(), record["cells"][1]["outcome"]["status"].as_str()), (Some("skipped"), Some("failed")), "{record}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -53,9 +53,22 @@ struct VariantFile {
 /// One run of a grid.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Cell {
-    /// `<env>-<algo>[-<variant>]-s<seed>`: its run dir's name.
+    /// `<env>-<algo>[-<variant>]-s<seed>` (a plan's cells: the line's first word): its run dir's name.
     pub name: String,
+    /// Its whole config: what the grid's checks and a cluster task's size are made from.
     pub config: RunConfig,
+    /// How the launcher is told the config of its first start.
+    pub start: Start,
+}
+
+/// How a cell's first start gives the launcher its config.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Start {
+    /// The whole config, written to `RUNS_ROOT/<grid>/.cells/<cell>.toml` (a grid file's cells).
+    Config,
+    /// The launcher's own flags, as a plan file's line gives them: what a frozen build of an
+    /// earlier version (`COCRIT_LAUNCH`) still reads.
+    Flags(Vec<String>),
 }
 
 /// A parsed grid: its name and its cells, in file order (envs, then algos, variants, seeds).
@@ -66,7 +79,7 @@ pub struct Grid {
 }
 
 /// Whether `name` is usable as a file name: 1 to 64 of a-z, A-Z, 0-9, `-`, `_` and `.`.
-fn plain(name: &str) -> bool {
+pub fn plain(name: &str) -> bool {
     (1..=64).contains(&name.len()) && name.bytes().all(|b| b.is_ascii_alphanumeric() || b"-_.".contains(&b)) && !name.starts_with('.')
 }
 
@@ -83,8 +96,13 @@ fn merge(base: &mut toml::Table, overrides: &toml::Table) {
 }
 
 impl Grid {
+    /// A grid file, or a plan file (`.plan`, `crate::plan`).
     pub fn from_file(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).with_context(|| format!("reading grid {}", path.display()))?;
+        if path.extension().is_some_and(|e| e == "plan") {
+            let name = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default();
+            return crate::plan::parse(&text, name, &path.display().to_string());
+        }
         Self::parse(&text, &path.display().to_string())
     }
 
@@ -143,7 +161,7 @@ impl Grid {
                         let config = config_file::from_toml(&toml::to_string(&table).expect("a table serializes"), &origin).map_err(|e| anyhow::anyhow!("{e}"))?.config;
                         config.validate().map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
                         settings::resolve(config.clone()).map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
-                        cells.push(Cell { name, config });
+                        cells.push(Cell { name, config, start: Start::Config });
                     }
                 }
             }

@@ -1,33 +1,40 @@
-//! `cocrit-experiment` (`deploy/experiment.sh`): runs every cell of a grid file
-//! (`grid.rs`) as a whole distributed run, `--parallel` cells at a time, under
-//! `RUNS_ROOT/<grid name>/<cell>`:
+//! `cocrit-experiment` (`deploy/experiment.sh`): runs every cell of a grid file (`grid.rs`) or a
+//! plan file (`plan.rs`) as a whole distributed run under `RUNS_ROOT/<grid name>/<cell>`, on this
+//! machine (`--backend local`, `--parallel` cells at a time) or on a Slurm cluster (`--backend
+//! slurm`: one job array), resumable alike (`cell.rs`):
 //!
-//! - a cell whose run dir holds a `summary.json` is finished and skipped;
-//! - a cell whose run dir holds a `config.toml` but no summary was interrupted: it is resumed
-//!   from its newest checkpoint (`cocrit-launch --resume`, which refuses, naming why, where no
-//!   checkpoint verifies), or, cut off before its first checkpoint, started over with its
-//!   config (`--resume-from-scratch`, which keeps the cut-off run dir beside it);
-//! - any other cell starts afresh from its config, written to `RUNS_ROOT/<grid>/.cells/`.
+//! - a cell whose run dir holds a `summary.json` that says it completed is finished and skipped;
+//! - a cell whose run dir holds a `config.toml` but did not complete was interrupted: it is resumed
+//!   from its newest checkpoint, or, cut off before its first one, started over with the cut-off
+//!   run dir kept beside it;
+//! - a cell whose last two attempts failed with the same error is held back (`--retry-failed`
+//!   tries it again);
+//! - any other cell starts afresh.
 //!
-//! A cell that fails is reported with the last error line of its logs and the grid goes on; the
-//! exit status is 1 when any cell failed. `--budget STEPS` scales every cell to STEPS env steps
-//! (its evaluation, warm-up, logging and checkpoint cadences in proportion); the budget is in
-//! every run's `config.toml` and in `grid.json`, written at the end beside the cells.
+//! It follows the cells until each has ended (a progress line with an ETA) and exits 0 only when
+//! every cell finished; `grid.json`, written at the end beside the cells, says how each ended.
+//! `--status` shows the grid's cells from the run dirs (and Slurm), `--no-wait` submits to Slurm
+//! and returns, `--cancel` cancels the grid's Slurm tasks. `--budget STEPS` scales every cell to
+//! STEPS env steps (its evaluation, warm-up, logging and checkpoint cadences in proportion).
+//! `cocrit-experiment run-cell` runs one cell: what each engine starts.
 
+mod backend;
+mod cell;
 mod grid;
+mod plan;
+mod status;
 
 use anyhow::{Context, Result, bail};
-use clap::Parser;
+use backend::{Backend, local::Local, slurm::Slurm};
+use cell::{Ended, Progress};
+use clap::{Parser, ValueEnum};
 use grid::{Cell, Grid};
-use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::Duration;
 
 #[derive(Parser, Debug)]
-#[command(name = "experiment.sh", about = "Run every cell of a grid file, resumable, several at a time")]
+#[command(name = "experiment.sh", about = "Run every cell of a grid or plan file, resumable, on this machine or a Slurm cluster")]
 struct Args {
-    /// The grid file (see deploy/grids/)
+    /// The grid file (deploy/grids/*.toml) or plan file (deploy/experiments/plans/*.plan)
     grid: PathBuf,
     /// Scale every cell to this many env steps (and its cadences in proportion)
     #[arg(long)]
@@ -35,29 +42,65 @@ struct Args {
     /// Where the grid's run dirs go: RUNS_ROOT/<grid name>/<cell>
     #[arg(long, default_value = "runs")]
     runs_root: PathBuf,
-    /// Cells at a time [default: a core for each cell of one actor; a core for each actor and
-    /// one for the learner of a larger cell; at least 1]
+    /// Cells at a time. Local [default: a core for each cell of one actor; a core for each actor
+    /// and one for the learner of a larger cell; at least 1]; Slurm: tasks running at once
+    /// (--array=...%N) [default: as many as the cluster gives]
     #[arg(long)]
     parallel: Option<usize>,
+    /// Where the cells run
+    #[arg(long, value_enum, default_value_t = BackendKind::Local)]
+    backend: BackendKind,
+    /// Slurm: the partition to submit to [default: the cluster's default]
+    #[arg(long)]
+    partition: Option<String>,
+    /// Slurm: one more sbatch argument, as it is (e.g. --slurm-arg=--gres=gpu:1 --slurm-arg=--time=4:00:00); repeatable
+    #[arg(long = "slurm-arg", value_name = "ARG", allow_hyphen_values = true)]
+    slurm_args: Vec<String>,
+    /// Slurm: submit and return (the same command without it follows the tasks, `--status` reports them)
+    #[arg(long)]
+    no_wait: bool,
+    /// Show the grid's cells (finished, running, queued, failed, not started) and exit
+    #[arg(long, conflicts_with_all = ["no_wait", "cancel"])]
+    status: bool,
+    /// Slurm: cancel the grid's queued and running tasks (a running cell stops at a checkpoint and is resumed by the next call)
+    #[arg(long, conflicts_with = "no_wait")]
+    cancel: bool,
+    /// Start the cells held back for failing twice the same way again
+    #[arg(long)]
+    retry_failed: bool,
 }
 
-/// How a cell ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum BackendKind {
+    /// Child processes on this machine
+    Local,
+    /// A Slurm job array (sbatch, squeue and scancel on PATH)
+    Slurm,
+}
+
+/// `cocrit-experiment run-cell RUNS_ROOT/<grid> CELL` or `... RUNS_ROOT/<grid> --cells-file FILE`
+/// (the cell on line `$SLURM_ARRAY_TASK_ID`, from 0): runs one cell to its end.
+#[derive(Parser, Debug)]
+#[command(name = "cocrit-experiment run-cell")]
+struct RunCellArgs {
+    root: PathBuf,
+    cell: Option<String>,
+    #[arg(long, conflicts_with = "cell")]
+    cells_file: Option<PathBuf>,
+}
+
+/// How a cell ended in this call.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case", tag = "status", content = "detail")]
 enum Outcome {
-    /// It held a summary.json already.
+    /// It had finished before.
     Skipped,
-    /// It ran (afresh or resumed) to its summary.json.
+    /// It ran (afresh or resumed) to its end.
     Finished { resumed: bool },
+    /// Stopped from outside before its end: the next call resumes it.
+    CutOff(String),
     /// The last error line of its logs, or what was wrong before it could start.
     Failed(String),
-}
-
-/// A cell's run in progress.
-struct Running {
-    index: usize,
-    child: Child,
-    resumed: bool,
 }
 
 /// Cells at a time when none is asked for: a core for a cell of one actor (its learner is the
@@ -73,87 +116,6 @@ fn default_parallel(cells: &[Cell], cores: usize) -> usize {
     (cores / per_cell).max(1)
 }
 
-/// The last line of the cell's logs that reports an error (the launcher's own output first).
-fn last_error(dir: &Path, launcher_log: &Path) -> Option<String> {
-    let mut logs = vec![launcher_log.to_path_buf()];
-    if let Ok(entries) = std::fs::read_dir(dir.join("logs")) {
-        let mut more: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).collect();
-        more.sort();
-        logs.extend(more);
-    }
-    logs.iter().filter_map(|p| std::fs::read_to_string(p).ok()).flat_map(|text| text.lines().filter(|l| l.contains("ERROR") || l.contains("Error") || l.contains("error:")).map(str::to_string).collect::<Vec<_>>()).last()
-}
-
-/// Starts `cell` in `dir` with `launcher`, or says why it needs no start or cannot start.
-fn start(cell: &Cell, dir: &Path, cells_dir: &Path, launcher: &Path) -> Result<std::result::Result<(Child, bool), Outcome>> {
-    if dir.join("summary.json").exists() {
-        return Ok(Err(Outcome::Skipped));
-    }
-    let log = std::fs::File::create(cells_dir.join(format!("{}.log", cell.name)))?;
-    let mut command = Command::new(launcher);
-    let resumed = dir.join("config.toml").exists();
-    if resumed {
-        let checkpointed = cocrit_learner::checkpoint::list(dir).is_ok_and(|found| !found.is_empty());
-        command.arg(if checkpointed { "--resume" } else { "--resume-from-scratch" }).arg(dir);
-    } else if dir.exists() {
-        return Ok(Err(Outcome::Failed(format!("{} exists without a config.toml: not a run this grid can resume; remove it to start the cell afresh", dir.display()))));
-    } else {
-        let config = cells_dir.join(format!("{}.toml", cell.name));
-        std::fs::write(&config, cell.config.to_toml()).with_context(|| format!("writing {}", config.display()))?;
-        command.arg("--config").arg(&config).arg("--run-dir").arg(dir);
-    }
-    let child = command.stdin(Stdio::null()).stdout(log.try_clone()?).stderr(log).spawn().with_context(|| format!("starting {}", launcher.display()))?;
-    Ok(Ok((child, resumed)))
-}
-
-/// Runs every cell with `launcher` under `root`, `parallel` at a time; returns each outcome.
-fn run_cells(cells: &[Cell], root: &Path, launcher: &Path, parallel: usize, progress: &ProgressBar) -> Result<Vec<Outcome>> {
-    let cells_dir = root.join(".cells");
-    std::fs::create_dir_all(&cells_dir).with_context(|| format!("creating {}", cells_dir.display()))?;
-    let mut outcomes: Vec<Option<Outcome>> = vec![None; cells.len()];
-    let mut running: Vec<Running> = Vec::new();
-    let mut next = 0;
-    let done = |index: usize, outcome: Outcome, outcomes: &mut Vec<Option<Outcome>>| {
-        if let Outcome::Failed(why) = &outcome {
-            progress.println(format!("cell {} failed: {why}", cells[index].name));
-        }
-        outcomes[index] = Some(outcome);
-        progress.inc(1);
-    };
-    while next < cells.len() || !running.is_empty() {
-        while running.len() < parallel && next < cells.len() {
-            let (index, cell) = (next, &cells[next]);
-            next += 1;
-            match start(cell, &root.join(&cell.name), &cells_dir, launcher)? {
-                Ok((child, resumed)) => {
-                    progress.set_message(format!("{} {}", if resumed { "resuming" } else { "running" }, cell.name));
-                    running.push(Running { index, child, resumed });
-                }
-                Err(outcome) => done(index, outcome, &mut outcomes),
-            }
-        }
-        std::thread::sleep(Duration::from_millis(200));
-        let mut k = 0;
-        while k < running.len() {
-            let Some(status) = running[k].child.try_wait()? else {
-                k += 1;
-                continue;
-            };
-            let job = running.swap_remove(k);
-            let cell = &cells[job.index];
-            let dir = root.join(&cell.name);
-            let outcome = if status.success() && dir.join("summary.json").exists() {
-                Outcome::Finished { resumed: job.resumed }
-            } else {
-                let why = last_error(&dir, &cells_dir.join(format!("{}.log", cell.name))).unwrap_or_else(|| format!("the launcher exited with {status} and no error line"));
-                Outcome::Failed(why)
-            };
-            done(job.index, outcome, &mut outcomes);
-        }
-    }
-    Ok(outcomes.into_iter().map(|o| o.expect("every cell ended")).collect())
-}
-
 /// `cocrit-launch` beside this binary, or `COCRIT_LAUNCH`.
 fn launcher() -> Result<PathBuf> {
     if let Some(path) = std::env::var_os("COCRIT_LAUNCH") {
@@ -167,8 +129,63 @@ fn launcher() -> Result<PathBuf> {
     Ok(path)
 }
 
-fn main() -> Result<()> {
+fn run_cell(args: RunCellArgs) -> Result<i32> {
+    let name = match (&args.cell, &args.cells_file) {
+        (Some(name), _) => name.clone(),
+        (None, Some(file)) => {
+            let index: usize = std::env::var("SLURM_ARRAY_TASK_ID").context("--cells-file needs SLURM_ARRAY_TASK_ID (a Slurm array task's index)")?.parse().context("SLURM_ARRAY_TASK_ID is not a number")?;
+            let text = std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+            text.lines().nth(index).with_context(|| format!("{} has no line {index}", file.display()))?.to_string()
+        }
+        (None, None) => bail!("run-cell needs a CELL or --cells-file FILE"),
+    };
+    Ok(match cell::run_once(&args.root, &name)? {
+        Ended::Finished => 0,
+        Ended::CutOff(_) => 143,
+        Ended::Failed(_) => 1,
+    })
+}
+
+/// The cells to hand a backend, and the outcome of those it need not run.
+fn triage(grid: &Grid, root: &Path, retry_failed: bool) -> Result<(Vec<usize>, Vec<(usize, Outcome)>)> {
+    let mut pending = Vec::new();
+    let mut settled = Vec::new();
+    for (index, cell) in grid.cells.iter().enumerate() {
+        let dir = root.join(&cell.name);
+        if retry_failed {
+            cell::forget_failures(root, &cell.name)?;
+        }
+        match cell::progress(&dir) {
+            Progress::Finished => settled.push((index, Outcome::Skipped)),
+            Progress::Foreign => settled.push((index, Outcome::Failed(format!("{} exists without a config.toml: not a run this grid can resume; remove it to start the cell afresh", dir.display())))),
+            _ if cocrit_launch::ownership::is_held(&dir) => settled.push((index, Outcome::Failed(cocrit_launch::ownership::in_use(&dir)))),
+            _ => match cell::failed_twice(root, &cell.name) {
+                Some(why) => settled.push((index, Outcome::Failed(format!("failed twice the same way, not started again: {why} (fix it, then add --retry-failed)")))),
+                None => pending.push(index),
+            },
+        }
+    }
+    Ok((pending, settled))
+}
+
+/// A refusal (bad input, a missing tool, a cluster that refuses the job) is one line and exit
+/// status 2, as the launcher's; cells that did not finish make it 1.
+fn main() {
+    if let Err(e) = run() {
+        eprintln!("error: {e:#}");
+        std::process::exit(2);
+    }
+}
+
+fn run() -> Result<()> {
+    let mut argv: Vec<String> = std::env::args().collect();
+    if argv.get(1).map(String::as_str) == Some("run-cell") {
+        argv.remove(1);
+        let code = run_cell(RunCellArgs::parse_from(argv))?;
+        std::process::exit(code);
+    }
     let args = Args::parse();
+    let slurm = args.backend == BackendKind::Slurm;
     let mut grid = Grid::from_file(&args.grid)?;
     if let Some(budget) = args.budget {
         if budget == 0 {
@@ -178,94 +195,120 @@ fn main() -> Result<()> {
             cell.config = grid::with_budget(&cell.config, budget);
         }
     }
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let parallel = args.parallel.unwrap_or_else(|| default_parallel(&grid.cells, cores));
-    if parallel == 0 {
+    if args.parallel == Some(0) {
         bail!("--parallel 0 is not allowed; allowed: an integer > 0");
     }
     let root = args.runs_root.join(&grid.name);
+    if args.status {
+        return status::print(&grid, &root);
+    }
+    if args.backend == BackendKind::Local && (args.partition.is_some() || !args.slurm_args.is_empty() || args.no_wait || args.cancel) {
+        bail!("--partition, --slurm-arg, --no-wait and --cancel are for --backend slurm");
+    }
     let launcher = launcher()?;
+    let runner = std::env::current_exe()?;
+    cell::note_stop_signals()?;
+    let (mut backend, what, adopted): (Box<dyn Backend>, String, Vec<usize>) = match args.backend {
+        BackendKind::Local => {
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+            let parallel = args.parallel.unwrap_or_else(|| default_parallel(&grid.cells, cores));
+            let names = grid.cells.iter().map(|c| c.name.clone()).collect();
+            (Box::new(Local::new(&runner, &root, names, parallel)), format!("grid {} ({parallel} at a time)", grid.name), Vec::new())
+        }
+        BackendKind::Slurm => {
+            backend::slurm::check_installed()?;
+            let options = backend::slurm::Options { partition: args.partition.clone(), args: args.slurm_args.clone(), parallel: args.parallel };
+            let mut slurm = Slurm::new(options, &runner, &root, &grid);
+            if args.cancel {
+                slurm.cancel()?;
+                eprintln!("cancelled the grid's Slurm tasks; `deploy/experiment.sh {} --backend slurm` resumes them", args.grid.display());
+                return Ok(());
+            }
+            let adopted = slurm.adopt_live()?;
+            (Box::new(slurm), format!("grid {} on Slurm", grid.name), adopted)
+        }
+    };
+    let (pending, settled) = triage(&grid, &root, args.retry_failed)?;
+    let to_submit: Vec<usize> = pending.iter().copied().filter(|i| !adopted.contains(i)).collect();
+    if slurm {
+        for &index in &to_submit {
+            backend::slurm::resources(&grid.cells[index])?;
+        }
+    }
+    for (index, outcome) in &settled {
+        if let Outcome::Failed(why) = outcome {
+            eprintln!("cell {}: {why}", grid.cells[*index].name);
+        }
+    }
     let budget = args.budget.map_or_else(|| "the grid's own steps".to_string(), |b| format!("{b} env steps a cell"));
-    eprintln!("grid {} ({}): {} cells, {parallel} at a time, {budget}, under {}", grid.name, args.grid.display(), grid.cells.len(), root.display());
-    let progress = ProgressBar::new(grid.cells.len() as u64);
-    progress.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} cells, {elapsed} elapsed, ~{eta} left  {msg}").expect("a valid template"));
-    let outcomes = run_cells(&grid.cells, &root, &launcher, parallel, &progress)?;
-    progress.finish_and_clear();
+    eprintln!(
+        "grid {} ({}): {} cells, {} finished before, {} to run{}, {budget}, under {}",
+        grid.name,
+        args.grid.display(),
+        grid.cells.len(),
+        settled.iter().filter(|(_, o)| *o == Outcome::Skipped).count(),
+        to_submit.len(),
+        if adopted.is_empty() { String::new() } else { format!(" and {} queued or running already", adopted.len()) },
+        root.display()
+    );
+    for &index in &to_submit {
+        cell::write_start(&root, &grid.cells[index], &launcher)?;
+    }
+    let since = cell::unix_now();
+    backend.submit(&to_submit)?;
+    if args.no_wait {
+        eprintln!("not waiting: `deploy/experiment.sh {} --backend slurm` follows the tasks (and submits only what is not queued), `--status` reports them", args.grid.display());
+        return Ok(());
+    }
+    let followed: Vec<usize> = adopted.iter().chain(&to_submit).copied().collect();
+    let Some(ended) = backend::follow(backend.as_mut(), &grid, &root, &followed, since, &what)? else {
+        if slurm {
+            eprintln!("stopped following; the Slurm tasks go on: `deploy/experiment.sh {} --backend slurm` follows them again, `--cancel` cancels them", args.grid.display());
+        } else {
+            backend.cancel()?;
+            eprintln!("interrupted: the running cells stopped at a checkpoint; the same command resumes them");
+        }
+        std::process::exit(130);
+    };
+    let mut outcomes: Vec<Option<Outcome>> = vec![None; grid.cells.len()];
+    for (index, outcome) in settled {
+        outcomes[index] = Some(outcome);
+    }
+    for (index, how) in ended {
+        let resumed = cell::attempts(&root, &grid.cells[index].name).last().is_some_and(|a| a.resumed);
+        outcomes[index] = Some(match how {
+            Ended::Finished => Outcome::Finished { resumed },
+            Ended::CutOff(why) => Outcome::CutOff(why),
+            Ended::Failed(why) => Outcome::Failed(why),
+        });
+    }
+    let outcomes: Vec<Outcome> = outcomes.into_iter().map(|o| o.expect("every cell settled or followed")).collect();
     let record: Vec<_> = grid.cells.iter().zip(&outcomes).map(|(c, o)| serde_json::json!({"cell": c.name, "run_dir": root.join(&c.name), "steps": c.config.run.steps, "outcome": o})).collect();
-    let summary = serde_json::json!({"grid": grid.name, "file": args.grid, "budget": args.budget, "cells": record});
+    let summary = serde_json::json!({"grid": grid.name, "file": args.grid, "budget": args.budget, "backend": format!("{:?}", args.backend).to_lowercase(), "cells": record});
+    std::fs::create_dir_all(&root)?;
     std::fs::write(root.join("grid.json"), serde_json::to_string_pretty(&summary)? + "\n")?;
     let count = |f: fn(&Outcome) -> bool| outcomes.iter().filter(|o| f(o)).count();
-    let failed = count(|o| matches!(o, Outcome::Failed(_)));
+    let unfinished = count(|o| matches!(o, Outcome::Failed(_) | Outcome::CutOff(_)));
     eprintln!(
-        "grid {}: {} finished ({} resumed), {} skipped (finished before), {failed} failed; {}",
+        "grid {}: {} finished ({} resumed), {} skipped (finished before), {} failed, {} cut off; {}",
         grid.name,
         count(|o| matches!(o, Outcome::Finished { .. })),
         count(|o| matches!(o, Outcome::Finished { resumed: true })),
         count(|o| *o == Outcome::Skipped),
+        count(|o| matches!(o, Outcome::Failed(_))),
+        count(|o| matches!(o, Outcome::CutOff(_))),
         root.join("grid.json").display()
     );
-    if failed > 0 {
+    if unfinished > 0 {
         std::process::exit(1);
     }
+    eprintln!("report: deploy/report.sh --out {} {}", root.join("report").display(), root.display());
     Ok(())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::os::unix::fs::PermissionsExt;
-
-    /// A launcher that records its arguments and acts as told by the cell's name: cells named
-    /// `*-fail-*` fail with an error line, the others write a summary.json into their run dir.
-    fn fake_launcher(dir: &Path) -> PathBuf {
-        let path = dir.join("fake-launch.sh");
-        let script = r#"#!/usr/bin/env bash
-echo "$@" >> "$(dirname "$0")/calls.txt"
-if [[ "$1" == --resume ]]; then run="$2"; else run="$4"; mkdir -p "$run"; cp "$2" "$run/config.toml"; fi
-case "$run" in *fail*) echo "2026-12-17T00:00:00Z ERROR cocrit_launch: learner died: out of cheese"; exit 3;; esac
-sleep 0.3
-echo '{}' > "$run/summary.json"
-"#;
-        std::fs::write(&path, script).unwrap();
-        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755)).unwrap();
-        path
-    }
-
-    #[test]
-    fn cells_are_skipped_resumed_started_and_failed_as_their_run_dirs_say() {
-        let dir = std::env::temp_dir().join(format!("cocrit-experiment-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        let launcher = fake_launcher(&dir);
-        let text = "name = \"t\"\nenvs = [\"inverted_pendulum_swingup\"]\nalgos = [\"ddpg\", \"td3\"]\nseeds = [0, 1]\n[[variants]]\nname = \"ok\"\n[[variants]]\nname = \"fail\"\n";
-        let grid = Grid::parse(text, "t.toml").unwrap();
-        assert_eq!(grid.cells.len(), 8);
-        let root = dir.join("runs").join(&grid.name);
-        // One finished before, one interrupted (config, no summary), one without a config.
-        let finished = root.join("inverted_pendulum_swingup-ddpg-ok-s0");
-        std::fs::create_dir_all(&finished).unwrap();
-        std::fs::write(finished.join("summary.json"), "{}").unwrap();
-        let interrupted = root.join("inverted_pendulum_swingup-ddpg-ok-s1");
-        std::fs::create_dir_all(&interrupted).unwrap();
-        std::fs::write(interrupted.join("config.toml"), "").unwrap();
-        std::fs::create_dir_all(root.join("inverted_pendulum_swingup-td3-ok-s0")).unwrap();
-
-        let outcomes = run_cells(&grid.cells, &root, &launcher, 3, &ProgressBar::hidden()).unwrap();
-        let by_name: Vec<(&str, &Outcome)> = grid.cells.iter().map(|c| c.name.as_str()).zip(&outcomes).collect();
-        assert_eq!(by_name[0], ("inverted_pendulum_swingup-ddpg-ok-s0", &Outcome::Skipped));
-        assert_eq!(by_name[1], ("inverted_pendulum_swingup-ddpg-ok-s1", &Outcome::Finished { resumed: true }));
-        assert!(matches!(by_name[2].1, Outcome::Failed(why) if why.contains("learner died: out of cheese")), "{by_name:?}");
-        assert!(matches!(by_name[4].1, Outcome::Failed(why) if why.contains("exists without a config.toml")), "{by_name:?}");
-        assert_eq!(by_name[5], ("inverted_pendulum_swingup-td3-ok-s1", &Outcome::Finished { resumed: false }));
-        assert_eq!(outcomes.iter().filter(|o| matches!(o, Outcome::Failed(_))).count(), 5, "four fail cells and the one without a config");
-        // The fresh cells got their whole config; the interrupted one was resumed, not restarted.
-        let calls = std::fs::read_to_string(dir.join("calls.txt")).unwrap();
-        assert!(calls.lines().any(|l| l == format!("--resume {}", interrupted.display())), "{calls}");
-        assert_eq!(calls.lines().count(), 6, "every cell but the finished one and the one without a config: {calls}");
-        let written = cocrit_protocol::RunConfig::from_file(&root.join("inverted_pendulum_swingup-td3-ok-s1/config.toml")).unwrap();
-        assert_eq!(written, grid.cells[5].config);
-        std::fs::remove_dir_all(&dir).unwrap();
-    }
 
     #[test]
     fn the_default_parallelism_gives_a_one_actor_cell_a_core_and_a_larger_one_a_core_per_process() {
