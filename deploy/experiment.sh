@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Runs every cell of a grid file (deploy/grids/) as a whole distributed run, several at a time,
+# Runs every cell of a grid file (deploy/grids/) or plan file (deploy/experiments/plans/) as a
+# whole distributed run, on this machine several at a time or on a Slurm cluster (--backend slurm),
 # resumable: `deploy/experiment.sh GRID.toml [--budget STEPS] [--runs-root DIR] [--parallel N]`
 # (`--help` for the rest; paths are the caller's). Builds the release binaries first.
 set -euo pipefail
