@@ -20,10 +20,11 @@ cocrit_setup_steps() {
     fi
 
     # The Python actors' packages (deploy/launch.sh --gym-env), matplotlib for the report's figures
-    # (deploy/report.sh), and cocrit_pyactor itself on the venv's path (a .pth file naming
-    # actors/python).
-    COCRIT_PY_PACKAGES="numpy==2.4.6 gymnasium==1.4.0 iceoryx2==0.10.0 matplotlib==3.11.2"
-    if ! "$COCRIT_VENV/bin/python" -c "import numpy, gymnasium, iceoryx2, matplotlib, cocrit_pyactor" 2>/dev/null; then
+    # (deploy/report.sh), TensorBoard to watch runs (`.venv/bin/tensorboard --logdir runs`; the
+    # tests read the runs' event files with its reader), and cocrit_pyactor itself on the venv's
+    # path (a .pth file naming actors/python).
+    COCRIT_PY_PACKAGES="numpy==2.4.6 gymnasium==1.4.0 iceoryx2==0.10.0 matplotlib==3.11.2 tensorboard==2.22.0"
+    if ! "$COCRIT_VENV/bin/python" -c "import numpy, gymnasium, iceoryx2, matplotlib, tensorboard, cocrit_pyactor" 2>/dev/null; then
         echo "setup: installing $COCRIT_PY_PACKAGES into $COCRIT_VENV" >&2
         "$COCRIT_VENV/bin/pip" install --quiet --disable-pip-version-check $COCRIT_PY_PACKAGES \
             || return 1

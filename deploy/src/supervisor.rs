@@ -21,6 +21,7 @@ use cocrit_protocol::RunNamespace;
 use cocrit_learner::checkpoint;
 use cocrit_protocol::restart::{EXIT_REFUSED, MAX_EARLY_DEATHS, RestartRule, Verdict};
 use cocrit_protocol::services::clean_dead_nodes;
+use cocrit_protocol::logging::{human_duration, thousands};
 use cocrit_protocol::shm_fault;
 use std::os::unix::process::ExitStatusExt;
 use nix::sys::signal::{Signal, kill};
@@ -57,6 +58,9 @@ impl Role {
 
 /// How often the watchdog looks for the run's dead iceoryx2 nodes.
 const WATCHDOG_PERIOD: Duration = Duration::from_secs(1);
+
+/// When the launcher says how long the run will take, from the learner's rate so far.
+const FIRST_ESTIMATE_AFTER: Duration = Duration::from_secs(60);
 
 /// How long actors and the evaluator get to stop after SIGTERM before SIGKILL.
 const STOP_GRACE: Duration = Duration::from_secs(5);
@@ -192,8 +196,24 @@ async fn run(plan: Plan, prepared: Prepared, lock: &RunLock) -> Result<i32> {
 
     let mut sigterm = signal(SignalKind::terminate())?;
     let mut watchdog = tokio::time::interval(WATCHDOG_PERIOD);
+    let total = sup.plan.config.run.steps;
+    tracing::info!("{} env steps to go; the time they take follows in a minute", thousands(total));
+    let estimate = tokio::time::sleep(FIRST_ESTIMATE_AFTER);
+    tokio::pin!(estimate);
+    let mut estimate_tries = 0;
     let code = loop {
         tokio::select! {
+            () = &mut estimate, if estimate_tries < 5 => {
+                estimate_tries += 1;
+                match cocrit_learner::metrics::newest_train_rate(&sup.plan.run_dir) {
+                    Some((steps, rate)) if rate > 0.0 && rate.is_finite() => {
+                        tracing::info!("{} env steps; at the first minute's rate ({rate:.0} env steps/s) about {} to go", thousands(total), human_duration(total.saturating_sub(steps) as f64 / rate));
+                        estimate_tries = 5;
+                    }
+                    // No training row yet: ask again a little later (5 times at most).
+                    _ => estimate.as_mut().reset(tokio::time::Instant::now() + FIRST_ESTIMATE_AFTER / 2),
+                }
+            }
             _ = watchdog.tick() => {
                 if let Err(e) = sup.sweep_dead_nodes() {
                     tracing::warn!("looking for dead nodes: {e:#}");

@@ -29,6 +29,10 @@ pub fn load_as(path: &Path, algo: Option<Algo>) -> Result<Loaded, ConfigError> {
     parse(&text, &origin, algo)
 }
 
+/// Settings added since this format's first version: a run dir's config written before them
+/// lacks them by right (they take their defaults).
+const ADDED_SINCE: [&str; 1] = ["run.tensorboard"];
+
 /// Reads a run dir's `config.toml`, which the launcher wrote with every setting it resolved: one
 /// that lacks any (empty, truncated, or a line deleted) is refused with the missing ones named,
 /// rather than run with defaults on top of the run's checkpoint. A file of the former format is
@@ -46,6 +50,7 @@ pub fn load_run_dir(path: &Path) -> Result<Loaded, ConfigError> {
     let mut missing = Vec::new();
     if loaded.changes.is_empty() {
         missing_keys(&written, &given, "", &mut missing);
+        missing.retain(|key| !ADDED_SINCE.contains(&key.as_str()));
     } else {
         missing.extend(["env", "algo", "steps", "seed"].into_iter().filter(|k| given.get("run").and_then(|r| r.get(*k)).is_none()).map(|k| format!("run.{k}")));
     }

@@ -26,6 +26,7 @@ pub mod replay;
 pub mod schedule;
 pub mod shell;
 pub mod tanh;
+pub mod tensorboard;
 #[cfg(test)]
 pub(crate) mod test_generator;
 

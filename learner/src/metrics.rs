@@ -1,7 +1,9 @@
 //! What a run leaves in its run dir besides its config: `evals.csv` (one row per evaluation),
-//! `train.csv` (one row per logging period) and `summary.json`, plus the terminal progress
-//! bar or, when stderr is not a terminal, plain tracing lines.
+//! `train.csv` (one row per logging period) and `summary.json`, the same figures as TensorBoard
+//! scalars (`tb/`, `crate::tensorboard`), plus the terminal progress bar or, when stderr is not
+//! a terminal, plain tracing lines.
 
+use crate::tensorboard::{self, EventWriter};
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
@@ -221,17 +223,28 @@ struct Progress {
     loss: (&'static str, f64),
 }
 
-/// The CSV files of a run and its terminal output.
+/// The CSV files of a run, its TensorBoard events and its terminal output.
 pub struct RunLog {
     evals: csv::Writer<File>,
     train: csv::Writer<File>,
     compat: Option<csv::Writer<File>>,
+    tensorboard: Option<EventWriter>,
     progress: Option<ProgressBar>,
+    total_steps: u64,
+}
+
+/// The time left at the recent rate: "~3 h 10 min".
+fn eta(total_steps: u64, env_steps: u64, env_steps_per_s: f64) -> String {
+    if env_steps_per_s > 0.0 && env_steps_per_s.is_finite() {
+        format!("~{}", cocrit_protocol::logging::human_duration(total_steps.saturating_sub(env_steps) as f64 / env_steps_per_s))
+    } else {
+        "-".into()
+    }
 }
 
 impl RunLog {
-    /// Creates the run's CSV files afresh.
-    pub fn create(run_dir: &Path, total_steps: u64, with_compat: bool) -> Result<Self> {
+    /// Creates the run's CSV files (and, with `tensorboard`, its event file) afresh.
+    pub fn create(run_dir: &Path, total_steps: u64, with_compat: bool, tensorboard: bool) -> Result<Self> {
         let open = |name: &str| -> Result<csv::Writer<File>> {
             let path = run_dir.join(name);
             let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
@@ -244,20 +257,21 @@ impl RunLog {
         } else {
             None
         };
-        Ok(Self::create_with(open("evals.csv")?, open("train.csv")?, compat, total_steps))
+        let events = tensorboard.then(|| EventWriter::create(run_dir)).transpose()?;
+        Ok(Self::create_with(open("evals.csv")?, open("train.csv")?, compat, events, total_steps))
     }
 
-    fn create_with(evals: csv::Writer<File>, train: csv::Writer<File>, compat: Option<csv::Writer<File>>, total_steps: u64) -> Self {
+    fn create_with(evals: csv::Writer<File>, train: csv::Writer<File>, compat: Option<csv::Writer<File>>, tensorboard: Option<EventWriter>, total_steps: u64) -> Self {
         let progress = std::io::stderr().is_terminal().then(|| {
             let bar = ProgressBar::new(total_steps);
             bar.set_style(
-                ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps {msg}")
+                ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps, ~{eta} left {msg}")
                     .expect("a valid template")
                     .progress_chars("=> "),
             );
             bar
         });
-        Self { evals, train, compat, progress }
+        Self { evals, train, compat, tensorboard, progress, total_steps }
     }
 
     pub fn compat(&mut self, row: &CompatRow) -> Result<()> {
@@ -265,13 +279,17 @@ impl RunLog {
             w.write_record(row.record())?;
             w.flush()?;
         }
+        if let Some(events) = &mut self.tensorboard {
+            let figures: Vec<(String, f64)> = CompatRow::header().into_iter().zip(row.record()).skip(1).filter_map(|(name, value)| Some((name, value.parse().ok()?))).collect();
+            events.scalars("compat", row.env_steps, &figures)?;
+        }
         Ok(())
     }
 
     /// Reopens the files of a run resumed from a checkpoint at `env_steps`: evals.csv is
     /// rewritten from the checkpoint's history, train.csv and compat.csv keep their rows up to
     /// the checkpoint, so the curves continue without a duplicate or missing row.
-    pub fn resume(run_dir: &Path, total_steps: u64, with_compat: bool, env_steps: u64, evals: &[EvalRow]) -> Result<Self> {
+    pub fn resume(run_dir: &Path, total_steps: u64, with_compat: bool, tensorboard: bool, env_steps: u64, evals: &[EvalRow]) -> Result<Self> {
         let mut writer = csv::Writer::from_path(run_dir.join("evals.csv"))?;
         if evals.is_empty() {
             writer.write_record(EvalRow::COLUMNS)?;
@@ -289,9 +307,12 @@ impl RunLog {
             let file = std::fs::OpenOptions::new().create(true).append(true).open(&path).with_context(|| format!("opening {}", path.display()))?;
             Ok(csv::WriterBuilder::new().has_headers(false).from_writer(file))
         };
-        let log = Self::create_with(append("evals.csv")?, append("train.csv")?, if with_compat { Some(append("compat.csv")?) } else { None }, total_steps);
+        let events = tensorboard.then(|| EventWriter::resume(run_dir, env_steps)).transpose()?;
+        let log = Self::create_with(append("evals.csv")?, append("train.csv")?, if with_compat { Some(append("compat.csv")?) } else { None }, events, total_steps);
         if let Some(bar) = &log.progress {
             bar.set_position(env_steps);
+            // The time left from the rate of this run's steps, not of the jump to the checkpoint.
+            bar.reset_eta();
         }
         Ok(log)
     }
@@ -299,6 +320,9 @@ impl RunLog {
     pub fn eval(&mut self, row: &EvalRow) -> Result<()> {
         self.evals.serialize(row)?;
         self.evals.flush()?;
+        if let Some(events) = &mut self.tensorboard {
+            events.scalars("eval", row.env_steps, &tensorboard::figures(row))?;
+        }
         match &self.progress {
             Some(bar) => bar.println(format!("eval at {} steps: mean test return {:.1} +- {:.1}", row.env_steps, row.mean_return, row.std_return)),
             None => tracing::info!(env_steps = row.env_steps, mean_return = row.mean_return, std_return = row.std_return, "evaluation"),
@@ -320,6 +344,9 @@ impl RunLog {
     fn train_record<R: Serialize>(&mut self, row: &R, p: Progress, last_test_return: Option<f64>) -> Result<()> {
         self.train.serialize(row)?;
         self.train.flush()?;
+        if let Some(events) = &mut self.tensorboard {
+            events.scalars("train", p.env_steps, &tensorboard::figures(row))?;
+        }
         let last = last_test_return.map_or("-".to_string(), |r| format!("{r:.1}"));
         match &self.progress {
             Some(bar) => {
@@ -334,6 +361,7 @@ impl RunLog {
                 policy_lag = format!("{:.1}", p.policy_lag),
                 loss = format!("{}={:.4}", p.loss.0, p.loss.1),
                 last_test_return = last,
+                eta = eta(self.total_steps, p.env_steps, p.env_steps_per_s),
                 "training"
             ),
         }
@@ -345,6 +373,24 @@ impl RunLog {
             bar.finish_and_clear();
         }
     }
+}
+
+/// The env steps and env steps/s of a run's newest complete train.csv row (None before its
+/// first): what a watcher of a running run reads without disturbing it.
+pub fn newest_train_rate(run_dir: &Path) -> Option<(u64, f64)> {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut file = File::open(run_dir.join("train.csv")).ok()?;
+    let length = file.metadata().ok()?.len();
+    file.seek(SeekFrom::Start(length.saturating_sub(8192))).ok()?;
+    let mut tail = String::new();
+    file.read_to_string(&mut tail).ok()?;
+    let complete = &tail[..tail.rfind('\n')?];
+    complete.lines().rev().find_map(|line| {
+        let mut fields = line.split(',');
+        let steps = fields.next()?.parse().ok()?;
+        let rate = fields.nth(2)?.parse().ok()?;
+        Some((steps, rate))
+    })
 }
 
 /// `summary.json` of an on-policy run (A2C, PPO).

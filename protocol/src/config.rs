@@ -266,6 +266,9 @@ pub struct RunSection {
     /// longer depends on process timing and a seed gives identical evals.csv. Slower: the
     /// actor and the learner take turns. Default false.
     pub lockstep: bool,
+    /// TensorBoard event files, written live into the run dir's `tb/` (every figure of
+    /// train.csv, evals.csv and compat.csv as a scalar at its env steps). Default true.
+    pub tensorboard: bool,
 }
 
 impl Default for RunSection {
@@ -280,6 +283,7 @@ impl Default for RunSection {
             eval_every: 10_000,
             eval_episodes: 10,
             lockstep: false,
+            tensorboard: true,
         }
     }
 }

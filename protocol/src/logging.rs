@@ -46,3 +46,37 @@ pub fn init_with_copy(copy: Option<&Path>) {
 fn filter(default: &str) -> EnvFilter {
     EnvFilter::try_from_default_env().unwrap_or_else(|_| default.into())
 }
+
+/// A span of time as people read it: "42 s", "17 min", "3 h 10 min".
+pub fn human_duration(seconds: f64) -> String {
+    let s = seconds.max(0.0).round() as u64;
+    match s {
+        0..60 => format!("{s} s"),
+        60..3600 => format!("{} min", s / 60),
+        _ => format!("{} h {} min", s / 3600, (s % 3600) / 60),
+    }
+}
+
+/// A count with thousands separators: "2,000,000".
+pub fn thousands(n: u64) -> String {
+    let digits = n.to_string();
+    let mut out = String::new();
+    for (i, c) in digits.chars().enumerate() {
+        if i > 0 && (digits.len() - i) % 3 == 0 {
+            out.push(',');
+        }
+        out.push(c);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn durations_and_counts_read_as_people_write_them() {
+        assert_eq!((human_duration(59.4), human_duration(61.0), human_duration(11_400.0)), ("59 s".to_string(), "1 min".to_string(), "3 h 10 min".to_string()));
+        assert_eq!((thousands(7), thousands(1000), thousands(2_000_000)), ("7".to_string(), "1,000".to_string(), "2,000,000".to_string()));
+    }
+}

@@ -273,14 +273,14 @@ impl<P: DataPath, X: Ports<Input = P::Input>> Learner<P, X> {
                 checkpoint::restore(&dir, path.algorithm_mut(), config.run.algo.name(), &state.algorithm).context(CannotStart)?;
                 path.restore(state.data_path).context(CannotStart)?;
                 let run = state.run;
-                let log = RunLog::resume(run_dir, config.run.steps, path.scores_compatibility(), run.counters.env_steps, &run.evaluations.rows)?;
+                let log = RunLog::resume(run_dir, config.run.steps, path.scores_compatibility(), config.run.tensorboard, run.counters.env_steps, &run.evaluations.rows)?;
                 record_resume(run_dir, epoch, &dir, &run.counters, path.resume_record())?;
                 tracing::info!(checkpoint = %dir.display(), env_steps = run.counters.env_steps, updates = run.counters.updates, "resumed");
                 started = Instant::now().checked_sub(Duration::from_secs_f64(run.wall_s)).unwrap_or(started);
                 loop_state = Some(run);
                 log
             }
-            None => RunLog::create(run_dir, config.run.steps, path.scores_compatibility())?,
+            None => RunLog::create(run_dir, config.run.steps, path.scores_compatibility(), config.run.tensorboard)?,
         };
         let mut shell = Shell {
             run_dir: run_dir.to_path_buf(),

@@ -3,7 +3,8 @@
 //! finished, running, queued, failed (with why), cut off or interrupted (resumable), not started.
 
 use crate::backend::slurm::{self, LiveTask};
-use crate::backend::{Task, thousands};
+use crate::backend::Task;
+use cocrit_protocol::logging::thousands;
 use crate::cell::{self, Ended, Progress};
 use crate::grid::Grid;
 use anyhow::Result;

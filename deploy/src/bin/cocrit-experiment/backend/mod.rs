@@ -11,6 +11,7 @@ pub mod slurm;
 use crate::cell::{self, Ended};
 use crate::grid::Grid;
 use anyhow::Result;
+use cocrit_protocol::logging::{human_duration as duration, thousands};
 use std::collections::BTreeMap;
 use std::io::{Read, Seek, SeekFrom};
 use std::path::Path;
@@ -109,27 +110,6 @@ fn eta(total: u64, first: u64, done: u64, elapsed: Duration) -> String {
     format!("{} of {} env steps, ~{} left at {:.0} env steps/s", thousands(done), thousands(total), duration(left as f64 / rate), rate)
 }
 
-pub fn thousands(n: u64) -> String {
-    let digits = n.to_string();
-    let mut out = String::new();
-    for (i, c) in digits.chars().enumerate() {
-        if i > 0 && (digits.len() - i) % 3 == 0 {
-            out.push(',');
-        }
-        out.push(c);
-    }
-    out
-}
-
-pub fn duration(seconds: f64) -> String {
-    let s = seconds.round() as u64;
-    match s {
-        0..60 => format!("{s} s"),
-        60..3600 => format!("{} min", s / 60),
-        _ => format!("{} h {} min", s / 3600, (s % 3600) / 60),
-    }
-}
-
 /// The env steps a cell has made: all of them once finished, else the newest train.csv row's.
 fn steps_done(dir: &Path, steps: u64) -> u64 {
     if cell::finished(dir) {
@@ -153,7 +133,6 @@ mod tests {
         assert_eq!(eta(10_000, 0, 0, Duration::from_secs(1)), "0 of 10,000 env steps made");
         assert_eq!(eta(4_000_000, 1_000_000, 1_600_000, Duration::from_secs(600)), "1,600,000 of 4,000,000 env steps, ~40 min left at 1000 env steps/s");
         assert_eq!(eta(100, 0, 100, Duration::from_secs(10)), "nothing left");
-        assert_eq!((duration(59.4), duration(7260.0), thousands(1234567)), ("59 s".to_string(), "2 h 1 min".to_string(), "1,234,567".to_string()));
     }
 
     #[test]
