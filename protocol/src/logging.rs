@@ -36,10 +36,12 @@ pub fn init_with_copy(copy: Option<&Path>) {
             None
         }
     });
-    init_with("info", move |stderr| {
-        let to_file = file.map(|file| tracing_subscriber::fmt::layer().with_ansi(false).with_writer(Mutex::new(file)).with_filter(filter("info")));
-        stderr.and_then(to_file)
-    });
+    // Two calls, not an optional layer: tracing-subscriber disables every event of a
+    // subscriber holding a per-layer-filtered `Option` layer that is `None`.
+    match file {
+        Some(file) => init_with("info", move |stderr| stderr.and_then(tracing_subscriber::fmt::layer().with_ansi(false).with_writer(Mutex::new(file)).with_filter(filter("info")))),
+        None => init(),
+    }
 }
 
 /// `RUST_LOG`'s filter, or `default` where it is not set.
