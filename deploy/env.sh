@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The environment commands: `deploy/env.sh list | rollout | render | bench | replay` (`--help` on each).
+# The environment commands: `deploy/env.sh list | rollout | render | bench | replay | act` (`--help` on each).
 # Builds the `cocrit-env` binary (release) when needed and runs it. `bench --with-pybullet`
 # first makes a throwaway venv with PyBullet 3.2.7 (deploy/bench/pybullet_venv.sh); PyBullet is
 # never a build or test dependency.

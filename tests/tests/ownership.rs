@@ -38,9 +38,13 @@ fn a_run_dir_in_use_refuses_a_second_launcher_and_sigkill_of_the_launcher_leaves
         std::thread::sleep(Duration::from_millis(100));
     }
     eprintln!("every process of the run ended {:?} after the launcher", start.elapsed());
-    // With its owners gone the kernel has released the lock.
-    let lock = std::fs::File::open(run_dir.join("run.lock")).unwrap();
-    assert!(Flock::lock(lock, FlockArg::LockExclusiveNonblock).is_ok(), "the run dir is free again");
+    // With its owners gone the kernel releases the lock: a process leaves /proc's command lines
+    // (its memory goes) a moment before its files close, so the lock is waited for, briefly.
+    let start = Instant::now();
+    while Flock::lock(std::fs::File::open(run_dir.join("run.lock")).unwrap(), FlockArg::LockExclusiveNonblock).is_err() {
+        assert!(start.elapsed() < Duration::from_secs(5), "the run dir is not free 5 s after its processes ended");
+        std::thread::sleep(Duration::from_millis(50));
+    }
     std::fs::remove_dir_all(&run_dir).unwrap();
 }
 

@@ -1,6 +1,7 @@
 //! `cocrit-env` (run it as `deploy/env.sh`): the environment commands. `list` the registry,
 //! `rollout` episodes as JSON lines, `render` an episode to a GIF, `bench` steps per second
-//! (beside PyBullet 3.2.7 with `--with-pybullet`), `replay` a recorded PyBullet episode open-loop.
+//! (beside PyBullet 3.2.7 with `--with-pybullet`), `replay` a recorded PyBullet episode open-loop,
+//! `act`: a trained actor's actions for given observations.
 //! The work is in `cocrit_actors::env_tools`.
 
 use std::io::Write;
@@ -69,6 +70,14 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// A run's trained actor acting without noise (mu(s), SAC's tanh(mean), a Gaussian's clipped
+    /// mean), as the actors and the evaluator act: one observation a line on stdin (a JSON array
+    /// of numbers), its action a line on stdout.
+    Act {
+        /// The run dir.
+        #[arg(long)]
+        policy: PathBuf,
+    },
     /// Single-thread steps per second, random actions, resets included.
     Bench {
         /// Only this env (default: every one).
@@ -103,6 +112,18 @@ fn run(command: Command) -> anyhow::Result<()> {
         Command::Rollout { env, policy, initial_states: Some(path), .. } => {
             let starts = rollout::read_episode_starts(&path)?;
             rollout::rollout_from(&env, &starts, &policy, &mut stdout)?
+        }
+        Command::Act { policy } => {
+            let mut policy = cocrit_actors::env_tools::trained_policy::load_for_its_env(&policy)?;
+            let layout = policy.layout();
+            let mut action = vec![0.0f32; layout.act_dim];
+            for (number, line) in std::io::stdin().lines().enumerate() {
+                let line = line?;
+                let obs: Vec<f32> = serde_json::from_str(&line).with_context(|| format!("stdin line {}: not a JSON array of numbers", number + 1))?;
+                anyhow::ensure!(obs.len() == layout.obs_dim, "stdin line {}: {} numbers, the policy's observations have {}", number + 1, obs.len(), layout.obs_dim);
+                policy.act(&obs, &mut action);
+                writeln!(stdout, "{}", serde_json::to_string(&action)?)?;
+            }
         }
         Command::Replay { trajectory, per_step } => {
             let recorded = trajectory::RecordedTrajectory::from_file(&trajectory)?;

@@ -33,10 +33,20 @@ pub fn load(run_dir: &Path, env: &EnvSpec) -> anyhow::Result<Policy> {
     let layout = config.actor_layout(env.obs_dim, env.act_dim);
     let actor_path = run_dir.join(ACTOR_FILE);
     let bytes = std::fs::read(&actor_path).with_context(|| format!("reading {}", actor_path.display()))?;
-    let params = flat_params(&bytes, layout).with_context(|| format!("reading {}", actor_path.display()))?;
+    let mut params = flat_params(&bytes, layout).with_context(|| format!("reading {}", actor_path.display()))?;
+    // A Gaussian policy's log std and its value network come after the policy's layers in the
+    // flat layout; acting without noise uses neither, so they stay zero.
+    params.resize(layout.param_count(), 0.0);
     let mut policy = Policy::new(layout);
     policy.load_params(&params);
     Ok(policy)
+}
+
+/// The actor trained in `run_dir`, for the env its config names.
+pub fn load_for_its_env(run_dir: &Path) -> anyhow::Result<Policy> {
+    let config = RunConfig::from_file(&run_dir.join("config.toml"))?;
+    let env = cocrit_envs::spec(&config.run.env).with_context(|| format!("{} trained on env '{}'", run_dir.display(), config.run.env))?;
+    load(run_dir, &env)
 }
 
 /// The parameters of a safetensors actor of `layout`, in the flat order: per layer its weight

@@ -397,6 +397,20 @@ mod tests {
         (env, obs)
     }
 
+    #[test]
+    fn the_drawn_shapes_follow_the_bodies_the_bullet_layer_moves() {
+        for robot in all_robots() {
+            let (mut env, mut obs) = reset_env(robot, 3);
+            let name = env.spec().name;
+            let before = format!("{:?}", env.shapes());
+            let action = vec![0.5; env.spec().act_dim];
+            for _ in 0..10 {
+                env.step(&action, &mut obs).expect("a step");
+            }
+            assert_ne!(format!("{:?}", env.shapes()), before, "{name}: the links moved, so must their shapes");
+        }
+    }
+
     fn random_actions(seed: u64, steps: usize, act_dim: usize) -> Vec<Vec<f32>> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         (0..steps).map(|_| (0..act_dim).map(|_| rng.random_range(-1.0..1.0)).collect()).collect()

@@ -14,14 +14,17 @@ pub enum Shape {
     Cuboid { center: [f32; 3], half_extents: [f32; 3], rotation: [f32; 4] },
 }
 
-/// The capsules, balls and cuboids among `world`'s colliders, at their current poses. Other
-/// shapes (the ground half-space, meshes) are left out: a renderer draws its own ground.
+/// The capsules, balls and cuboids among `world`'s colliders, at their bodies' current poses.
+/// Other shapes (the ground half-space, meshes) are left out: a renderer draws its own ground.
+/// A collider's pose is taken from its body, not from the collider set: the Bullet layer moves
+/// the bodies without rapier's pipeline, which alone would move their colliders.
 pub fn shapes_of(world: &PhysicsWorld) -> Vec<Shape> {
     world
         .colliders
         .iter()
         .filter_map(|(_, collider)| {
-            let pose = collider.position();
+            let on_body = collider.parent().and_then(|body| Some(world.bodies.get(body)?.position() * collider.position_wrt_parent()?));
+            let pose = &on_body.unwrap_or(*collider.position());
             let shape = collider.shape();
             if let Some(capsule) = shape.as_capsule() {
                 Some(Shape::Capsule {
