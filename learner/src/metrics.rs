@@ -494,3 +494,25 @@ fn keep_rows_up_to(path: &Path, env_steps: u64) -> Result<()> {
     std::fs::rename(&tmp, path)?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_time_left_follows_the_recent_rate() {
+        assert_eq!(eta(2_000_000, 100_000, 1000.0), "~31 min");
+        assert_eq!(eta(2_000_000, 0, 175.0), "~3 h 10 min");
+        assert_eq!((eta(1000, 0, 0.0), eta(1000, 0, f64::NAN)), ("-".to_string(), "-".to_string()), "no rate yet");
+    }
+
+    #[test]
+    fn a_watcher_reads_the_newest_complete_train_row() {
+        let dir = std::env::temp_dir().join(format!("cocrit-train-rate-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        assert_eq!(newest_train_rate(&dir), None);
+        std::fs::write(dir.join("train.csv"), "env_steps,updates,wall_s,env_steps_per_s\n1000,0,1.5,666.5\n2000,990,4.0,400.0\n30").unwrap();
+        assert_eq!(newest_train_rate(&dir), Some((2000, 400.0)), "a row being written is passed over");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
