@@ -31,23 +31,24 @@ eval_episodes = 1
 actors = 1
 EOF
 now() { date +%s.%N; }
+since() { awk -v a="$1" -v b="$(now)" 'BEGIN { print b - a }'; }
 runner="$root/target/release/cocrit-experiment"
 printf "rep  local_s  slurm_s  first_task_running_s\n"
 locals=() slurms=() firsts=()
 for rep in $(seq "$reps"); do
     t0=$(now)
     "$runner" "$work/bench4.toml" --runs-root "$work/local-$rep" --parallel 1 2> "$work/local-$rep.log"
-    local_s=$(echo "$(now) - $t0" | bc)
+    local_s=$(since "$t0")
     t0=$(now)
     "$runner" "$work/bench4.toml" --backend slurm --runs-root "$work/slurm-$rep" 2> "$work/slurm-$rep.log" &
     pid=$!
     until squeue --noheader --states=RUNNING --name=cocrit-bench4 | grep -q .; do sleep 0.02; done
-    first_s=$(echo "$(now) - $t0" | bc)
+    first_s=$(since "$t0")
     wait "$pid"
-    slurm_s=$(echo "$(now) - $t0" | bc)
+    slurm_s=$(since "$t0")
     printf "%3d  %7.1f  %7.1f  %5.2f\n" "$rep" "$local_s" "$slurm_s" "$first_s"
     locals+=("$local_s") slurms+=("$slurm_s") firsts+=("$first_s")
 done
 median() { printf '%s\n' "$@" | sort -g | awk '{ v[NR] = $1 } END { print (NR % 2) ? v[(NR + 1) / 2] : (v[NR / 2] + v[NR / 2 + 1]) / 2 }'; }
 ml=$(median "${locals[@]}") ms=$(median "${slurms[@]}") mf=$(median "${firsts[@]}")
-printf "median: local %.1f s, slurm %.1f s, first task running after %.2f s; overhead per cell %.1f s\n" "$ml" "$ms" "$mf" "$(echo "($ms - $ml) / 4" | bc -l)"
+printf "median: local %.1f s, slurm %.1f s, first task running after %.2f s; overhead per cell %.1f s\n" "$ml" "$ms" "$mf" "$(awk -v s="$ms" -v l="$ml" 'BEGIN { print (s - l) / 4 }')"

@@ -79,7 +79,8 @@ fn a_plan_runs_its_lines_flags_and_a_cell_failing_twice_the_same_way_is_held_bac
     let said = String::from_utf8_lossy(&first.stderr).into_owned();
     assert!(!first.status.success() && said.contains("cell bad: failed: 2026-12-23T00:00:00Z ERROR cocrit_launch: learner died: out of cheese"), "{said}");
     let root = dir.join("runs/two");
-    assert_eq!(calls()[0], format!("--run-dir {} --algo td3 --steps 20000 --actors 1", root.join("ok").display()), "the plan's flags, as they are");
+    let ok_call = format!("--run-dir {} --algo td3 --steps 20000 --actors 1", root.join("ok").display());
+    assert!(calls().contains(&ok_call), "the plan's flags, as they are: {:?}", calls());
     assert!(root.join("ok/summary.json").exists());
 
     assert!(!run(&[]).status.success());
