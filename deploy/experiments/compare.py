@@ -17,6 +17,7 @@ end has no summary.json).
 import csv
 import glob
 import itertools
+import json
 import math
 import random
 import statistics
@@ -82,8 +83,16 @@ def permutation_p(a, b):
 
 
 def finished(run_dir):
-    """Whether the run ended (it writes summary.json then)."""
-    return Path(run_dir, "summary.json").is_file()
+    """Whether the run ran to its end: its summary.json says it completed (a run stopped early,
+    by Ctrl-C or SIGTERM, writes one too, with completed = false; one without the field is
+    taken at its word)."""
+    path = Path(run_dir, "summary.json")
+    if not path.is_file():
+        return False
+    try:
+        return json.loads(path.read_text()).get("completed", True) is True
+    except (OSError, ValueError, AttributeError):
+        return False
 
 
 def run_groups(arguments, fail, takes_part=finished, wanted="finished run dir (one with a summary.json)"):

@@ -21,7 +21,7 @@ algorithm, and within those by whatever else their configs set differently (a gr
 - throughput.png: env steps/s, updates/s and policy lag per run;
 - index.html.
 
-A run dir that is not finished (no summary.json) or not of this format is named in a warning and
+A run dir that is not finished (no summary.json, or one that says it stopped early) or not of this format is named in a warning and
 left out.
 """
 import argparse
@@ -123,6 +123,15 @@ class Run:
         self.group = self.algo
 
 
+def completed(path):
+    """What a run dir's summary.json says of its end: True, False (stopped early, by Ctrl-C or
+    SIGTERM) or None (it does not say, or does not read)."""
+    try:
+        return json.loads((path / "summary.json").read_text()).get("completed")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
 def find_runs(paths):
     """Every finished run dir under `paths`, and warnings for the rest."""
     runs, seen = [], set()
@@ -139,6 +148,9 @@ def find_runs(paths):
             seen.add(path.resolve())
             if not (path / "summary.json").exists():
                 warn(f"left out {path}: not finished (no summary.json)")
+                continue
+            if completed(path) is False:
+                warn(f"left out {path}: stopped before its end (its summary.json says completed = false; `deploy/launch.sh --resume {path}` continues it)")
                 continue
             try:
                 runs.append(Run(path))

@@ -25,13 +25,15 @@ def run_compare(*args):
     return out.getvalue().splitlines()
 
 
-def fabricate(root, name, points, finished):
+def fabricate(root, name, points, finished, stopped=False):
     run = root / name
     run.mkdir()
     rows = "".join(f"{steps},{ret}\n" for steps, ret in points)
     (run / "evals.csv").write_text("env_steps,mean_return\n" + rows)
     if finished:
         (run / "summary.json").write_text("{}")
+    if stopped:  # Ctrl-C or SIGTERM: a summary that says so
+        (run / "summary.json").write_text('{"completed": false}')
 
 
 class CompareTest(unittest.TestCase):
@@ -41,6 +43,7 @@ class CompareTest(unittest.TestCase):
         fabricate(self.root, "a-s0", [(0, 0.0), (1000, 10.0), (2000, 20.0)], finished=True)
         fabricate(self.root, "b-s0", [(0, 2.0), (1000, 4.0)], finished=False)  # cut off after 1000
         fabricate(self.root, "b-s1", [(0, 6.0)], finished=False)  # cut off before 1000
+        fabricate(self.root, "c-s0", [(0, 50.0), (1000, 90.0), (2000, 95.0)], finished=False, stopped=True)
 
     def tearDown(self):
         self.tmp.cleanup()
@@ -51,6 +54,8 @@ class CompareTest(unittest.TestCase):
         self.assertEqual(lines[2], "| a | a-s0 | 20.0 | 10.0 | 10.0 |")
         with self.assertRaises(SystemExit):
             run_compare(f"b={self.root}/b-*")  # no b run finished
+        with self.assertRaises(SystemExit):
+            run_compare(f"c={self.root}/c-*")  # stopped early: its summary says so
 
     def test_until_cuts_the_curves_and_takes_unfinished_runs_evaluated_that_far(self):
         lines = run_compare("--until", "1000", f"a={self.root}/a-*", f"b={self.root}/b-*")

@@ -54,6 +54,8 @@ class ReportTest(unittest.TestCase):
             fabricate(self.root / "sweep", f"cos-l{lam}", "half_cheetah", "ddpg-cos", 0, returns, lam=lam)
         unfinished = fabricate(self.root / "swingup", "ddpg-s9", "inverted_pendulum_swingup", "ddpg", 9, [100])
         (unfinished / "summary.json").unlink()
+        stopped = fabricate(self.root / "swingup", "ddpg-s7", "inverted_pendulum_swingup", "ddpg", 7, [100])
+        (stopped / "summary.json").write_text(json.dumps({"completed": False}))
         other = fabricate(self.root / "swingup", "odd", "inverted_pendulum_swingup", "ddpg", 8, [100])
         (other / "evals.csv").write_text("step,score\n1,2\n")
         self.out = Path(self.tmp.name) / "report"
@@ -95,6 +97,7 @@ class ReportTest(unittest.TestCase):
 
     def test_unfinished_and_foreign_run_dirs_are_named_and_left_out(self):
         self.assertIn("ddpg-s9: not finished (no summary.json)", self.errors)
+        self.assertIn("ddpg-s7: stopped before its end (its summary.json says completed = false", self.errors)
         self.assertIn("odd: not a run dir of this format", self.errors)
         errors = io.StringIO()
         with contextlib.redirect_stderr(errors):
