@@ -119,15 +119,7 @@ pub fn speed_table(rows: &[SpeedRow], with_pybullet: bool) -> String {
 
 /// `value` rounded, with comma thousands separators (12,345).
 fn thousands(value: f64) -> String {
-    let digits = format!("{:.0}", value);
-    let mut grouped = String::new();
-    for (index, digit) in digits.chars().enumerate() {
-        if index > 0 && (digits.len() - index) % 3 == 0 {
-            grouped.push(',');
-        }
-        grouped.push(digit);
-    }
-    grouped
+    cocrit_protocol::logging::thousands(value.round() as u64)
 }
 
 #[cfg(test)]

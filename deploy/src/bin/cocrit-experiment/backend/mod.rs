@@ -13,7 +13,6 @@ use crate::grid::Grid;
 use anyhow::Result;
 use cocrit_protocol::logging::{human_duration as duration, thousands};
 use std::collections::BTreeMap;
-use std::io::{Read, Seek, SeekFrom};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -115,13 +114,7 @@ fn steps_done(dir: &Path, steps: u64) -> u64 {
     if cell::finished(dir) {
         return steps;
     }
-    let Ok(mut file) = std::fs::File::open(dir.join("train.csv")) else { return 0 };
-    let length = file.metadata().map_or(0, |m| m.len());
-    let _ = file.seek(SeekFrom::Start(length.saturating_sub(4096)));
-    let mut tail = String::new();
-    let _ = file.read_to_string(&mut tail);
-    let complete = &tail[..tail.rfind('\n').unwrap_or(0)];
-    complete.lines().rev().find_map(|l| l.split(',').next()?.parse::<u64>().ok()).unwrap_or(0).min(steps)
+    cocrit_learner::metrics::newest_train_rate(dir).map_or(0, |(made, _)| made.min(steps))
 }
 
 #[cfg(test)]
@@ -140,7 +133,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("cocrit-steps-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         assert_eq!(steps_done(&dir, 5000), 0);
-        std::fs::write(dir.join("train.csv"), "env_steps,updates\n1000,0\n2000,10\n30").unwrap();
+        std::fs::write(dir.join("train.csv"), "env_steps,updates,wall_s,env_steps_per_s\n1000,0,1.0,500.0\n2000,10,2.0,500.0\n30").unwrap();
         assert_eq!(steps_done(&dir, 5000), 2000, "a row being written is passed over");
         std::fs::write(dir.join("summary.json"), r#"{"completed": true}"#).unwrap();
         assert_eq!(steps_done(&dir, 5000), 5000);
