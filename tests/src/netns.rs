@@ -14,6 +14,8 @@ fn sh(args: &[&str]) {
 
 /// Tells apart the namespaces of the tests that run at once in one process.
 static NEXT_SET: AtomicU32 = AtomicU32::new(0);
+/// Tells apart their probes of whether namespaces can be made.
+static NEXT_PROBE: AtomicU32 = AtomicU32::new(0);
 
 /// Network namespaces joined to the first (the learner's host) by one veth pair each, removed
 /// on drop.
@@ -81,7 +83,7 @@ pub fn can_make_namespaces() -> Result<(), String> {
     if !Command::new("openssl").arg("version").output().is_ok_and(|o| o.status.success()) {
         return Err("no `openssl` command for deploy/certs.sh (apt-get install openssl)".into());
     }
-    let probe = format!("ccrprobe{}", std::process::id());
+    let probe = format!("ccrprobe{}-{}", std::process::id(), NEXT_PROBE.fetch_add(1, Ordering::Relaxed));
     match Command::new("ip").args(["netns", "add", &probe]).output() {
         Ok(out) if out.status.success() => {
             let _ = Command::new("ip").args(["netns", "del", &probe]).status();

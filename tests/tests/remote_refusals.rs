@@ -16,6 +16,8 @@ const LIMIT: Duration = Duration::from_secs(300);
 const PORT: u16 = 7447;
 /// How soon a host that cannot join must say why.
 const SAYS_WHY_WITHIN: Duration = Duration::from_secs(20);
+/// The steps of the run the refused hosts ask to join.
+const RUN_STEPS: &str = "25000";
 
 /// A learner listening with TLS in namespace 0, for hosts in namespaces 1..=`remotes`.
 struct Learner {
@@ -90,34 +92,51 @@ impl Drop for Joining {
     }
 }
 
-/// Waits until the log of the host with files `host` says `why`, and checks that it keeps
-/// asking: alive, its `gateway.json` giving the same reason after two more tries.
-fn says_why_and_keeps_asking(learner: &Learner, Joining(child): &mut Joining, host: &str, why: &str) {
-    let t0 = Instant::now();
-    let log = learner.log(host);
-    loop {
-        let text = std::fs::read_to_string(&log).unwrap_or_default();
-        if text.contains(why) {
-            break;
+/// Waits until the log of each host, `(files, what it must say)`, all started at `t0`, says
+/// why it cannot join, while it keeps running; returns when each said it.
+fn each_says_why(learner: &Learner, hosts: &mut [Joining], whys: &[(&str, &str)], t0: Instant) -> Vec<Duration> {
+    let mut said = vec![None; whys.len()];
+    while said.iter().any(Option::is_none) {
+        for (((files, why), Joining(child)), said) in whys.iter().zip(hosts.iter_mut()).zip(&mut said) {
+            if said.is_some() {
+                continue;
+            }
+            let text = std::fs::read_to_string(learner.log(files)).unwrap_or_default();
+            if text.contains(why) {
+                *said = Some(t0.elapsed());
+                continue;
+            }
+            assert!(t0.elapsed() < SAYS_WHY_WITHIN, "{files} did not say '{why}' within {SAYS_WHY_WITHIN:?}:\n{text}");
+            assert!(child.try_wait().unwrap().is_none(), "{files} ended instead of asking again:\n{text}");
         }
-        assert!(t0.elapsed() < SAYS_WHY_WITHIN, "{host} did not say '{why}' within {SAYS_WHY_WITHIN:?}:\n{text}");
-        assert!(child.try_wait().unwrap().is_none(), "{host} ended instead of asking again:\n{text}");
         std::thread::sleep(Duration::from_millis(200));
     }
-    let said = t0.elapsed();
-    let counts = learner.scratch.join(host).join("gateway.json");
+    said.into_iter().flatten().collect()
+}
+
+/// Checks that the host with files `files`, which said `why`, keeps asking: alive, its
+/// `gateway.json` giving the same reason after two more tries.
+fn keeps_asking(learner: &Learner, Joining(child): &mut Joining, files: &str, why: &str) {
+    let t0 = Instant::now();
+    let counts = learner.scratch.join(files).join("gateway.json");
     let attempts = read_json(&counts)["join_attempts"].as_u64().unwrap();
     loop {
         let g = read_json(&counts);
         if g["join_attempts"].as_u64().unwrap() >= attempts + 2 {
-            assert!(g["cannot_join"].as_str().unwrap().contains(why), "{host}: {g}");
+            assert!(g["cannot_join"].as_str().unwrap().contains(why), "{files}: {g}");
             break;
         }
-        assert!(t0.elapsed() < SAYS_WHY_WITHIN * 2, "{host} stopped asking: {g}");
-        assert!(child.try_wait().unwrap().is_none(), "{host} ended instead of asking again");
+        assert!(t0.elapsed() < SAYS_WHY_WITHIN, "{files} stopped asking: {g}");
+        assert!(child.try_wait().unwrap().is_none(), "{files} ended instead of asking again");
         std::thread::sleep(Duration::from_millis(200));
     }
-    eprintln!("{host} said why after {:.1} s: {why}", said.as_secs_f64());
+}
+
+/// Both: a host says why it cannot join, and keeps asking.
+fn says_why_and_keeps_asking(learner: &Learner, host: &mut Joining, files: &str, why: &str) {
+    let said = each_says_why(learner, std::slice::from_mut(host), &[(files, why)], Instant::now());
+    keeps_asking(learner, host, files, why);
+    eprintln!("{files} said why after {:.1} s: {why}", said[0].as_secs_f64());
 }
 
 #[test]
@@ -126,7 +145,9 @@ fn a_host_that_cannot_join_says_why_within_seconds_and_keeps_asking() {
         eprintln!("skipped: network namespaces are not available here ({why})");
         return;
     }
-    let mut learner = Learner::start("refusals-why", 1, "12000");
+    // Long enough to outlast the four refused hosts below (they ask at once, about 10 s), short
+    // enough to end on its own: 25,000 steps are about 60 s on a 2-core machine.
+    let mut learner = Learner::start("refusals-why", 1, RUN_STEPS);
     let foreign = learner.scratch.join("foreign-certs");
     certs(&["--out", foreign.to_str().unwrap(), "--learner", "10.231.1.1", "--host", "intruder"]);
     // The run's ca.pem beside a certificate of another CA: only the learner's host can refuse.
@@ -152,12 +173,19 @@ fn a_host_that_cannot_join_says_why_within_seconds_and_keeps_asking() {
         // host-a's own certificate, and a run name the learner's host does not serve.
         ("lost", "host-a", vec!["--connect", &tls, "--run", "no-such-run", "--certs", &good], lost.as_str()),
     ];
-    let mut refused = Vec::new();
-    for (files, host, args, why) in &cases {
-        let mut child = learner.join(1, files, host, args);
-        says_why_and_keeps_asking(&learner, &mut child, files, why);
-        refused.push(child);
+    let started = Instant::now();
+    let mut refused: Vec<Joining> = cases.iter().map(|(files, host, args, _)| learner.join(1, files, host, args)).collect();
+    let whys: Vec<(&str, &str)> = cases.iter().map(|(files, _, _, why)| (*files, *why)).collect();
+    let said = each_says_why(&learner, &mut refused, &whys, started);
+    for ((files, why), (child, said)) in whys.iter().zip(refused.iter_mut().zip(said)) {
+        keeps_asking(&learner, child, files, why);
+        eprintln!("{files} said why after {:.1} s: {why}", said.as_secs_f64());
     }
+    assert!(
+        matches!(learner.launcher.try_wait(), Ok(None)),
+        "the run ended before the refused hosts were all seen ({:.0} s): raise RUN_STEPS",
+        started.elapsed().as_secs_f64()
+    );
 
     let g = learner.gateway();
     assert!(g["unknown_run_joins"].as_u64().unwrap() >= 2, "the wrong run's joins are counted: {g}");
