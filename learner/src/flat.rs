@@ -9,6 +9,19 @@
 
 use tch::{Device, Kind, Tensor};
 
+/// Views of a flat `buffer` in `shapes`, end to end.
+fn views_of(buffer: &Tensor, shapes: &[Vec<i64>]) -> Vec<Tensor> {
+    let mut offset = 0;
+    shapes
+        .iter()
+        .map(|shape| {
+            let numel: i64 = shape.iter().product();
+            offset += numel;
+            buffer.narrow(0, offset - numel, numel).view(shape.as_slice())
+        })
+        .collect()
+}
+
 /// The parameters of one network in one buffer, with a gradient buffer of the same layout.
 #[derive(Debug)]
 pub struct FlatParameters {
@@ -36,18 +49,7 @@ impl FlatParameters {
         let values = Tensor::zeros([total], (Kind::Float, device));
         let gradients = values.zeros_like();
         let shapes: Vec<Vec<i64>> = variables.iter().map(Tensor::size).collect();
-        let view_of = |buffer: &Tensor| {
-            let mut offset = 0;
-            shapes
-                .iter()
-                .map(|shape| {
-                    let numel: i64 = shape.iter().product();
-                    offset += numel;
-                    buffer.narrow(0, offset - numel, numel).view(shape.as_slice())
-                })
-                .collect::<Vec<_>>()
-        };
-        let (value_views, gradient_views) = (view_of(&values), view_of(&gradients));
+        let (value_views, gradient_views) = (views_of(&values, &shapes), views_of(&gradients, &shapes));
         let views = variables
             .into_iter()
             .zip(&value_views)
@@ -58,6 +60,24 @@ impl FlatParameters {
             })
             .collect();
         Self { gradients, values, views, value_views, gradient_views, host_staging: None }
+    }
+
+    /// Moves the parameters into `values` and their gradients into `gradients` (each [len],
+    /// typically one row of a stack of several networks' buffers, see `stacked`): the values
+    /// are copied over, and from now on every view is one of the new buffers.
+    pub fn move_into(&mut self, values: Tensor, gradients: Tensor) {
+        assert_eq!((values.size(), gradients.size()), (vec![self.len() as i64], vec![self.len() as i64]), "buffers of this network's length");
+        tch::no_grad(|| {
+            values.shallow_clone().copy_(&self.values);
+            gradients.shallow_clone().copy_(&self.gradients);
+        });
+        let shapes: Vec<Vec<i64>> = self.views.iter().map(Tensor::size).collect();
+        self.value_views = views_of(&values, &shapes);
+        self.gradient_views = views_of(&gradients, &shapes);
+        for (variable, view) in self.views.iter_mut().zip(&self.value_views) {
+            variable.set_data(view);
+        }
+        (self.values, self.gradients, self.host_staging) = (values, gradients, None);
     }
 
     /// The whole buffer, [len].

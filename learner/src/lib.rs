@@ -25,6 +25,7 @@ pub mod q_max;
 pub mod replay;
 pub mod schedule;
 pub mod shell;
+pub mod stacked;
 pub mod tanh;
 pub mod tensorboard;
 #[cfg(test)]

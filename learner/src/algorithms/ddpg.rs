@@ -14,6 +14,7 @@
 //! autograd; a test pins a whole update to autograd's.
 
 pub mod config;
+pub mod pack;
 
 use super::{Algorithm, Checkpointed};
 use crate::adam::Adam;

@@ -7,7 +7,10 @@
 //!       [--rounds R] [--threads T] [--device cpu|cuda|auto] [--json]
 //!
 //! With `--json` it prints only the update rates, one JSON line per algorithm
-//! (`deploy/bench/updates.sh` sets them beside PyTorch's).
+//! (`deploy/bench/updates.sh` sets them beside PyTorch's). With `--runs K` it times K runs of
+//! each DDPG-family algorithm updated as one pack (`algorithms::ddpg::pack`) against the same
+//! K runs updated one after another, in alternating rounds, and prints one JSON line per
+//! algorithm: run-updates/s both ways and their ratio.
 
 use anyhow::Result;
 use clap::Parser;
@@ -58,6 +61,79 @@ struct Args {
     /// Print one JSON line of updates/s per algorithm and nothing else
     #[arg(long)]
     json: bool,
+    /// Time K runs updated as one pack against K updated apart (DDPG family only)
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=256))]
+    runs: Option<u64>,
+}
+
+/// K runs of each DDPG-family algorithm in `args.algos` (default all four) as one pack against
+/// the same K runs updated one after another: run-updates/s both ways, in alternating rounds
+/// (the median of each side, and the median of the rounds' ratios), one JSON line each.
+fn bench_packs(args: &Args, runs: usize, run_config: &RunConfig, replay: &ReplayBuffer, q_max: QMax, device: Device, threads: usize) -> Result<()> {
+    let algos = if args.algos.is_empty() { Algo::DDPG_FAMILY.to_vec() } else { args.algos.clone() };
+    let spec = cocrit_envs::spec(&args.env)?;
+    let layout = run_config.actor_layout(spec.obs_dim, spec.act_dim);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let batch_size = run_config.learner.batch_size;
+    let new_batches = || (0..runs).map(|_| vec![Batch::new(batch_size, spec.obs_dim, spec.act_dim, device)]).collect::<Vec<_>>();
+    let (mut batches, mut figures) = (new_batches(), cocrit_learner::figures::FigureLog::new(device));
+    for algo in algos {
+        anyhow::ensure!(Algo::DDPG_FAMILY.contains(&algo), "--runs packs the DDPG family only ({}); {algo} is not one", Algo::DDPG_FAMILY.map(|a| a.name()).join(", "));
+        // The default settings, as the single-run rates above.
+        let settings = algorithms::ddpg::config::DdpgConfig::default();
+        let build = |seed: i64| {
+            tch::manual_seed(seed);
+            algorithms::ddpg::Ddpg::new(device, layout, &run_config.learner, &settings, algo)
+        };
+        let mut apart = (0..runs as i64).map(build).collect::<Result<Vec<_>>>()?;
+        let mut pack = algorithms::ddpg::pack::DdpgPack::new((0..runs as i64).map(build).collect::<Result<Vec<_>>>()?)?;
+        for run in apart.iter_mut().chain(pack.runs_mut()) {
+            run.recompute_baseline(replay);
+        }
+        let q_maxes = vec![q_max; runs];
+        let mut time = |packed: bool, updates: usize| {
+            let t0 = Instant::now();
+            for k in 0..updates {
+                for run_batches in batches.iter_mut() {
+                    replay.sample_into(&mut run_batches[0], &mut rng);
+                }
+                if packed {
+                    let lists: Vec<&[Batch]> = batches.iter().map(Vec::as_slice).collect();
+                    for f in pack.update(&lists, &q_maxes) {
+                        figures.record(&f);
+                    }
+                } else {
+                    for (run, run_batches) in apart.iter_mut().zip(&batches) {
+                        figures.record(&run.update(run_batches, &q_max));
+                    }
+                }
+                if k % 200 == 199 || k + 1 == updates {
+                    figures.read();
+                }
+            }
+            (runs * updates) as f64 / t0.elapsed().as_secs_f64()
+        };
+        time(true, WARMUP_UPDATES);
+        time(false, WARMUP_UPDATES);
+        // Rounds of about as many run-updates as one run's --updates.
+        let updates = (args.updates / runs).max(20);
+        let (mut together, mut separate, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..args.rounds {
+            let (a, b) = (time(true, updates), time(false, updates));
+            together.push(a);
+            separate.push(b);
+            ratios.push(a / b);
+        }
+        let median = |mut v: Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            (v[v.len() / 2] * 1000.0).round() / 1000.0
+        };
+        println!(
+            "{}",
+            serde_json::json!({"algo": algo.name(), "env": spec.name, "obs": spec.obs_dim, "act": spec.act_dim, "runs": runs, "threads": threads, "device": format!("{device:?}"), "packed_run_updates_per_s": median(together), "separate_run_updates_per_s": median(separate), "ratio": median(ratios)})
+        );
+    }
+    Ok(())
 }
 
 /// A learner state around `replay` as the replay path would checkpoint it.
@@ -104,6 +180,9 @@ fn main() -> Result<()> {
     }
     let mut q_max = QMax::default();
     q_max.observe(&cocrit_protocol::EpisodeSummary { max_discounted_return: 10.0, ..Default::default() });
+    if let Some(runs) = args.runs {
+        return bench_packs(&args, runs as usize, &run_config, &replay, q_max, device, threads);
+    }
     let mut figures = cocrit_learner::figures::FigureLog::new(device);
     let mut batch = [Batch::new(config.batch_size, spec.obs_dim, spec.act_dim, device)];
     if !args.json {

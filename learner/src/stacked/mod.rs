@@ -1,0 +1,123 @@
+//! Networks of one shape, one per run of a pack (several runs trained by one learner, see
+//! `algorithms::ddpg::pack`), in one [K, P] buffer: row k is run k's flat parameter buffer
+//! (its `FlatParameters` are moved into it, so its optimizer, soft updates, weights broadcast
+//! and checkpoints work on it as on a network alone), and each layer's weights of the K runs
+//! are one [K, out, in] view of it for batched matrix products (`stacked::backprop`). The
+//! gradients likewise.
+
+pub mod backprop;
+
+use crate::networks::Mlp;
+use tch::{Kind, Tensor};
+
+/// The values or gradients of one layer of the K networks: weights [K, out, in], biases.
+#[derive(Debug)]
+pub struct LayerViews {
+    pub weight: Tensor,
+    /// Biases as [K, 1, out] for the values (they broadcast over a batch's rows), [K, out] for
+    /// the gradients (a sum over rows writes them).
+    pub bias: Tensor,
+}
+
+/// K networks of one shape in one buffer of values and one of gradients.
+#[derive(Debug)]
+pub struct Stack {
+    /// [K, P]: row k is run k's network.
+    values: Tensor,
+    gradients: Tensor,
+    layers: [LayerViews; 3],
+    layer_gradients: [LayerViews; 3],
+    sizes: [i64; 4],
+}
+
+impl Stack {
+    /// Moves the networks (one shape, three layers, no log std) into the rows of one buffer, in
+    /// this order; their values are kept.
+    pub fn adopt(networks: &mut [&mut Mlp]) -> Self {
+        let first = networks.first().expect("at least one network to stack");
+        let (sizes, len, device) = (first.sizes(), first.flat.len(), first.device());
+        for net in networks.iter() {
+            assert!(net.sizes() == sizes && net.log_std().is_none(), "stacked networks share one shape and have no log std: {:?} and {sizes:?}", net.sizes());
+        }
+        let runs = networks.len() as i64;
+        let values = Tensor::zeros([runs, len as i64], (Kind::Float, device));
+        let gradients = values.zeros_like();
+        for (k, net) in networks.iter_mut().enumerate() {
+            net.flat.move_into(values.get(k as i64), gradients.get(k as i64));
+        }
+        let views = |buffer: &Tensor, bias_rows: bool| {
+            let mut offset = 0;
+            [0, 1, 2].map(|l| {
+                let (inputs, outputs) = (sizes[l], sizes[l + 1]);
+                let weight = buffer.narrow(1, offset, outputs * inputs).view([runs, outputs, inputs]);
+                offset += outputs * inputs;
+                let bias = buffer.narrow(1, offset, outputs);
+                offset += outputs;
+                LayerViews { weight, bias: if bias_rows { bias.view([runs, 1, outputs]) } else { bias } }
+            })
+        };
+        Self { layers: views(&values, true), layer_gradients: views(&gradients, false), values, gradients, sizes }
+    }
+
+    /// Networks in the stack.
+    pub fn runs(&self) -> usize {
+        self.values.size()[0] as usize
+    }
+
+    /// Inputs, the two hidden widths and outputs.
+    pub fn sizes(&self) -> [i64; 4] {
+        self.sizes
+    }
+
+    /// [K, P]: every network's values, row k run k's.
+    pub fn values(&self) -> &Tensor {
+        &self.values
+    }
+
+    /// [K, P], in the layout of [`Self::values`].
+    pub fn gradients(&self) -> &Tensor {
+        &self.gradients
+    }
+
+    pub fn layers(&self) -> &[LayerViews; 3] {
+        &self.layers
+    }
+
+    pub fn layer_gradients(&self) -> &[LayerViews; 3] {
+        &self.layer_gradients
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::networks::ActorNet;
+    use cocrit_protocol::{ActorLayout, NetworkInit};
+    use tch::Device;
+
+    #[test]
+    fn each_row_is_its_network_and_each_layer_view_its_weights() {
+        let _generator = crate::test_generator::hold();
+        let layout = ActorLayout::new(3, 8, 2);
+        let mut nets: Vec<ActorNet> = (0..3).map(|_| ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch)).collect();
+        let before: Vec<Vec<f32>> = nets.iter().map(ActorNet::flatten).collect();
+        let obs = Tensor::randn([4, 3], (Kind::Float, Device::Cpu));
+        let outputs: Vec<Tensor> = nets.iter().map(|n| tch::no_grad(|| n.forward(&obs))).collect();
+        let stack = Stack::adopt(&mut nets.iter_mut().map(|n| &mut n.mlp).collect::<Vec<_>>());
+        assert_eq!((stack.runs(), stack.sizes()), (3, [3, 8, 8, 2]));
+        for (k, net) in nets.iter_mut().enumerate() {
+            assert_eq!(net.flatten(), before[k], "run {k} keeps its values");
+            assert_eq!(net.broadcast_values(), before[k].as_slice(), "and broadcasts them from its row");
+            assert!(tch::no_grad(|| net.forward(&obs)).equal(&outputs[k]), "run {k} computes as before");
+            assert!(stack.layers()[1].weight.get(k as i64).equal(&net.mlp.layers()[1].ws), "layer 2's weights of run {k}");
+            assert!(stack.layers()[2].bias.get(k as i64).get(0).equal(net.mlp.layers()[2].bs.as_ref().unwrap()));
+        }
+        // A write into a run's gradient buffer is the stack's row, at the layer's place.
+        let _ = nets[1].mlp.flat.gradient_views()[2].shallow_clone().fill_(4.0);
+        assert_eq!(stack.layer_gradients()[1].weight.sum(Kind::Float).double_value(&[]), 4.0 * 64.0);
+        assert!(stack.layer_gradients()[1].weight.get(1).eq(4.0).all().int64_value(&[]) == 1);
+        // And a write into the stack is the run's.
+        let _ = tch::no_grad(|| stack.values().get(2).fill_(0.5));
+        assert!(nets[2].flatten().iter().all(|&v| v == 0.5) && nets[0].flatten() == before[0]);
+    }
+}
