@@ -2,7 +2,8 @@
 markdown table: per run and per third of its logged periods (early, middle, late), the mean of
 the baseline, the rate's mean, min and max, the shares of rates clipped at 1 - lambda and
 1 + lambda, the warm-up share of the sampled rows and the share of targets clipped at Q_max.
-Periods without a baseline (NaN, before one exists) are left out of its columns.
+Periods without a baseline (NaN, before one exists) are left out of its columns; a run stopped
+before its end (summary.json: completed = false) is left out, as compare.py does.
 
     python3 deploy/experiments/rates.py 'runs/idp/ddpg-cos-s*'
 """
@@ -12,6 +13,8 @@ import math
 import statistics
 import sys
 from pathlib import Path
+
+from compare import finished
 
 COLUMNS = ("baseline", "rate_mean", "rate_min", "rate_max", "rate_clipped_low", "rate_clipped_high",
            "warmup_share", "target_clipped_share")
@@ -30,10 +33,10 @@ def mean_of(rows, column):
 
 def main():
     if len(sys.argv) < 2:
-        fail("usage: rates.py GLOB [GLOB ...] (run dirs with a train.csv and a summary.json)")
-    dirs = sorted(d for pattern in sys.argv[1:] for d in glob.glob(pattern) if Path(d, "summary.json").is_file())
+        fail("usage: rates.py GLOB [GLOB ...] (finished run dirs: a train.csv, and a summary.json that does not say completed = false)")
+    dirs = sorted(d for pattern in sys.argv[1:] for d in glob.glob(pattern) if finished(d))
     if not dirs:
-        fail(f"{sys.argv[1:]} match no finished run dir (one with a summary.json)")
+        fail(f"{sys.argv[1:]} match no finished run dir (one whose summary.json does not say completed = false)")
     print("| run | part | " + " | ".join(COLUMNS) + " |")
     print("|---|---|" + "---:|" * len(COLUMNS))
     for run in dirs:
