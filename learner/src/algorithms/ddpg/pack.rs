@@ -325,6 +325,33 @@ mod tests {
     }
 
     #[test]
+    fn a_run_gone_non_finite_leaves_the_others_untouched() {
+        let _generator = crate::test_generator::hold();
+        let layout = ActorLayout::new(5, 32, 3);
+        let buffers: Vec<_> = (0..3).map(|k| random_buffer(300, 5, 3, 60 + k)).collect();
+        let batches: Vec<Vec<Batch>> = buffers.iter().map(|b| vec![b.gather(&(0..128).collect::<Vec<_>>(), Device::Cpu)]).collect();
+        let batch_lists: Vec<&[Batch]> = batches.iter().map(Vec::as_slice).collect();
+        let q_max = bounds();
+        for algo in [Algo::Ddpg, Algo::DdpgCos] {
+            let runs: Vec<Ddpg> = buffers.iter().enumerate().map(|(k, b)| run(k, algo, layout, b)).collect();
+            let mut alone: Vec<Ddpg> = runs.iter().enumerate().map(|(k, r)| copy_of(k, r, layout, &buffers[k])).collect();
+            let mut pack = DdpgPack::new(runs).unwrap();
+            // Run 1's critic blows up: NaN in one weight of its last layer.
+            let _ = tch::no_grad(|| pack.runs()[1].critic.mlp.flat.values().narrow(0, 0, 1).fill_(f64::NAN));
+            let figures: Vec<PeriodFigures> = pack.update(&batch_lists, &q_max).into_iter().map(read).collect();
+            assert!(figures[1].critic_loss.is_nan(), "{algo}: the blown-up run's loss says so: {:?}", figures[1]);
+            for k in [0, 2] {
+                let theirs = read(alone[k].update(&batches[k], &q_max[k]));
+                assert!(figures[k].critic_loss.is_finite() && (figures[k].critic_loss - theirs.critic_loss).abs() <= 1e-5 * theirs.critic_loss.abs(), "{algo}, run {k}");
+                for ((name, a), (_, b)) in pack.runs()[k].networks().into_iter().zip(alone[k].networks()) {
+                    let diff = (a.flat.values() - b.flat.values()).abs().max().double_value(&[]);
+                    assert!(diff <= 1e-6, "{algo}, run {k}: {name} moved by the blown-up run ({diff})");
+                }
+            }
+        }
+    }
+
+    #[test]
     fn runs_of_other_variants_or_shapes_are_not_packed() {
         let _generator = crate::test_generator::hold();
         let make = |algo, hidden| Ddpg::new(Device::Cpu, ActorLayout::new(4, hidden, 2), &LearnerSection::default(), &DdpgConfig::default(), algo).unwrap();
