@@ -86,10 +86,12 @@ fn bench_packs(args: &Args, runs: usize, run_config: &RunConfig, replay: &Replay
             algorithms::ddpg::Ddpg::new(device, layout, &run_config.learner, &settings, algo)
         };
         let mut apart = (0..runs as i64).map(build).collect::<Result<Vec<_>>>()?;
-        let mut pack = algorithms::ddpg::pack::DdpgPack::new((0..runs as i64).map(build).collect::<Result<Vec<_>>>()?)?;
-        for run in apart.iter_mut().chain(pack.runs_mut()) {
+        let mut packed_runs = (0..runs as i64).map(build).collect::<Result<Vec<_>>>()?;
+        for run in apart.iter_mut().chain(packed_runs.iter_mut()) {
             run.recompute_baseline(replay);
         }
+        let mut packed_runs: Vec<&mut algorithms::ddpg::Ddpg> = packed_runs.iter_mut().collect();
+        let mut pack = algorithms::ddpg::pack::DdpgPack::new(&mut packed_runs)?;
         let q_maxes = vec![q_max; runs];
         let mut time = |packed: bool, updates: usize| {
             let t0 = Instant::now();
@@ -99,7 +101,7 @@ fn bench_packs(args: &Args, runs: usize, run_config: &RunConfig, replay: &Replay
                 }
                 if packed {
                     let lists: Vec<&[Batch]> = batches.iter().map(Vec::as_slice).collect();
-                    for f in pack.update(&lists, &q_maxes) {
+                    for f in pack.update(&mut packed_runs, &lists, &q_maxes) {
                         figures.record(&f);
                     }
                 } else {

@@ -3,11 +3,13 @@
 //! are stacked (`stacked`), so that one update of the pack runs each of `Ddpg::update`'s
 //! matrix products once, batched over the K runs, instead of K times.
 //!
-//! Each run keeps its own `Ddpg` (networks as rows of the stacks, its own optimizers, gamma,
-//! tau, compatible-critic weighting and baseline) and its own batches and Q_max; what is
-//! per-run and element-wise (the TD targets' gamma and clip, the compatible critic's rates,
-//! the losses) stays per run. A run's numbers are its own: a test pins a pack's update to the
-//! K runs' own updates.
+//! Each run keeps its own `Ddpg`, wherever it lives (its networks are rows of the pack's
+//! stacks; its optimizers, gamma, tau, compatible-critic weighting and baseline its own), and
+//! its own batches and Q_max; the pack holds the stacks and the passes' buffers, and borrows the
+//! runs for each update. What is per-run and element-wise (the TD targets' gamma and clip, the
+//! compatible critic's rates, the losses) stays per run. A run's numbers are its own: a test
+//! pins a pack's update to the K runs' own updates, and one shows a run gone non-finite leaves
+//! the others untouched.
 
 use super::Ddpg;
 use crate::backprop::Wanted;
@@ -72,9 +74,9 @@ struct CriticStep {
     rates: Vec<Option<RateFigures>>,
 }
 
-/// K runs of one variant and one network shape, updated together.
+/// The stacked networks of K runs of one variant and one network shape, updated together.
 pub struct DdpgPack {
-    runs: Vec<Ddpg>,
+    algo: Algo,
     actor: Stack,
     actor_target: Stack,
     critic: Stack,
@@ -87,8 +89,9 @@ pub struct DdpgPack {
 
 impl DdpgPack {
     /// Packs `runs` (one variant, one network shape; each as built or restored alone): their
-    /// networks move into the stacks with their values.
-    pub fn new(mut runs: Vec<Ddpg>) -> Result<Self> {
+    /// networks move into the stacks with their values. Every update takes the same runs, in
+    /// this order.
+    pub fn new(runs: &mut [&mut Ddpg]) -> Result<Self> {
         let first = runs.first().ok_or_else(|| anyhow::anyhow!("a pack needs at least one run"))?;
         let (algo, actor_sizes, critic_sizes, device) = (first.algo, first.actor.mlp.sizes(), first.critic.mlp.sizes(), first.actor.device());
         for (k, run) in runs.iter().enumerate() {
@@ -100,30 +103,32 @@ impl DdpgPack {
             );
         }
         let gamma = Tensor::from_slice(&runs.iter().map(|r| r.gamma as f32).collect::<Vec<_>>()).view([-1, 1, 1]).to_device(device);
-        let mut stack = |pick: fn(&mut Ddpg) -> &mut crate::networks::Mlp| Stack::adopt(&mut runs.iter_mut().map(pick).collect::<Vec<_>>());
+        let mut stack = |pick: fn(&mut Ddpg) -> &mut crate::networks::Mlp| Stack::adopt(&mut runs.iter_mut().map(|r| pick(r)).collect::<Vec<_>>());
         let (actor, actor_target) = (stack(|r| &mut r.actor.mlp), stack(|r| &mut r.actor_target.mlp));
         let (critic, critic_target) = (stack(|r| &mut r.critic.mlp), stack(|r| &mut r.critic_target.mlp));
-        Ok(Self { runs, actor, actor_target, critic, critic_target, gamma, passes: None })
+        Ok(Self { algo, actor, actor_target, critic, critic_target, gamma, passes: None })
     }
 
     pub fn algo(&self) -> Algo {
-        self.runs[0].algo
+        self.algo
     }
 
-    /// The runs, in pack order: each one's networks, optimizers and state (checkpoints, the
-    /// weights broadcast, the baseline's recomputation).
-    pub fn runs(&self) -> &[Ddpg] {
-        &self.runs
+    /// Runs in the pack.
+    pub fn runs(&self) -> usize {
+        self.actor.runs()
     }
 
-    pub fn runs_mut(&mut self) -> &mut [Ddpg] {
-        &mut self.runs
+    /// Whether `runs` are the pack's, in its order: each one's networks rows of the stacks.
+    fn holds(&self, runs: &[&mut Ddpg]) -> bool {
+        let row_of = |stack: &Stack, k: usize, net: &crate::networks::Mlp| stack.values().get(k as i64).data_ptr() == net.flat.values().data_ptr();
+        runs.len() == self.runs()
+            && runs.iter().enumerate().all(|(k, r)| row_of(&self.actor, k, &r.actor.mlp) && row_of(&self.critic, k, &r.critic.mlp) && row_of(&self.actor_target, k, &r.actor_target.mlp) && row_of(&self.critic_target, k, &r.critic_target.mlp))
     }
 
     /// The passes' buffers for batches of `rows`.
     fn ensure_passes(&mut self, rows: usize) {
         if self.passes.as_ref().is_none_or(|p| p.critic.rows() != rows) {
-            let (k, device) = (self.runs.len(), self.gamma.device());
+            let (k, device) = (self.runs(), self.gamma.device());
             let [obs_dim, .., act_dim] = self.actor.sizes();
             let target_actor_rows = if self.algo().compatible_critic() { 2 * rows } else { rows };
             self.passes = Some(StackedPasses {
@@ -152,7 +157,7 @@ impl DdpgPack {
         // `td_target` with each run's gamma.
         let y = &batch.reward + (1.0 - &batch.terminated) * q_next * &self.gamma;
         if !self.algo().clips_to_q_max() || q_max.iter().all(|q| q.value().is_infinite()) {
-            return (y, (0..self.runs.len()).map(|_| None).collect(), mu_target);
+            return (y, (0..self.runs()).map(|_| None).collect(), mu_target);
         }
         let bounds = Tensor::from_slice(&q_max.iter().map(|q| q.value() as f32).collect::<Vec<_>>()).view([-1, 1, 1]).to_device(y.device());
         let shares = y.gt_tensor(&bounds).sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float) / b as f64;
@@ -162,7 +167,7 @@ impl DdpgPack {
 
     /// Each run's critic loss on the stacked batch, the gradients written into the critics'
     /// gradient buffers; `mu` = each run's mu(s) on its states (compatible critic only).
-    fn critic_gradients(&self, passes: &StackedPasses, batches: &[&Batch], q_max: &[QMax], mu: Option<&Tensor>) -> CriticStep {
+    fn critic_gradients(&self, runs: &[&mut Ddpg], passes: &StackedPasses, batches: &[&Batch], q_max: &[QMax], mu: Option<&Tensor>) -> CriticStep {
         let (y, clipped_shares, mu_target) = self.targets(passes, q_max);
         let batch = &passes.batch;
         let x = passes.critic.assemble_input(&[&batch.obs, &batch.action]);
@@ -170,8 +175,7 @@ impl DdpgPack {
         let error = q - &y;
         let q_grad = &error * (2.0 / passes.critic.rows() as f64);
         let (losses, rates) = match (mu, &mu_target) {
-            (Some(mu), Some(mu_target)) => self
-                .runs
+            (Some(mu), Some(mu_target)) => runs
                 .iter()
                 .enumerate()
                 .map(|(k, run)| {
@@ -183,20 +187,20 @@ impl DdpgPack {
                 .unzip(),
             _ => {
                 let losses = error.square().mean_dim([1i64, 2].as_slice(), false, Kind::Float);
-                ((0..self.runs.len() as i64).map(|k| losses.get(k)).collect(), (0..self.runs.len()).map(|_| None).collect())
+                ((0..runs.len() as i64).map(|k| losses.get(k)).collect(), (0..runs.len()).map(|_| None).collect())
             }
         };
         passes.critic.backward(&self.critic, CriticNet::ACTIVATIONS, x, &q_grad, Wanted::ParameterGradients);
         CriticStep { losses, mean_q: q.mean_dim([1i64, 2].as_slice(), false, Kind::Float), clipped_shares, rates }
     }
 
-    /// One update of every run: for each run, one critic step per batch of `batches[k]` (every
-    /// run the same number of batches, all of one size), one actor step on the last of them,
-    /// then both soft target updates, as `Ddpg::update` does for the run alone. Returns each
-    /// run's figures, in pack order.
-    pub fn update(&mut self, batches: &[&[Batch]], q_max: &[QMax]) -> Vec<UpdateFigures> {
-        let runs = self.runs.len();
-        assert!(batches.len() == runs && q_max.len() == runs, "one list of batches and one Q_max per run of the pack");
+    /// One update of every run of the pack (`runs`, in its order): for each run, one critic
+    /// step per batch of `batches[k]` (every run the same number of batches, all of one size),
+    /// one actor step on the last of them, then both soft target updates, as `Ddpg::update`
+    /// does for the run alone. Returns each run's figures, in pack order.
+    pub fn update(&mut self, runs: &mut [&mut Ddpg], batches: &[&[Batch]], q_max: &[QMax]) -> Vec<UpdateFigures> {
+        assert!(self.holds(runs), "the pack's own runs, in its order");
+        assert!(batches.len() == runs.len() && q_max.len() == runs.len(), "one list of batches and one Q_max per run of the pack");
         let steps = batches[0].len();
         assert!(steps > 0 && batches.iter().all(|b| b.len() == steps), "every run of the pack takes the same number of critic steps");
         let rows = batches[0][0].size();
@@ -205,7 +209,7 @@ impl DdpgPack {
         let compatible = self.algo().compatible_critic();
         tch::no_grad(|| {
             let passes = self.passes.as_ref().expect("made above");
-            let mut figures = Vec::with_capacity(runs);
+            let mut figures = Vec::with_capacity(runs.len());
             for step in 0..steps {
                 let step_batches: Vec<&Batch> = batches.iter().map(|b| &b[step]).collect();
                 passes.batch.fill(&step_batches, compatible);
@@ -213,8 +217,8 @@ impl DdpgPack {
                 // mu(s) for the energies and the actor step: the critic step does not change
                 // the actors, so both read the same actions.
                 let mu = (compatible || last).then(|| passes.actor_step.forward_actor(&self.actor, &passes.batch.obs).shallow_clone());
-                let critic_step = self.critic_gradients(passes, &step_batches, q_max, mu.as_ref().filter(|_| compatible));
-                for run in &mut self.runs {
+                let critic_step = self.critic_gradients(runs, passes, &step_batches, q_max, mu.as_ref().filter(|_| compatible));
+                for run in runs.iter_mut() {
                     run.critic_opt.step(&mut run.critic.mlp.flat);
                 }
                 if !last {
@@ -222,7 +226,7 @@ impl DdpgPack {
                 }
                 // Through the updated critics.
                 let actor_losses = passes.actor_step.actor_gradients(&self.actor, &self.critic, &passes.batch.obs);
-                for run in &mut self.runs {
+                for run in runs.iter_mut() {
                     run.actor_opt.step(&mut run.actor.mlp.flat);
                     run.actor_target.mlp.soft_update_from(&run.actor.mlp, run.tau);
                     run.critic_target.mlp.soft_update_from(&run.critic.mlp, run.tau);
@@ -299,11 +303,12 @@ mod tests {
         let batch_lists: Vec<&[Batch]> = batches.iter().map(Vec::as_slice).collect();
         for algo in Algo::DDPG_FAMILY {
             let q_max = bounds();
-            let runs: Vec<Ddpg> = buffers.iter().enumerate().map(|(k, b)| run(k, algo, layout, b)).collect();
+            let mut runs: Vec<Ddpg> = buffers.iter().enumerate().map(|(k, b)| run(k, algo, layout, b)).collect();
             let mut alone: Vec<Ddpg> = runs.iter().enumerate().map(|(k, r)| copy_of(k, r, layout, &buffers[k])).collect();
-            let mut pack = DdpgPack::new(runs).unwrap();
+            let mut runs: Vec<&mut Ddpg> = runs.iter_mut().collect();
+            let mut pack = DdpgPack::new(&mut runs).unwrap();
             for update in 0..3 {
-                let packed = pack.update(&batch_lists, &q_max);
+                let packed = pack.update(&mut runs, &batch_lists, &q_max);
                 for (k, (single, figures)) in alone.iter_mut().zip(packed).enumerate() {
                     let case = format!("{algo}, run {k}, update {update}");
                     let (ours, theirs) = (read(figures), read(single.update(&batches[k], &q_max[k])));
@@ -314,7 +319,7 @@ mod tests {
                     if let (Some(a), Some(b)) = (ours.rates, theirs.rates) {
                         assert!((a.mean - b.mean).abs() <= 1e-5 && a.clipped_high == b.clipped_high, "{case}: rates {a:?} against {b:?}");
                     }
-                    for ((name, a), (_, b)) in pack.runs()[k].networks().into_iter().zip(single.networks()) {
+                    for ((name, a), (_, b)) in runs[k].networks().into_iter().zip(single.networks()) {
                         let scale = b.flat.values().abs().max().double_value(&[]);
                         let diff = (a.flat.values() - b.flat.values()).abs().max().double_value(&[]);
                         assert!(diff <= 1e-5 * scale, "{case}: {name} differs by {diff} against a scale of {scale}");
@@ -333,17 +338,18 @@ mod tests {
         let batch_lists: Vec<&[Batch]> = batches.iter().map(Vec::as_slice).collect();
         let q_max = bounds();
         for algo in [Algo::Ddpg, Algo::DdpgCos] {
-            let runs: Vec<Ddpg> = buffers.iter().enumerate().map(|(k, b)| run(k, algo, layout, b)).collect();
+            let mut runs: Vec<Ddpg> = buffers.iter().enumerate().map(|(k, b)| run(k, algo, layout, b)).collect();
             let mut alone: Vec<Ddpg> = runs.iter().enumerate().map(|(k, r)| copy_of(k, r, layout, &buffers[k])).collect();
-            let mut pack = DdpgPack::new(runs).unwrap();
-            // Run 1's critic blows up: NaN in one weight of its last layer.
-            let _ = tch::no_grad(|| pack.runs()[1].critic.mlp.flat.values().narrow(0, 0, 1).fill_(f64::NAN));
-            let figures: Vec<PeriodFigures> = pack.update(&batch_lists, &q_max).into_iter().map(read).collect();
+            let mut runs: Vec<&mut Ddpg> = runs.iter_mut().collect();
+            let mut pack = DdpgPack::new(&mut runs).unwrap();
+            // Run 1's critic blows up: NaN in its first weight.
+            let _ = tch::no_grad(|| runs[1].critic.mlp.flat.values().narrow(0, 0, 1).fill_(f64::NAN));
+            let figures: Vec<PeriodFigures> = pack.update(&mut runs, &batch_lists, &q_max).into_iter().map(read).collect();
             assert!(figures[1].critic_loss.is_nan(), "{algo}: the blown-up run's loss says so: {:?}", figures[1]);
             for k in [0, 2] {
                 let theirs = read(alone[k].update(&batches[k], &q_max[k]));
                 assert!(figures[k].critic_loss.is_finite() && (figures[k].critic_loss - theirs.critic_loss).abs() <= 1e-5 * theirs.critic_loss.abs(), "{algo}, run {k}");
-                for ((name, a), (_, b)) in pack.runs()[k].networks().into_iter().zip(alone[k].networks()) {
+                for ((name, a), (_, b)) in runs[k].networks().into_iter().zip(alone[k].networks()) {
                     let diff = (a.flat.values() - b.flat.values()).abs().max().double_value(&[]);
                     assert!(diff <= 1e-6, "{algo}, run {k}: {name} moved by the blown-up run ({diff})");
                 }
@@ -355,10 +361,24 @@ mod tests {
     fn runs_of_other_variants_or_shapes_are_not_packed() {
         let _generator = crate::test_generator::hold();
         let make = |algo, hidden| Ddpg::new(Device::Cpu, ActorLayout::new(4, hidden, 2), &LearnerSection::default(), &DdpgConfig::default(), algo).unwrap();
-        let e = DdpgPack::new(vec![make(Algo::Ddpg, 16), make(Algo::DdpgCos, 16)]).err().unwrap().to_string();
+        let pack = |mut runs: Vec<Ddpg>| DdpgPack::new(&mut runs.iter_mut().collect::<Vec<_>>()).err().map(|e| e.to_string());
+        let e = pack(vec![make(Algo::Ddpg, 16), make(Algo::DdpgCos, 16)]).unwrap();
         assert!(e.contains("one algorithm") && e.contains("ddpg-cos"), "{e}");
-        let e = DdpgPack::new(vec![make(Algo::Ddpg, 16), make(Algo::Ddpg, 32)]).err().unwrap().to_string();
+        let e = pack(vec![make(Algo::Ddpg, 16), make(Algo::Ddpg, 32)]).unwrap();
         assert!(e.contains("network shape") && e.contains("learner.hidden"), "{e}");
-        assert!(DdpgPack::new(Vec::new()).is_err());
+        assert!(pack(Vec::new()).is_some());
+    }
+
+    #[test]
+    #[should_panic(expected = "the pack's own runs")]
+    fn an_update_refuses_runs_that_are_not_the_packs() {
+        let _generator = crate::test_generator::hold();
+        let layout = ActorLayout::new(4, 16, 2);
+        let make = || Ddpg::new(Device::Cpu, layout, &LearnerSection::default(), &DdpgConfig::default(), Algo::Ddpg).unwrap();
+        let (mut a, mut b, mut stranger) = (make(), make(), make());
+        let mut pack = DdpgPack::new(&mut [&mut a, &mut b]).unwrap();
+        let buffer = random_buffer(64, 4, 2, 70);
+        let batches = [vec![buffer.gather(&(0..32).collect::<Vec<_>>(), Device::Cpu)], vec![buffer.gather(&(32..64).collect::<Vec<_>>(), Device::Cpu)]];
+        pack.update(&mut [&mut a, &mut stranger], &[&batches[0], &batches[1]], &[QMax::default(), QMax::default()]);
     }
 }
