@@ -80,12 +80,11 @@ impl AlgorithmSettings {
     }
 
     /// Env steps between the algorithm's refreshes over the whole replay buffer: the compatible
-    /// critic's baseline (`[ddpg]` `baseline_every`). Algorithms with no such work are asked
-    /// once, at their first update, and say so.
-    pub fn refresh_every(&self) -> u64 {
+    /// critic's baseline (`[ddpg]` `baseline_every`); None for the algorithms with no such work.
+    pub fn refresh_every(&self) -> Option<u64> {
         match self {
-            Self::Ddpg(c) => c.baseline_every,
-            _ => u64::from(u32::MAX),
+            Self::Ddpg(c) => Some(c.baseline_every),
+            _ => None,
         }
     }
 
@@ -158,8 +157,8 @@ mod tests {
         let a2c = AlgorithmSettings::of(&config("[run]\nalgo = \"a2c\"\n")).unwrap();
         assert_eq!(a2c.acting().on_policy_segments(), Some((5, 0)));
         let cos = AlgorithmSettings::of(&config("[ddpg]\ncompat_lambda = 0.4\nbaseline_every = 500\n")).unwrap();
-        assert_eq!((cos.refresh_every(), cos.acting()), (500, ActingSection::SINGLE_STEPS));
-        assert_eq!(AlgorithmSettings::of(&config("[run]\nalgo = \"td3\"\n")).unwrap().refresh_every(), u64::from(u32::MAX));
+        assert_eq!((cos.refresh_every(), cos.acting()), (Some(500), ActingSection::SINGLE_STEPS));
+        assert_eq!(AlgorithmSettings::of(&config("[run]\nalgo = \"td3\"\n")).unwrap().refresh_every(), None);
     }
 
     #[test]

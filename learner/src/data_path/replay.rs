@@ -55,8 +55,9 @@ pub struct ReplayPath {
     algo: Box<dyn Algorithm>,
     replay: ReplayBuffer,
     q_max: QMax,
-    /// The algorithm's work over the whole buffer (the compatible critic's baseline).
-    refresh: Schedule,
+    /// The algorithm's work over the whole buffer (the compatible critic's baseline), where it
+    /// has such work.
+    refresh: Option<Schedule>,
     last_compat: Option<compat::Scores>,
     batches: Vec<Batch>,
     /// The buffer's capacity and row dimensions (what a restored buffer must have).
@@ -81,7 +82,7 @@ impl ReplayPath {
             algo: algorithms::build(device, layout, config)?,
             replay: ReplayBuffer::new(lc.replay_capacity, obs_dim, act_dim),
             q_max: QMax::default(),
-            refresh: Schedule::new(AlgorithmSettings::of(config)?.refresh_every(), 0),
+            refresh: AlgorithmSettings::of(config)?.refresh_every().map(|every| Schedule::new(every, 0)),
             last_compat: None,
             batches: (0..lc.critic_steps_per_update).map(|_| Batch::new(lc.batch_size, obs_dim, act_dim, device)).collect(),
             buffer_shape: (lc.replay_capacity, obs_dim, act_dim),
@@ -107,15 +108,15 @@ impl ReplayPath {
     /// One update, the algorithm's refresh (the compatible critic's baseline) first when due.
     fn update<X: Ports>(&mut self, shell: &mut Shell<X>) -> Result<()> {
         let env_steps = shell.counters.env_steps;
-        if self.refresh.due(env_steps) {
+        if let Some(refresh) = self.refresh.as_mut().filter(|r| r.due(env_steps)) {
             let t0 = Instant::now();
             let retry_soon = self.algo.refresh(&self.replay);
             if retry_soon.is_some() {
                 self.totals.refresh_time += t0.elapsed();
                 self.totals.refreshes += 1;
             }
-            let wait = if retry_soon == Some(true) { 1 } else { self.refresh.every };
-            self.refresh.advance_by(env_steps, wait);
+            let wait = if retry_soon == Some(true) { 1 } else { refresh.every };
+            refresh.advance_by(env_steps, wait);
         }
         let t0 = Instant::now();
         for batch in &mut self.batches {
@@ -327,7 +328,7 @@ impl DataPath for ReplayPath {
         DataPathState::Replay(Box::new(ReplayState {
             replay: std::mem::replace(&mut self.replay, ReplayBuffer::new(0, 0, 0)),
             q_max: self.q_max,
-            next_refresh_at: self.refresh.next_at,
+            next_refresh_at: self.refresh.as_ref().map_or(0, |r| r.next_at),
             last_compat: self.last_compat.clone(),
         }))
     }
@@ -335,7 +336,10 @@ impl DataPath for ReplayPath {
     fn return_state(&mut self, state: DataPathState) {
         if let DataPathState::Replay(state) = state {
             let ReplayState { replay, q_max, next_refresh_at, last_compat } = *state;
-            (self.replay, self.q_max, self.refresh.next_at, self.last_compat) = (replay, q_max, next_refresh_at, last_compat);
+            (self.replay, self.q_max, self.last_compat) = (replay, q_max, last_compat);
+            if let Some(refresh) = &mut self.refresh {
+                refresh.next_at = next_refresh_at;
+            }
         }
     }
 
