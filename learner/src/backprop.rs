@@ -6,11 +6,65 @@
 //! For a layer z = x W^T + b, h = f(z), given g = dL/dh:
 //!   dL/dz = g f'(z)      ReLU: g [h > 0];  tanh: g (1 - h^2);  identity: g
 //!   dL/dW = (dL/dz)^T x,   dL/db = sum over rows of dL/dz,   dL/dx = (dL/dz) W
+//!
+//! A pass runs through one network ([rows, cols] buffers, matrix products) or through K stacked
+//! networks at once (`stacked`: [K, rows, cols] buffers, the same products batched over the K
+//! runs), whichever [`Layers`] it is given.
 
 use crate::networks::{Activation, ActorNet, CriticNet, Mlp};
 use tch::{Device, Kind, Tensor};
 
-/// The buffers of one pass of `rows` inputs through one network.
+/// The layers a pass runs through, with the buffers their parameter gradients go to: one
+/// network's ([out, in] weights, [out] biases) or K stacked networks' ([K, out, in] weights,
+/// [K, 1, out] biases and [K, out] bias gradients).
+pub trait Layers {
+    /// Layer k's weight and bias.
+    fn layer(&self, k: usize) -> (&Tensor, &Tensor);
+    /// Where layer k's weight and bias gradients go.
+    fn layer_gradients(&self, k: usize) -> (&Tensor, &Tensor);
+    /// Inputs, the two hidden widths and outputs.
+    fn sizes(&self) -> [i64; 4];
+    /// The networks stacked (None: one network).
+    fn runs(&self) -> Option<usize>;
+    fn device(&self) -> Device;
+}
+
+impl Layers for Mlp {
+    fn layer(&self, k: usize) -> (&Tensor, &Tensor) {
+        let p = self.flat.value_views();
+        (&p[2 * k], &p[2 * k + 1])
+    }
+
+    fn layer_gradients(&self, k: usize) -> (&Tensor, &Tensor) {
+        let g = self.flat.gradient_views();
+        (&g[2 * k], &g[2 * k + 1])
+    }
+
+    fn sizes(&self) -> [i64; 4] {
+        Mlp::sizes(self)
+    }
+
+    fn runs(&self) -> Option<usize> {
+        None
+    }
+
+    fn device(&self) -> Device {
+        Mlp::device(self)
+    }
+}
+
+/// out = a b, batched over the leading dimension where the operands have one.
+fn product_out(out: &Tensor, a: &Tensor, b: &Tensor) {
+    let _ = if a.dim() == 3 { a.bmm_out(out, b) } else { a.mm_out(out, b) };
+}
+
+/// The last two dimensions swapped (a matrix's transpose, or each stacked one's).
+fn transposed(t: &Tensor) -> Tensor {
+    t.transpose(-2, -1)
+}
+
+/// The buffers of one pass of `rows` inputs through one network, or through each of K stacked
+/// ones.
 #[derive(Debug)]
 pub struct Pass {
     /// The network's input where it is assembled from parts (the critic's [obs, action]).
@@ -39,7 +93,25 @@ impl Pass {
     /// Buffers for `rows` inputs through a network of layer sizes `sizes` (inputs, hidden,
     /// hidden, outputs).
     pub fn new(rows: usize, sizes: [i64; 4], device: Device) -> Self {
-        let buffer = |cols: i64| Tensor::zeros([rows as i64, cols], (Kind::Float, device));
+        Self::with_leading(&[rows as i64], sizes, device)
+    }
+
+    /// Buffers for `rows` inputs per network through `runs` stacked networks.
+    pub fn stacked(runs: usize, rows: usize, sizes: [i64; 4], device: Device) -> Self {
+        Self::with_leading(&[runs as i64, rows as i64], sizes, device)
+    }
+
+    /// Buffers for the layers of `net`, `rows` inputs per network.
+    pub fn for_layers(rows: usize, net: &impl Layers) -> Self {
+        match net.runs() {
+            None => Self::new(rows, net.sizes(), net.device()),
+            Some(runs) => Self::stacked(runs, rows, net.sizes(), net.device()),
+        }
+    }
+
+    /// Buffers of shape [leading.., cols].
+    fn with_leading(leading: &[i64], sizes: [i64; 4], device: Device) -> Self {
+        let buffer = |cols: i64| Tensor::zeros([leading, &[cols]].concat(), (Kind::Float, device));
         Self {
             input: buffer(sizes[0]),
             outputs: [buffer(sizes[1]), buffer(sizes[2]), buffer(sizes[3])],
@@ -49,13 +121,15 @@ impl Pass {
         }
     }
 
+    /// Rows per network.
     pub fn rows(&self) -> usize {
-        self.input.size()[0] as usize
+        self.input.size()[self.input.dim() - 2] as usize
     }
 
-    /// Writes the parts side by side into the input buffer and returns it.
+    /// Writes the parts side by side (along their last dimension) into the input buffer and
+    /// returns it.
     pub fn assemble_input(&self, parts: &[&Tensor]) -> &Tensor {
-        let _ = Tensor::cat_out(&self.input, parts, 1);
+        let _ = Tensor::cat_out(&self.input, parts, self.input.dim() as i64 - 1);
         &self.input
     }
 
@@ -69,13 +143,14 @@ impl Pass {
         &self.input_grad
     }
 
-    /// Runs `x` ([rows, inputs]) through `net`; returns the output buffer.
-    pub fn forward(&self, net: &Mlp, activations: [Activation; 3], x: &Tensor) -> &Tensor {
-        let p = net.flat.value_views();
+    /// Runs `x` ([rows, inputs], or [K, rows, inputs] through K stacked networks) through
+    /// `net`; returns the output buffer.
+    pub fn forward(&self, net: &impl Layers, activations: [Activation; 3], x: &Tensor) -> &Tensor {
         let mut input = x;
         for (k, activation) in activations.into_iter().enumerate() {
             let out = &self.outputs[k];
-            let _ = p[2 * k + 1].addmm_out(out, input, &p[2 * k].tr());
+            let (weight, bias) = net.layer(k);
+            let _ = if weight.dim() == 3 { bias.baddbmm_out(out, input, &transposed(weight)) } else { bias.addmm_out(out, input, &weight.tr()) };
             let mut out = out.shallow_clone();
             match activation {
                 Activation::Relu => drop(out.relu_()),
@@ -88,9 +163,10 @@ impl Pass {
     }
 
     /// Propagates `output_grad` = dL/d output back through the latest forward pass of `net`
-    /// on `x`, computing what `wanted` says.
-    pub fn backward(&self, net: &Mlp, activations: [Activation; 3], x: &Tensor, output_grad: &Tensor, wanted: Wanted) {
-        let (p, grads) = (net.flat.value_views(), net.flat.gradient_views());
+    /// on `x`, computing what `wanted` says (K stacked networks: the sum of their losses, each
+    /// of its own network).
+    pub fn backward(&self, net: &impl Layers, activations: [Activation; 3], x: &Tensor, output_grad: &Tensor, wanted: Wanted) {
+        let rows_dim = self.input.dim() as i64 - 2;
         let mut grad_h = output_grad;
         for k in (0..3).rev() {
             let buffer = &self.pre_activation_grads[k];
@@ -107,21 +183,23 @@ impl Pass {
             };
             let input = if k == 0 { x } else { &self.outputs[k - 1] };
             if wanted == Wanted::ParameterGradients {
-                let _ = grad_z.tr().mm_out(&grads[2 * k], input);
-                let _ = grad_z.sum_intlist_out(&grads[2 * k + 1], [0i64].as_slice(), false, Kind::Float);
+                let (weight_grad, bias_grad) = net.layer_gradients(k);
+                product_out(weight_grad, &transposed(grad_z), input);
+                let _ = grad_z.sum_intlist_out(bias_grad, [rows_dim].as_slice(), false, Kind::Float);
             }
             if k > 0 {
-                let _ = grad_z.mm_out(&self.hidden_grads[k - 1], &p[2 * k]);
+                product_out(&self.hidden_grads[k - 1], grad_z, net.layer(k).0);
                 grad_h = &self.hidden_grads[k - 1];
             } else if wanted == Wanted::InputGradient {
-                let _ = grad_z.mm_out(&self.input_grad, &p[0]);
+                product_out(&self.input_grad, grad_z, net.layer(0).0);
             }
         }
     }
 }
 
 /// The passes of a deterministic actor's step through a critic, L_mu = -mean Q(s, mu(s)), for
-/// batches of one size: mu(s), Q(s, mu(s)) and the closed-form dL/dQ = -1 / rows.
+/// batches of one size: mu(s), Q(s, mu(s)) and the closed-form dL/dQ = -1 / rows. Through K
+/// stacked actors and critics, each run's step through its own critic.
 #[derive(Debug)]
 pub struct ActorStepPasses {
     /// mu(s): its forward pass may serve other uses before the step (the energies of DDPG-COS).
@@ -131,9 +209,10 @@ pub struct ActorStepPasses {
 }
 
 impl ActorStepPasses {
-    pub fn new(rows: usize, actor: &Mlp, critic: &Mlp) -> Self {
-        let device = actor.device();
-        Self { actor: Pass::new(rows, actor.sizes(), device), critic: Pass::new(rows, critic.sizes(), device), q_grad: Tensor::full([rows as i64, 1], -1.0 / rows as f64, (Kind::Float, device)) }
+    pub fn new(rows: usize, actor: &impl Layers, critic: &impl Layers) -> Self {
+        let (actor, critic) = (Pass::for_layers(rows, actor), Pass::for_layers(rows, critic));
+        let q_grad = critic.output().full_like(-1.0 / rows as f64);
+        Self { actor, critic, q_grad }
     }
 
     pub fn rows(&self) -> usize {
@@ -141,21 +220,23 @@ impl ActorStepPasses {
     }
 
     /// mu(s) of `obs` into the actor pass.
-    pub fn forward_actor(&self, actor: &Mlp, obs: &Tensor) -> &Tensor {
+    pub fn forward_actor(&self, actor: &impl Layers, obs: &Tensor) -> &Tensor {
         self.actor.forward(actor, ActorNet::ACTIVATIONS, obs)
     }
 
-    /// L_mu = -mean Q(s, mu(s)) through `critic` as it stands, with the actor's parameter
-    /// gradients written into its gradient buffer (the critic's are not computed). Reads mu(s)
-    /// from the latest [`Self::forward_actor`], which must have been on `obs`.
-    pub fn actor_gradients(&self, actor: &Mlp, critic: &Mlp, obs: &Tensor) -> Tensor {
+    /// L_mu = -mean Q(s, mu(s)) through `critic` as it stands (K stacked critics: each run's,
+    /// [K]), with the actor's parameter gradients written into its gradient buffer (the
+    /// critic's are not computed). Reads mu(s) from the latest [`Self::forward_actor`], which
+    /// must have been on `obs`.
+    pub fn actor_gradients(&self, actor: &impl Layers, critic: &impl Layers, obs: &Tensor) -> Tensor {
         let mu = self.actor.output();
         let x = self.critic.assemble_input(&[obs, mu]);
         let q = self.critic.forward(critic, CriticNet::ACTIVATIONS, x);
-        let actor_loss = -q.mean(Kind::Float);
+        let actor_loss = if q.dim() == 3 { -q.mean_dim([1i64, 2].as_slice(), false, Kind::Float) } else { -q.mean(Kind::Float) };
         self.critic.backward(critic, CriticNet::ACTIVATIONS, x, &self.q_grad, Wanted::InputGradient);
-        let (obs_dim, act_dim) = (obs.size()[1], mu.size()[1]);
-        let mu_grad = self.critic.input_grad().narrow(1, obs_dim, act_dim);
+        let last = obs.dim() as i64 - 1;
+        let (obs_dim, act_dim) = (obs.size()[last as usize], mu.size()[last as usize]);
+        let mu_grad = self.critic.input_grad().narrow(last, obs_dim, act_dim);
         self.actor.backward(actor, ActorNet::ACTIVATIONS, obs, &mu_grad, Wanted::ParameterGradients);
         actor_loss
     }

@@ -2,13 +2,12 @@
 //! `algorithms::ddpg::pack`), in one [K, P] buffer: row k is run k's flat parameter buffer
 //! (its `FlatParameters` are moved into it, so its optimizer, soft updates, weights broadcast
 //! and checkpoints work on it as on a network alone), and each layer's weights of the K runs
-//! are one [K, out, in] view of it for batched matrix products (`stacked::backprop`). The
-//! gradients likewise.
+//! are one [K, out, in] view of it, the layers `backprop`'s passes run through with batched
+//! matrix products. The gradients likewise.
 
-pub mod backprop;
-
+use crate::backprop::Layers;
 use crate::networks::Mlp;
-use tch::{Kind, Tensor};
+use tch::{Device, Kind, Tensor};
 
 /// The values or gradients of one layer of the K networks: weights [K, out, in], biases.
 #[derive(Debug)]
@@ -64,11 +63,6 @@ impl Stack {
         self.values.size()[0] as usize
     }
 
-    /// Inputs, the two hidden widths and outputs.
-    pub fn sizes(&self) -> [i64; 4] {
-        self.sizes
-    }
-
     /// [K, P]: every network's values, row k run k's.
     pub fn values(&self) -> &Tensor {
         &self.values
@@ -82,18 +76,36 @@ impl Stack {
     pub fn layers(&self) -> &[LayerViews; 3] {
         &self.layers
     }
+}
 
-    pub fn layer_gradients(&self) -> &[LayerViews; 3] {
-        &self.layer_gradients
+impl Layers for Stack {
+    fn layer(&self, k: usize) -> (&Tensor, &Tensor) {
+        (&self.layers[k].weight, &self.layers[k].bias)
+    }
+
+    fn layer_gradients(&self, k: usize) -> (&Tensor, &Tensor) {
+        (&self.layer_gradients[k].weight, &self.layer_gradients[k].bias)
+    }
+
+    fn sizes(&self) -> [i64; 4] {
+        self.sizes
+    }
+
+    fn runs(&self) -> Option<usize> {
+        Some(Stack::runs(self))
+    }
+
+    fn device(&self) -> Device {
+        self.values.device()
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::networks::ActorNet;
+    use crate::backprop::{ActorStepPasses, Pass, Wanted};
+    use crate::networks::{ActorNet, CriticNet};
     use cocrit_protocol::{ActorLayout, NetworkInit};
-    use tch::Device;
 
     #[test]
     fn each_row_is_its_network_and_each_layer_view_its_weights() {
@@ -104,7 +116,7 @@ mod tests {
         let obs = Tensor::randn([4, 3], (Kind::Float, Device::Cpu));
         let outputs: Vec<Tensor> = nets.iter().map(|n| tch::no_grad(|| n.forward(&obs))).collect();
         let stack = Stack::adopt(&mut nets.iter_mut().map(|n| &mut n.mlp).collect::<Vec<_>>());
-        assert_eq!((stack.runs(), stack.sizes()), (3, [3, 8, 8, 2]));
+        assert_eq!((stack.runs(), Layers::sizes(&stack)), (3, [3, 8, 8, 2]));
         for (k, net) in nets.iter_mut().enumerate() {
             assert_eq!(net.flatten(), before[k], "run {k} keeps its values");
             assert_eq!(net.broadcast_values(), before[k].as_slice(), "and broadcasts them from its row");
@@ -114,10 +126,69 @@ mod tests {
         }
         // A write into a run's gradient buffer is the stack's row, at the layer's place.
         let _ = nets[1].mlp.flat.gradient_views()[2].shallow_clone().fill_(4.0);
-        assert_eq!(stack.layer_gradients()[1].weight.sum(Kind::Float).double_value(&[]), 4.0 * 64.0);
-        assert!(stack.layer_gradients()[1].weight.get(1).eq(4.0).all().int64_value(&[]) == 1);
+        let layer_2 = stack.layer_gradients(1).0;
+        assert_eq!(layer_2.sum(Kind::Float).double_value(&[]), 4.0 * 64.0);
+        assert!(layer_2.get(1).eq(4.0).all().int64_value(&[]) == 1);
         // And a write into the stack is the run's.
         let _ = tch::no_grad(|| stack.values().get(2).fill_(0.5));
         assert!(nets[2].flatten().iter().all(|&v| v == 0.5) && nets[0].flatten() == before[0]);
+    }
+
+    fn close(ours: &Tensor, theirs: &Tensor, what: &str) {
+        let scale = theirs.abs().max().double_value(&[]).max(1e-12);
+        let diff = (ours - theirs).abs().max().double_value(&[]);
+        assert!(diff <= 1e-5 * scale, "{what}: {diff} against a scale of {scale}");
+    }
+
+    #[test]
+    fn every_pass_through_the_stack_equals_k_single_passes() {
+        let _generator = crate::test_generator::hold();
+        tch::manual_seed(31);
+        let (runs, rows) = (3usize, 19i64);
+        let layout = ActorLayout::new(5, 24, 3);
+        let mut actors: Vec<ActorNet> = (0..runs).map(|_| ActorNet::new(Device::Cpu, layout, NetworkInit::Pytorch)).collect();
+        let mut critics: Vec<CriticNet> = (0..runs).map(|_| CriticNet::new(Device::Cpu, 5, 3, 24, NetworkInit::Pytorch)).collect();
+        let obs = Tensor::randn([runs as i64, rows, 5], (Kind::Float, Device::Cpu));
+        let action = Tensor::rand([runs as i64, rows, 3], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
+        let c = Tensor::randn([runs as i64, rows, 1], (Kind::Float, Device::Cpu));
+
+        // One at a time first, with `backprop`'s passes.
+        let single: Vec<_> = (0..runs)
+            .map(|k| {
+                let (obs, action, c) = (obs.get(k as i64), action.get(k as i64), c.get(k as i64));
+                let pass = Pass::new(rows as usize, critics[k].mlp.sizes(), Device::Cpu);
+                tch::no_grad(|| {
+                    let x = pass.assemble_input(&[&obs, &action]).copy();
+                    let q = pass.forward(&critics[k].mlp, CriticNet::ACTIVATIONS, &x).copy();
+                    pass.backward(&critics[k].mlp, CriticNet::ACTIVATIONS, &x, &c, Wanted::ParameterGradients);
+                    let steps = ActorStepPasses::new(rows as usize, &actors[k].mlp, &critics[k].mlp);
+                    let mu = steps.forward_actor(&actors[k].mlp, &obs).copy();
+                    let loss = steps.actor_gradients(&actors[k].mlp, &critics[k].mlp, &obs);
+                    (q, mu, loss, critics[k].mlp.flat.gradients().copy(), actors[k].mlp.flat.gradients().copy())
+                })
+            })
+            .collect();
+
+        let actor_stack = Stack::adopt(&mut actors.iter_mut().map(|n| &mut n.mlp).collect::<Vec<_>>());
+        let critic_stack = Stack::adopt(&mut critics.iter_mut().map(|n| &mut n.mlp).collect::<Vec<_>>());
+        let _ = tch::no_grad(|| actor_stack.gradients().shallow_clone().fill_(0.0));
+        let _ = tch::no_grad(|| critic_stack.gradients().shallow_clone().fill_(0.0));
+        let pass = Pass::for_layers(rows as usize, &critic_stack);
+        let steps = ActorStepPasses::new(rows as usize, &actor_stack, &critic_stack);
+        let (q, mu, loss) = tch::no_grad(|| {
+            let x = pass.assemble_input(&[&obs, &action]).copy();
+            let q = pass.forward(&critic_stack, CriticNet::ACTIVATIONS, &x).copy();
+            pass.backward(&critic_stack, CriticNet::ACTIVATIONS, &x, &c, Wanted::ParameterGradients);
+            let mu = steps.forward_actor(&actor_stack, &obs).copy();
+            (q, mu, steps.actor_gradients(&actor_stack, &critic_stack, &obs))
+        });
+        for (k, (q_k, mu_k, loss_k, critic_grad, actor_grad)) in single.iter().enumerate() {
+            let run = k as i64;
+            close(&q.get(run), q_k, &format!("run {k}: Q"));
+            close(&mu.get(run), mu_k, &format!("run {k}: mu"));
+            close(&loss.get(run), loss_k, &format!("run {k}: actor loss"));
+            close(critics[k].mlp.flat.gradients(), critic_grad, &format!("run {k}: critic gradients"));
+            close(actors[k].mlp.flat.gradients(), actor_grad, &format!("run {k}: actor gradients"));
+        }
     }
 }

@@ -12,13 +12,12 @@
 //! the others untouched.
 
 use super::Ddpg;
-use crate::backprop::Wanted;
+use crate::backprop::{ActorStepPasses, Layers, Pass, Wanted};
 use crate::compatible::{self, RateFigures};
 use crate::figures::UpdateFigures;
 use crate::networks::{ActorNet, CriticNet};
 use crate::q_max::QMax;
 use crate::replay::Batch;
-use crate::stacked::backprop::{StackedActorStep, StackedPass};
 use crate::stacked::Stack;
 use anyhow::Result;
 use cocrit_protocol::Algo;
@@ -60,10 +59,10 @@ impl StackedBatch {
 /// The buffers of a pack's update, for batches of one size (see `Ddpg`'s `Passes`).
 struct StackedPasses {
     batch: StackedBatch,
-    target_actor: StackedPass,
-    target_critic: StackedPass,
-    critic: StackedPass,
-    actor_step: StackedActorStep,
+    target_actor: Pass,
+    target_critic: Pass,
+    critic: Pass,
+    actor_step: ActorStepPasses,
 }
 
 /// What a critic step of the pack leaves besides the gradients, per run.
@@ -129,14 +128,14 @@ impl DdpgPack {
     fn ensure_passes(&mut self, rows: usize) {
         if self.passes.as_ref().is_none_or(|p| p.critic.rows() != rows) {
             let (k, device) = (self.runs(), self.gamma.device());
-            let [obs_dim, .., act_dim] = self.actor.sizes();
+            let [obs_dim, .., act_dim] = Layers::sizes(&self.actor);
             let target_actor_rows = if self.algo().compatible_critic() { 2 * rows } else { rows };
             self.passes = Some(StackedPasses {
                 batch: StackedBatch::new(k, rows, obs_dim, act_dim, device),
-                target_actor: StackedPass::new(k, target_actor_rows, self.actor.sizes(), device),
-                target_critic: StackedPass::new(k, rows, self.critic.sizes(), device),
-                critic: StackedPass::new(k, rows, self.critic.sizes(), device),
-                actor_step: StackedActorStep::new(rows, &self.actor, &self.critic, device),
+                target_actor: Pass::for_layers(target_actor_rows, &self.actor),
+                target_critic: Pass::for_layers(rows, &self.critic),
+                critic: Pass::for_layers(rows, &self.critic),
+                actor_step: ActorStepPasses::new(rows, &self.actor, &self.critic),
             });
         }
     }
