@@ -166,9 +166,9 @@ mod tests {
     #[test]
     fn the_masked_crc_is_tensorflows() {
         // TensorFlow's own figures: crc32c("123456789") = 0xe3069283 (RFC 3720), masked as
-        // ((crc >> 15) | (crc << 17)) + 0xa282ead8.
+        // ((crc >> 15) | (crc << 17)) + 0xa282ead8 = 0xc78ab0e5 (worked by hand).
         assert_eq!(crc32c::crc32c(b"123456789"), 0xe306_9283);
-        assert_eq!(masked_crc(b"123456789"), ((0xe306_9283u32 >> 15) | (0xe306_9283u32 << 17)).wrapping_add(0xa282_ead8));
+        assert_eq!(masked_crc(b"123456789"), 0xc78a_b0e5);
     }
 
     #[test]

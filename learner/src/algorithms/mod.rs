@@ -10,11 +10,11 @@
 //! - `td3`: twin critics, target policy smoothing, delayed actor and target updates;
 //! - `sac`: squashed Gaussian actor, twin critics, automatic entropy temperature;
 //! - `d4pg`: categorical critic, N-step returns (assembled by the actors);
-//! Each algorithm's settings are its own (`<algo>/config.rs`), read from the run config's section
-//! by `settings`.
-//!
 //! - `ppo`, `a2c`: the on-policy methods, a Gaussian actor and a value network (`actor_value`)
 //!   trained on the current policy's segments (`rollout`: GAE), `gaussian` their densities.
+//!
+//! Each algorithm's settings are its own (`<algo>/config.rs`), read from the run config's section
+//! by `settings`. Several runs of the DDPG family can be updated as one pack (`ddpg::pack`).
 
 pub mod a2c;
 pub mod actor_value;

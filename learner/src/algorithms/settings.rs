@@ -138,7 +138,7 @@ mod tests {
         let text = resolved.to_toml();
         assert!(text.contains("[td3]") && text.contains("policy_delay = 2") && text.contains("[acting]"), "{text}");
         assert_eq!(RunConfig::from_toml(&text, "x").unwrap(), resolved, "config.toml reads back the same");
-        assert_eq!(resolve(resolved.clone()).unwrap_err().to_string().contains("[acting] is computed"), true, "a resolved config is not resolved again");
+        assert!(resolve(resolved.clone()).unwrap_err().to_string().contains("[acting] is computed"), "a resolved config is not resolved again");
     }
 
     #[test]

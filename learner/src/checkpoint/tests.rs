@@ -247,7 +247,7 @@ fn partial_checkpoint_folders_are_never_listed_and_are_removed() {
     std::fs::create_dir_all(&partial).unwrap();
     std::fs::write(partial.join("actor.safetensors"), b"half").unwrap();
     assert!(list(&dir).unwrap().is_empty());
-    assert_eq!(retention::remove_partial(&dir).unwrap(), [partial.clone()]);
+    assert_eq!(retention::remove_partial(&dir).unwrap(), std::slice::from_ref(&partial));
     assert!(!partial.exists());
     assert!(retention::remove_partial(&dir).unwrap().is_empty());
     std::fs::remove_dir_all(&dir).unwrap();
