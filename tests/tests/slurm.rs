@@ -202,8 +202,8 @@ fn cancelled_and_killed_tasks_resume_from_their_checkpoints(cluster: &Cluster, d
     let said = text(&out);
     assert!(out.status.success(), "{said}");
     assert!(said.contains("2 to run") || said.contains("queued or running already") || said.contains("1 finished before"), "{said}");
-    for k in 0..2 {
-        let tries = attempts(&root.join("cut"), cells[k]);
+    for (k, cell) in cells.iter().enumerate().take(2) {
+        let tries = attempts(&root.join("cut"), cell);
         let last = tries.last().unwrap();
         assert!(last["resumed"] == true && last["ended"]["status"] == "finished", "cell {k}: {tries:?}");
         let steps: Vec<u64> = csv_rows(&run_dir(k).join("evals.csv")).iter().map(|r| r["env_steps"].parse().unwrap()).collect();

@@ -289,11 +289,11 @@ pub fn run_once(root: &Path, name: &str) -> Result<Ended> {
             let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(child.id() as i32), nix::sys::signal::Signal::SIGTERM);
             passed_on = true;
         }
-        if let (Some(task), false) = (&slurm, recorded_start) {
-            if dir.join("config.toml").exists() {
-                write_slurm_record(&dir, task, started, None)?;
-                recorded_start = true;
-            }
+        if let (Some(task), false) = (&slurm, recorded_start)
+            && dir.join("config.toml").exists()
+        {
+            write_slurm_record(&dir, task, started, None)?;
+            recorded_start = true;
         }
         std::thread::sleep(Duration::from_millis(200));
     };
@@ -301,10 +301,10 @@ pub fn run_once(root: &Path, name: &str) -> Result<Ended> {
     let ended_at = unix_now();
     let backend = slurm.as_ref().map_or_else(|| "local".to_string(), |t| format!("slurm {}_{} on {}", t.array_job_id, t.array_task_id, t.node));
     record(root, name, &Attempt { started, ended_at, resumed, backend, ended: how.clone() })?;
-    if let Some(task) = &slurm {
-        if dir.join("config.toml").exists() {
-            write_slurm_record(&dir, task, started, Some((ended_at, &how)))?;
-        }
+    if let Some(task) = &slurm
+        && dir.join("config.toml").exists()
+    {
+        write_slurm_record(&dir, task, started, Some((ended_at, &how)))?;
     }
     Ok(how)
 }

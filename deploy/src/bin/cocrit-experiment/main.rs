@@ -146,8 +146,11 @@ fn run_cell(args: RunCellArgs) -> Result<i32> {
     })
 }
 
+/// Cells by index: those to hand a backend, and those it need not run with their outcome.
+type Triage = (Vec<usize>, Vec<(usize, Outcome)>);
+
 /// The cells to hand a backend, and the outcome of those it need not run.
-fn triage(grid: &Grid, root: &Path, retry_failed: bool) -> Result<(Vec<usize>, Vec<(usize, Outcome)>)> {
+fn triage(grid: &Grid, root: &Path, retry_failed: bool) -> Result<Triage> {
     let mut pending = Vec::new();
     let mut settled = Vec::new();
     for (index, cell) in grid.cells.iter().enumerate() {

@@ -57,12 +57,12 @@ pub fn follow(backend: &mut dyn Backend, grid: &Grid, root: &Path, cells: &[usiz
             if task != Task::Ended {
                 // A task Slurm requeued runs again.
                 ended.remove(&index);
-            } else if !ended.contains_key(&index) {
+            } else if let std::collections::btree_map::Entry::Vacant(entry) = ended.entry(index) {
                 let how = ending(root, &grid.cells[index].name, since);
                 if let Ended::Failed(why) | Ended::CutOff(why) = &how {
                     eprintln!("cell {}: {}: {why}", grid.cells[index].name, if matches!(how, Ended::Failed(_)) { "failed" } else { "cut off" });
                 }
-                ended.insert(index, how);
+                entry.insert(how);
             }
         }
         let count = |t: Task| states.iter().filter(|(_, s)| *s == t).count();
