@@ -15,6 +15,7 @@
 //! the other steps to report it.
 
 pub mod config;
+pub mod pack;
 
 use super::twin_critics::{TwinCritics, TwinPasses};
 use super::{Algorithm, Checkpointed, standard_normal};

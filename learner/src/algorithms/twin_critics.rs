@@ -89,6 +89,12 @@ impl TwinCritics {
         first.expect("two critics")
     }
 
+    /// One Adam step of critic `i` along the gradients in its gradient buffer (a pack's
+    /// update writes them, see `td3::pack`).
+    pub fn descend(&mut self, i: usize) {
+        self.opts[i].step(&mut self.critics[i].mlp.flat);
+    }
+
     /// theta_i' <- tau theta_i + (1 - tau) theta_i' for both.
     pub fn soft_update(&mut self, tau: f64) {
         tch::no_grad(|| {

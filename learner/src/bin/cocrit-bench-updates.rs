@@ -8,9 +8,9 @@
 //!
 //! With `--json` it prints only the update rates, one JSON line per algorithm
 //! (`deploy/bench/updates.sh` sets them beside PyTorch's). With `--runs K` it times K runs of
-//! each DDPG-family algorithm updated as one pack (`algorithms::ddpg::pack`) against the same
-//! K runs updated one after another, in alternating rounds, and prints one JSON line per
-//! algorithm: run-updates/s both ways and their ratio.
+//! each algorithm (the DDPG family, td3) updated as one pack (`algorithms::ddpg::pack`,
+//! `algorithms::td3::pack`) against the same K runs updated one after another, in alternating
+//! rounds, and prints one JSON line per algorithm: run-updates/s both ways and their ratio.
 
 use anyhow::Result;
 use clap::Parser;
@@ -21,6 +21,9 @@ use cocrit_learner::q_max::QMax;
 use cocrit_learner::replay::ReplayBuffer;
 use cocrit_protocol::messages::TransitionRow;
 use cocrit_learner::replay::Batch;
+use cocrit_learner::algorithms::ddpg::{pack::DdpgPack, Ddpg};
+use cocrit_learner::algorithms::td3::{pack::Td3Pack, Td3};
+use cocrit_learner::figures::UpdateFigures;
 use cocrit_protocol::{Algo, LearnerDevice, RunConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -61,53 +64,105 @@ struct Args {
     /// Print one JSON line of updates/s per algorithm and nothing else
     #[arg(long)]
     json: bool,
-    /// Time K runs updated as one pack against K updated apart (DDPG family only)
+    /// Time K runs updated as one pack against K updated apart (the DDPG family and td3)
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=256))]
     runs: Option<u64>,
 }
 
-/// K runs of each DDPG-family algorithm in `args.algos` (default all four) as one pack against
-/// the same K runs updated one after another: run-updates/s both ways, in alternating rounds
-/// (the median of each side, and the median of the rounds' ratios), one JSON line each.
+/// One algorithm's K runs, updated two ways: as one pack, and one after another.
+trait PackBench {
+    fn packed(&mut self, batches: &[Vec<Batch>]) -> Vec<UpdateFigures>;
+    fn apart(&mut self, batches: &[Vec<Batch>]) -> Vec<UpdateFigures>;
+}
+
+/// K runs of a DDPG-family algorithm: a pack of K, and K more updated apart.
+struct DdpgPackBench {
+    packed: Vec<Ddpg>,
+    pack: DdpgPack,
+    apart: Vec<Ddpg>,
+    q_max: Vec<QMax>,
+}
+
+impl PackBench for DdpgPackBench {
+    fn packed(&mut self, batches: &[Vec<Batch>]) -> Vec<UpdateFigures> {
+        let lists: Vec<&[Batch]> = batches.iter().map(Vec::as_slice).collect();
+        self.pack.update(&mut self.packed.iter_mut().collect::<Vec<_>>(), &lists, &self.q_max)
+    }
+
+    fn apart(&mut self, batches: &[Vec<Batch>]) -> Vec<UpdateFigures> {
+        self.apart.iter_mut().zip(batches).zip(&self.q_max).map(|((run, b), q)| run.update(b, q)).collect()
+    }
+}
+
+/// K TD3 runs: a pack of K with a generator each, and K more updated apart.
+struct Td3PackBench {
+    packed: Vec<Td3>,
+    pack: Td3Pack,
+    apart: Vec<Td3>,
+    rngs: Vec<ChaCha8Rng>,
+}
+
+impl PackBench for Td3PackBench {
+    fn packed(&mut self, batches: &[Vec<Batch>]) -> Vec<UpdateFigures> {
+        let lists: Vec<&[Batch]> = batches.iter().map(Vec::as_slice).collect();
+        let mut rngs: Vec<&mut dyn rand::RngCore> = self.rngs.iter_mut().map(|r| r as &mut dyn rand::RngCore).collect();
+        self.pack.update(&mut self.packed.iter_mut().collect::<Vec<_>>(), &lists, &mut rngs)
+    }
+
+    fn apart(&mut self, batches: &[Vec<Batch>]) -> Vec<UpdateFigures> {
+        self.apart.iter_mut().zip(batches).zip(&mut self.rngs).map(|((run, b), rng)| run.update(b, &QMax::default(), rng)).collect()
+    }
+}
+
+/// The pack bench of `algo` for `runs` runs of `layout` with the default settings.
+fn pack_bench(algo: Algo, runs: usize, run_config: &RunConfig, layout: cocrit_protocol::ActorLayout, replay: &ReplayBuffer, q_max: QMax, device: Device) -> Result<Box<dyn PackBench>> {
+    let seeded = |seed: usize| tch::manual_seed(seed as i64);
+    if Algo::DDPG_FAMILY.contains(&algo) {
+        let settings = algorithms::ddpg::config::DdpgConfig::default();
+        let build = |seed: usize| {
+            seeded(seed);
+            let mut run = Ddpg::new(device, layout, &run_config.learner, &settings, algo)?;
+            run.recompute_baseline(replay);
+            Ok(run)
+        };
+        let (mut packed, apart) = ((0..runs).map(build).collect::<Result<Vec<_>>>()?, (0..runs).map(build).collect::<Result<Vec<_>>>()?);
+        let pack = DdpgPack::new(&mut packed.iter_mut().collect::<Vec<_>>())?;
+        return Ok(Box::new(DdpgPackBench { packed, pack, apart, q_max: vec![q_max; runs] }));
+    }
+    anyhow::ensure!(algo == Algo::Td3, "--runs packs the DDPG family and td3; {algo} is neither");
+    let settings = algorithms::td3::config::Td3Config::default();
+    let build = |seed: usize| {
+        seeded(seed);
+        Td3::new(device, layout, &run_config.learner, &settings)
+    };
+    let (mut packed, apart): (Vec<Td3>, Vec<Td3>) = ((0..runs).map(build).collect(), (0..runs).map(build).collect());
+    let pack = Td3Pack::new(&mut packed.iter_mut().collect::<Vec<_>>())?;
+    Ok(Box::new(Td3PackBench { packed, pack, apart, rngs: (0..runs as u64).map(ChaCha8Rng::seed_from_u64).collect() }))
+}
+
+/// K runs of each algorithm in `args.algos` (default the DDPG family's four; td3 too) as one
+/// pack against the same K runs updated one after another: run-updates/s both ways, in
+/// alternating rounds (the median of each side, and the median of the rounds' ratios), one JSON
+/// line each.
 fn bench_packs(args: &Args, runs: usize, run_config: &RunConfig, replay: &ReplayBuffer, q_max: QMax, device: Device, threads: usize) -> Result<()> {
     let algos = if args.algos.is_empty() { Algo::DDPG_FAMILY.to_vec() } else { args.algos.clone() };
     let spec = cocrit_envs::spec(&args.env)?;
     let layout = run_config.actor_layout(spec.obs_dim, spec.act_dim);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let batch_size = run_config.learner.batch_size;
-    let new_batches = || (0..runs).map(|_| vec![Batch::new(batch_size, spec.obs_dim, spec.act_dim, device)]).collect::<Vec<_>>();
-    let (mut batches, mut figures) = (new_batches(), cocrit_learner::figures::FigureLog::new(device));
+    let mut batches: Vec<Vec<Batch>> = (0..runs).map(|_| vec![Batch::new(batch_size, spec.obs_dim, spec.act_dim, device)]).collect();
+    let mut figures = cocrit_learner::figures::FigureLog::new(device);
     for algo in algos {
-        anyhow::ensure!(Algo::DDPG_FAMILY.contains(&algo), "--runs packs the DDPG family only ({}); {algo} is not one", Algo::DDPG_FAMILY.map(|a| a.name()).join(", "));
-        // The default settings, as the single-run rates above.
-        let settings = algorithms::ddpg::config::DdpgConfig::default();
-        let build = |seed: i64| {
-            tch::manual_seed(seed);
-            algorithms::ddpg::Ddpg::new(device, layout, &run_config.learner, &settings, algo)
-        };
-        let mut apart = (0..runs as i64).map(build).collect::<Result<Vec<_>>>()?;
-        let mut packed_runs = (0..runs as i64).map(build).collect::<Result<Vec<_>>>()?;
-        for run in apart.iter_mut().chain(packed_runs.iter_mut()) {
-            run.recompute_baseline(replay);
-        }
-        let mut packed_runs: Vec<&mut algorithms::ddpg::Ddpg> = packed_runs.iter_mut().collect();
-        let mut pack = algorithms::ddpg::pack::DdpgPack::new(&mut packed_runs)?;
-        let q_maxes = vec![q_max; runs];
+        let mut bench = pack_bench(algo, runs, run_config, layout, replay, q_max, device)?;
         let mut time = |packed: bool, updates: usize| {
             let t0 = Instant::now();
             for k in 0..updates {
                 for run_batches in batches.iter_mut() {
                     replay.sample_into(&mut run_batches[0], &mut rng);
                 }
-                if packed {
-                    let lists: Vec<&[Batch]> = batches.iter().map(Vec::as_slice).collect();
-                    for f in pack.update(&mut packed_runs, &lists, &q_maxes) {
-                        figures.record(&f);
-                    }
-                } else {
-                    for (run, run_batches) in apart.iter_mut().zip(&batches) {
-                        figures.record(&run.update(run_batches, &q_max));
-                    }
+                let out = if packed { bench.packed(&batches) } else { bench.apart(&batches) };
+                for f in &out {
+                    figures.record(f);
                 }
                 if k % 200 == 199 || k + 1 == updates {
                     figures.read();

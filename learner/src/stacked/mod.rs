@@ -3,10 +3,11 @@
 //! (its `FlatParameters` are moved into it, so its optimizer, soft updates, weights broadcast
 //! and checkpoints work on it as on a network alone), and each layer's weights of the K runs
 //! are one [K, out, in] view of it, the layers `backprop`'s passes run through with batched
-//! matrix products. The gradients likewise.
+//! matrix products. The gradients likewise; and the K runs' minibatches, stacked.
 
 use crate::backprop::Layers;
 use crate::networks::Mlp;
+use crate::replay::Batch;
 use tch::{Device, Kind, Tensor};
 
 /// The values or gradients of one layer of the K networks: weights [K, out, in], biases.
@@ -97,6 +98,39 @@ impl Layers for Stack {
 
     fn device(&self) -> Device {
         self.values.device()
+    }
+}
+
+/// The K runs' batches of one critic step, stacked: [K, rows, cols] per field.
+pub struct StackedBatch {
+    pub obs: Tensor,
+    pub action: Tensor,
+    pub reward: Tensor,
+    pub terminated: Tensor,
+    pub next_obs: Tensor,
+    /// [obs; next_obs] per run, [K, 2 rows, obs] (the compatible critic's target-actor pass).
+    pub states: Tensor,
+}
+
+impl StackedBatch {
+    pub fn new(runs: usize, rows: usize, obs_dim: i64, act_dim: i64, device: Device) -> Self {
+        let buffer = |rows: usize, cols: i64| Tensor::zeros([runs as i64, rows as i64, cols], (Kind::Float, device));
+        Self { obs: buffer(rows, obs_dim), action: buffer(rows, act_dim), reward: buffer(rows, 1), terminated: buffer(rows, 1), next_obs: buffer(rows, obs_dim), states: buffer(2 * rows, obs_dim) }
+    }
+
+    /// Copies run k's batch into row k of every field (`states` only `with_states`).
+    pub fn fill(&self, batches: &[&Batch], with_states: bool) {
+        let stack = |out: &Tensor, field: fn(&Batch) -> &Tensor| {
+            let _ = Tensor::stack_out(out, &batches.iter().map(|b| field(b)).collect::<Vec<_>>(), 0);
+        };
+        stack(&self.obs, |b| &b.obs);
+        stack(&self.action, |b| &b.action);
+        stack(&self.reward, |b| &b.reward);
+        stack(&self.terminated, |b| &b.terminated);
+        stack(&self.next_obs, |b| &b.next_obs);
+        if with_states {
+            stack(&self.states, |b| &b.states);
+        }
     }
 }
 

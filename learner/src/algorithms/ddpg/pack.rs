@@ -18,43 +18,10 @@ use crate::figures::UpdateFigures;
 use crate::networks::{ActorNet, CriticNet};
 use crate::q_max::QMax;
 use crate::replay::Batch;
-use crate::stacked::Stack;
+use crate::stacked::{Stack, StackedBatch};
 use anyhow::Result;
 use cocrit_protocol::Algo;
-use tch::{Device, Kind, Tensor};
-
-/// The K runs' batches of one critic step, stacked: [K, rows, cols] per field.
-struct StackedBatch {
-    obs: Tensor,
-    action: Tensor,
-    reward: Tensor,
-    terminated: Tensor,
-    next_obs: Tensor,
-    /// [obs; next_obs] per run, [K, 2 rows, obs] (the compatible critic's target-actor pass).
-    states: Tensor,
-}
-
-impl StackedBatch {
-    fn new(runs: usize, rows: usize, obs_dim: i64, act_dim: i64, device: Device) -> Self {
-        let buffer = |rows: usize, cols: i64| Tensor::zeros([runs as i64, rows as i64, cols], (Kind::Float, device));
-        Self { obs: buffer(rows, obs_dim), action: buffer(rows, act_dim), reward: buffer(rows, 1), terminated: buffer(rows, 1), next_obs: buffer(rows, obs_dim), states: buffer(2 * rows, obs_dim) }
-    }
-
-    /// Copies run k's batch into row k of every field.
-    fn fill(&self, batches: &[&Batch], compatible: bool) {
-        let stack = |out: &Tensor, field: fn(&Batch) -> &Tensor| {
-            let _ = Tensor::stack_out(out, &batches.iter().map(|b| field(b)).collect::<Vec<_>>(), 0);
-        };
-        stack(&self.obs, |b| &b.obs);
-        stack(&self.action, |b| &b.action);
-        stack(&self.reward, |b| &b.reward);
-        stack(&self.terminated, |b| &b.terminated);
-        stack(&self.next_obs, |b| &b.next_obs);
-        if compatible {
-            stack(&self.states, |b| &b.states);
-        }
-    }
-}
+use tch::{Kind, Tensor};
 
 /// The buffers of a pack's update, for batches of one size (see `Ddpg`'s `Passes`).
 struct StackedPasses {
@@ -250,6 +217,7 @@ mod tests {
     use crate::figures::{FigureLog, PeriodFigures};
     use cocrit_protocol::config::LearnerSection;
     use cocrit_protocol::{ActorLayout, EpisodeSummary};
+    use tch::Device;
 
     /// Run k of three that differ in every setting a pack may hold apart: their networks'
     /// starts, gamma, tau, learning rates, the compatible critic's lambda and baseline.
