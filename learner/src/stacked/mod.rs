@@ -118,6 +118,16 @@ impl StackedBatch {
         Self { obs: buffer(rows, obs_dim), action: buffer(rows, act_dim), reward: buffer(rows, 1), terminated: buffer(rows, 1), next_obs: buffer(rows, obs_dim), states: buffer(2 * rows, obs_dim) }
     }
 
+    /// The critic steps and rows of an update's batches (`batches[k]`: run k's, one per critic
+    /// step): every run the same number of steps, every batch one size.
+    pub fn shape_of(batches: &[&[Batch]]) -> (usize, usize) {
+        let steps = batches[0].len();
+        assert!(steps > 0 && batches.iter().all(|b| b.len() == steps), "every run of the pack takes the same number of critic steps");
+        let rows = batches[0][0].size();
+        assert!(batches.iter().flat_map(|b| b.iter()).all(|b| b.size() == rows), "every batch of an update has one size");
+        (steps, rows)
+    }
+
     /// Copies run k's batch into row k of every field (`states` only `with_states`).
     pub fn fill(&self, batches: &[&Batch], with_states: bool) {
         let stack = |out: &Tensor, field: fn(&Batch) -> &Tensor| {

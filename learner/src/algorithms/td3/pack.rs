@@ -116,10 +116,7 @@ impl Td3Pack {
     pub fn update(&mut self, runs: &mut [&mut Td3], batches: &[&[Batch]], rngs: &mut [&mut dyn rand::RngCore]) -> Vec<UpdateFigures> {
         assert!(self.holds(runs), "the pack's own runs, in its order");
         assert!(batches.len() == runs.len() && rngs.len() == runs.len(), "one list of batches and one generator per run of the pack");
-        let steps = batches[0].len();
-        assert!(steps > 0 && batches.iter().all(|b| b.len() == steps), "every run of the pack takes the same number of critic steps");
-        let rows = batches[0][0].size();
-        assert!(batches.iter().flat_map(|b| b.iter()).all(|b| b.size() == rows), "every batch of an update has one size");
+        let (steps, rows) = StackedBatch::shape_of(batches);
         self.ensure_passes(rows);
         let act_dim = batches[0][0].action.size()[1];
         tch::no_grad(|| {
