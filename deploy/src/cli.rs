@@ -1,5 +1,6 @@
-//! The launcher's flags, the TOML config they override, and the resolved run plan:
-//! validated config, actor count, and a fresh run dir with `config.toml` written into it.
+//! The launcher's flags, the TOML config they override, and the resolved launch: each run's
+//! plan (validated config, actor count, and a fresh run dir with `config.toml` written into
+//! it), one run or a pack of them (`--seeds`, `--sweep`; see `crate::pack`).
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
@@ -8,7 +9,7 @@ use cocrit_protocol::messages::TransitionRow;
 use cocrit_protocol::shm_budget::{self, RunSizes};
 use cocrit_protocol::shm_fault;
 use cocrit_learner::algorithms::settings;
-use cocrit_learner::checkpoint::{WrittenFor, resume};
+use cocrit_learner::checkpoint::{self, WrittenFor, resume};
 use cocrit_learner::config_file;
 use cocrit_protocol::{Algo, EnvShape, LearnerDevice, RunConfig};
 use std::path::{Path, PathBuf};
@@ -40,9 +41,19 @@ pub struct Args {
     /// Seed of the run [default: 0]
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Run directory; must not exist yet [default: runs/<env>-<algo>-s<seed>-<time>]
+    /// Run directory; must not exist yet (of a pack: its parent, holding a dir per run)
+    /// [default: runs/<env>-<algo>-s<seed>-<time>, a pack's runs/<env>-<algo>-pack-<time>]
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
+    /// Train these seeds as one pack: one learner process updates them together, each run with
+    /// its own actors, evaluator and run dir (`s<seed>`) under --run-dir; a list and ranges,
+    /// e.g. 0-4 or 0,2,5-7
+    #[arg(long, value_name = "SEEDS", conflicts_with = "seed")]
+    pub seeds: Option<String>,
+    /// Train one run per value of a float field of [learner], [actor] or the algorithm's section
+    /// as one pack (with --seeds, every seed of every value), e.g. ddpg.compat_lambda=0.1,0.3,1
+    #[arg(long, value_name = "FIELD=V1,V2,...")]
+    pub sweep: Option<String>,
     /// Env steps of uniform random actions before the first update [default: 10000]
     #[arg(long)]
     pub warmup: Option<u64>,
@@ -68,11 +79,11 @@ pub struct Args {
     pub config: Option<PathBuf>,
     /// Continue the run in RUN_DIR from its newest valid checkpoint (its config.toml is used;
     /// no other flag may be given)
-    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["env", "gym_env", "gym_module", "algo", "actors", "steps", "seed", "run_dir", "warmup", "eval_every", "eval_episodes", "checkpoint_every", "lockstep", "device", "config", "resume_from_scratch"])]
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["env", "gym_env", "gym_module", "algo", "actors", "steps", "seed", "run_dir", "warmup", "eval_every", "eval_episodes", "checkpoint_every", "lockstep", "device", "config", "resume_from_scratch", "seeds", "sweep"])]
     pub resume: Option<PathBuf>,
     /// Start the run in RUN_DIR over with its config.toml, when it has no checkpoint to resume
     /// from: the run dir as it is is kept, renamed RUN_DIR.before-<time> (no other flag may be given)
-    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["env", "gym_env", "gym_module", "algo", "actors", "steps", "seed", "run_dir", "warmup", "eval_every", "eval_episodes", "checkpoint_every", "lockstep", "device", "config"])]
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["env", "gym_env", "gym_module", "algo", "actors", "steps", "seed", "run_dir", "warmup", "eval_every", "eval_episodes", "checkpoint_every", "lockstep", "device", "config", "seeds", "sweep"])]
     pub resume_from_scratch: Option<PathBuf>,
     /// Also take actors on other hosts (`deploy/actors.sh --connect ENDPOINT --run NAME`): the
     /// Zenoh endpoint to listen on, e.g. tls/0.0.0.0:7447 [default: this host's actors only]
@@ -107,11 +118,56 @@ pub struct Plan {
     pub listen: Option<Listen>,
 }
 
+/// What a launch starts: one run, or a pack of runs that one learner process trains.
+#[derive(Debug, Clone)]
+pub struct Launch {
+    /// The runs, in pack order (one for a single run).
+    pub runs: Vec<Plan>,
+    /// A pack's parent dir (its `pack.json`, the learner's log); None for a single run.
+    pub pack_dir: Option<PathBuf>,
+}
+
+impl Launch {
+    fn single(plan: Plan) -> Self {
+        Self { runs: vec![plan], pack_dir: None }
+    }
+
+    /// Whether the runs continue from their checkpoints.
+    pub fn resume(&self) -> bool {
+        self.runs.iter().any(|p| p.resume)
+    }
+
+    /// The dirs this launch made (removed again when it is refused before anything starts).
+    pub fn made_dirs(&self) -> Vec<PathBuf> {
+        match &self.pack_dir {
+            Some(parent) => vec![parent.clone()],
+            None => self.runs.iter().map(|p| p.run_dir.clone()).collect(),
+        }
+    }
+
+    /// The dir of the launch's own files: the pack's parent, or the run's dir.
+    pub fn home(&self) -> &Path {
+        self.pack_dir.as_deref().unwrap_or(&self.runs[0].run_dir)
+    }
+}
+
 impl Args {
-    /// Merges config file and flags, validates, and creates the run dir with its config.
-    pub fn resolve(&self) -> Result<Plan> {
-        let listen = self.listen_plan()?;
+    /// Merges config file and flags, validates, and creates the run dir(s) with their config.
+    pub fn resolve(&self) -> Result<Launch> {
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if let Some(parent) = &self.resume
+            && let Some(names) = crate::pack::read_pack_file(parent)?
+        {
+            return resume_pack(parent, &names, cores);
+        }
+        if self.seeds.is_some() || self.sweep.is_some() {
+            return self.fresh_pack(cores);
+        }
+        self.resolve_single(cores).map(Launch::single)
+    }
+
+    fn resolve_single(&self, cores: usize) -> Result<Plan> {
+        let listen = self.listen_plan()?;
         if let Some(run_dir) = &self.resume {
             if crate::ownership::is_held(run_dir) {
                 bail!("{}", crate::ownership::in_use(run_dir));
@@ -126,6 +182,9 @@ impl Args {
             return Ok(Plan { config: resumed.config, actors, run_dir: run_dir.clone(), resume: true, listen });
         }
         if let Some(run_dir) = &self.resume_from_scratch {
+            if crate::pack::read_pack_file(run_dir)?.is_some() {
+                bail!("{} is a pack's dir: --resume-from-scratch starts one run over (a run dir of the pack, e.g. {}), and --resume {} continues the pack", run_dir.display(), run_dir.join("s0").display(), run_dir.display());
+            }
             if crate::ownership::is_held(run_dir) {
                 bail!("{}", crate::ownership::in_use(run_dir));
             }
@@ -225,6 +284,56 @@ impl Args {
         Ok(settings::resolve(config)?)
     }
 
+    /// A new pack: its runs' configs from the flags, `auto` actors shared out between the runs,
+    /// the parent dir with its `pack.json` and a run dir per run.
+    fn fresh_pack(&self, cores: usize) -> Result<Launch> {
+        if self.listen.is_some() {
+            bail!("--listen takes actors on other hosts for one run; a pack (--seeds, --sweep) runs on this host only");
+        }
+        let seeds = self.seeds.as_deref().map(crate::pack::parse_seeds).transpose()?;
+        let sweep = self.sweep.as_deref().map(crate::pack::Sweep::parse).transpose()?;
+        let base = self.fresh_config()?;
+        let members = crate::pack::members(&base, seeds.as_deref(), sweep.as_ref())?;
+        let k = members.len();
+        // `auto`: the cores but the learner's, shared out between the runs (at least one each).
+        let actors = match base.run.actors {
+            ActorCount::Auto => (cores.saturating_sub(1) / k).max(1),
+            ActorCount::Fixed(n) => n,
+        };
+        for (_, config) in &members {
+            check_replay_memory(config, available_memory().map(|bytes| bytes / k as u64)).context(format!("{k} runs' buffers in one learner"))?;
+        }
+        check_shared_memory(&base, actors * k, shm_fault::space(shm_fault::SHM_DIR).map(|(free, _)| free)).context(format!("{k} runs with {actors} actor(s) each"))?;
+        let parent = self.run_dir.clone().unwrap_or_else(|| {
+            let stamp = chrono::Local::now().format("%Y%m%d-%H%M%S");
+            PathBuf::from("runs").join(format!("{}-{}-pack-{stamp}", base.run.env.replace('/', "_"), base.run.algo))
+        });
+        if parent.exists() {
+            bail!("run dir {} already exists; pick a new --run-dir (a run never overwrites another)", parent.display());
+        }
+        std::fs::create_dir_all(parent.join("logs")).with_context(|| format!("creating {}", parent.display()))?;
+        let made = (|| -> Result<Vec<Plan>> {
+            let names: Vec<String> = members.iter().map(|(name, _)| name.clone()).collect();
+            crate::pack::write_pack_file(&parent, &names)?;
+            members
+                .into_iter()
+                .map(|(name, mut config)| {
+                    config.run.actors = ActorCount::Fixed(actors);
+                    let run_dir = parent.join(name);
+                    create_run_dir(&run_dir, &config)?;
+                    Ok(Plan { config, actors, run_dir, resume: false, listen: None })
+                })
+                .collect()
+        })();
+        match made {
+            Ok(runs) => Ok(Launch { runs, pack_dir: Some(parent) }),
+            Err(e) => {
+                let _ = std::fs::remove_dir_all(&parent);
+                Err(e)
+            }
+        }
+    }
+
     fn listen_plan(&self) -> Result<Option<Listen>> {
         let Some(endpoint) = &self.listen else { return Ok(None) };
         if self.certs.is_none() && !self.insecure {
@@ -232,6 +341,40 @@ impl Args {
         }
         Ok(Some(Listen { endpoint: endpoint.clone(), certs: self.certs.clone() }))
     }
+}
+
+/// `--resume PARENT` of a pack: every run of it, each continuing from its newest valid
+/// checkpoint (a run cut off before its first starts afresh from its config).
+fn resume_pack(parent: &Path, names: &[String], cores: usize) -> Result<Launch> {
+    if crate::ownership::is_held(parent) {
+        bail!("{}", crate::ownership::in_use(parent));
+    }
+    let mut runs = Vec::with_capacity(names.len());
+    for name in names {
+        let run_dir = parent.join(name);
+        if crate::ownership::is_held(&run_dir) {
+            bail!("{}", crate::ownership::in_use(&run_dir));
+        }
+        if crate::pack::completed(&run_dir) {
+            eprintln!("{}: finished (its summary says completed); the pack's other runs go on", run_dir.display());
+            continue;
+        }
+        let resumed = resumed_config(&run_dir).with_context(|| format!("the pack's run {name}"))?;
+        if !checkpoint::list(&run_dir)?.is_empty() {
+            let env = env_spec(&resumed.config)?;
+            resume::resume_point(&run_dir, &WrittenFor::of(&resumed.config, &env)).with_context(|| format!("the pack's run {name}"))?;
+        }
+        check_replay_memory(&resumed.config, available_memory().map(|bytes| bytes / names.len() as u64))?;
+        resumed.rewrite_if_changed(&run_dir)?;
+        let actors = resumed.config.run.actors.resolve(cores);
+        runs.push(Plan { config: resumed.config, actors, run_dir, resume: true, listen: None });
+    }
+    if runs.is_empty() {
+        bail!("every run of the pack in {} has finished: nothing to resume", parent.display());
+    }
+    let configs: Vec<(PathBuf, RunConfig)> = runs.iter().map(|p| (p.run_dir.clone(), p.config.clone())).collect();
+    cocrit_learner::shell::pack::check(&configs)?;
+    Ok(Launch { runs, pack_dir: Some(parent.to_path_buf()) })
 }
 
 /// A new run dir with its `logs/` and `config.toml`; on a failure, nothing is left of it.
@@ -447,7 +590,7 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let cfg = dir.join("c.toml");
         std::fs::write(&cfg, "[run]\nsteps = 5000\nwarmup = 1000\n[d4pg]\nn_step = 3\n").unwrap();
-        let plan = args(&["--config", cfg.to_str().unwrap(), "--algo", "d4pg", "--run-dir", dir.join("d4pg").to_str().unwrap()]).resolve().unwrap();
+        let plan = args(&["--config", cfg.to_str().unwrap(), "--algo", "d4pg", "--run-dir", dir.join("d4pg").to_str().unwrap()]).resolve().unwrap().runs.remove(0);
         let written = std::fs::read_to_string(dir.join("d4pg/config.toml")).unwrap();
         assert!(written.contains("[d4pg]") && written.contains("atoms = 51") && written.contains("[acting]"), "{written}");
         assert_eq!(plan.config.acting().unwrap().n_step, 3, "the actors' N comes from [d4pg]");
@@ -490,16 +633,18 @@ mod tests {
         let run_dir = dir.join("run");
         let plan = args(&["--config", cfg.to_str().unwrap(), "--seed", "9", "--actors", "2", "--run-dir", run_dir.to_str().unwrap()])
             .resolve()
-            .unwrap();
+            .unwrap()
+            .runs
+            .remove(0);
         assert_eq!(plan.config.run.steps, 5000);
         assert_eq!(plan.config.run.seed, 9);
         assert_eq!(plan.config.learner.batch_size, 64);
         assert_eq!(plan.actors, 2);
         let written = RunConfig::from_file(&run_dir.join("config.toml")).unwrap();
         assert_eq!(written, plan.config);
-        let on_cuda = args(&["--device", "cuda", "--run-dir", dir.join("cuda").to_str().unwrap()]).resolve().unwrap();
+        let on_cuda = args(&["--device", "cuda", "--run-dir", dir.join("cuda").to_str().unwrap()]).resolve().unwrap().runs.remove(0);
         assert_eq!(on_cuda.config.learner.device, LearnerDevice::Cuda, "the launcher only records it; the learner checks for a GPU");
-        let lockstep = args(&["--lockstep", "--run-dir", dir.join("lockstep").to_str().unwrap()]).resolve().unwrap();
+        let lockstep = args(&["--lockstep", "--run-dir", dir.join("lockstep").to_str().unwrap()]).resolve().unwrap().runs.remove(0);
         assert!(lockstep.config.run.lockstep);
         assert_eq!(lockstep.actors, 1, "--lockstep implies one actor");
         let again = args(&["--run-dir", run_dir.to_str().unwrap()]).resolve().unwrap_err().to_string();

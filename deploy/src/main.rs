@@ -1,5 +1,6 @@
 //! `cocrit-launch`: resolves a run's configuration, creates its run dir, and starts and
-//! supervises its processes (one learner, N actors, one evaluator) until the learner finishes.
+//! supervises its processes (one learner, N actors, one evaluator) until the learner finishes;
+//! or, with `--seeds`/`--sweep`, the same for a pack of runs that one learner trains.
 //! `deploy/launch.sh` builds the binaries and runs this. A run refused before anything starts
 //! (bad flags or config, no checkpoint to resume, too little memory or shared memory) exits with
 //! status 2 and one line naming the cause, and leaves no new run dir behind.
@@ -16,17 +17,21 @@ fn refuse(e: anyhow::Error) -> ! {
 fn main() {
     cocrit_protocol::logging::init();
     let args = cli::Args::parse();
-    let plan = args.resolve().unwrap_or_else(|e| refuse(e));
-    let lock = ownership::RunLock::acquire(&plan.run_dir).unwrap_or_else(|e| refuse(e));
+    let launch = args.resolve().unwrap_or_else(|e| refuse(e));
+    // Every run dir's lock, and a pack's parent's.
+    let dirs = launch.pack_dir.iter().chain(launch.runs.iter().map(|p| &p.run_dir));
+    let locks: Vec<ownership::RunLock> = dirs.map(|dir| ownership::RunLock::acquire(dir)).collect::<Result<_, _>>().unwrap_or_else(|e| refuse(e));
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap_or_else(|e| refuse(e.into()));
     let code = runtime.block_on(async {
-        let prepared = supervisor::prepare(&plan).await;
+        let prepared = supervisor::prepare(&launch).await;
         match prepared {
-            Ok(prepared) => supervisor::supervise(plan, prepared, &lock).await,
+            Ok(prepared) => supervisor::supervise(launch, prepared, &locks).await,
             Err(e) => {
-                if !plan.resume {
-                    // The run dir this launch made holds nothing but its config yet.
-                    let _ = std::fs::remove_dir_all(&plan.run_dir);
+                if !launch.resume() {
+                    // The run dirs this launch made hold nothing but their configs yet.
+                    for dir in launch.made_dirs() {
+                        let _ = std::fs::remove_dir_all(dir);
+                    }
                 }
                 refuse(e)
             }

@@ -1,6 +1,8 @@
-//! The supervisor: starts the learner, the actors and the evaluator of a plan, restarts an
-//! actor or the evaluator that dies, stops everything when the learner finishes or on
-//! Ctrl-C/SIGTERM, and cleans the run's shared memory.
+//! The supervisor: starts the learner, the actors and the evaluator of a launch (one run, or
+//! each run of a pack, whose one learner trains them all), restarts an actor or the evaluator
+//! that dies, stops everything when the learner finishes or on Ctrl-C/SIGTERM, and cleans the
+//! runs' shared memory. A run of a pack that ends before the others (its summary is written)
+//! has its actors and evaluator stopped while the others go on.
 //!
 //! A learner that dies is restarted from the run's newest checkpoint with a new learner epoch;
 //! the actors keep running and pick up the new learner's weights. Restart counts and the
@@ -14,7 +16,7 @@
 //! restart path cleans the same way before the successor opens its services. Both count the
 //! nodes they removed (`dead_nodes_cleaned` in supervisor.json and summary.json).
 
-use crate::cli::Plan;
+use crate::cli::{Launch, Plan};
 use crate::ownership::RunLock;
 use anyhow::{Context, Result, bail};
 use cocrit_protocol::RunNamespace;
@@ -35,13 +37,13 @@ use tokio::process::Command;
 use tokio::signal::unix::{SignalKind, signal};
 use tokio::sync::mpsc;
 
-/// A process of the run.
+/// A process of the launch: the learner, or one of a run's (its index in the launch).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 enum Role {
     Learner,
-    Actor(u32),
-    Evaluator,
-    /// The bridge to remote actor hosts (`--listen`).
+    Actor { run: usize, id: u32 },
+    Evaluator(usize),
+    /// The bridge to remote actor hosts (`--listen`; a single run's).
     Gateway,
 }
 
@@ -49,9 +51,18 @@ impl Role {
     fn log_name(self) -> String {
         match self {
             Role::Learner => "learner".into(),
-            Role::Actor(i) => format!("actor-{i}"),
-            Role::Evaluator => "evaluator".into(),
+            Role::Actor { id, .. } => format!("actor-{id}"),
+            Role::Evaluator(_) => "evaluator".into(),
             Role::Gateway => "gateway".into(),
+        }
+    }
+
+    /// The run whose process it is (None: the learner's, of every run).
+    fn run(self) -> Option<usize> {
+        match self {
+            Role::Learner => None,
+            Role::Actor { run, .. } | Role::Evaluator(run) => Some(run),
+            Role::Gateway => Some(0),
         }
     }
 }
@@ -74,12 +85,30 @@ struct Exit {
     lived: Duration,
 }
 
-struct Supervisor {
+/// A run of the launch as the supervisor keeps it.
+struct Run {
     plan: Plan,
-    /// The run dir's lock, which the learner holds too (see `ownership`).
-    lock_fd: std::os::fd::RawFd,
     /// The run namespace of `plan.run_dir`.
     namespace: RunNamespace,
+    counts: Counts,
+    /// When the launch started, the run's summary.json's time (a former attempt's), if any.
+    former_summary: Option<std::time::SystemTime>,
+    /// A run of a pack whose summary came while others train: its processes are stopped.
+    ended: bool,
+}
+
+impl Run {
+    fn summary_time(&self) -> Option<std::time::SystemTime> {
+        std::fs::metadata(self.plan.run_dir.join("summary.json")).and_then(|m| m.modified()).ok()
+    }
+}
+
+struct Supervisor {
+    runs: Vec<Run>,
+    /// A pack's parent dir (the learner's log); None for a single run.
+    pack_dir: Option<PathBuf>,
+    /// The run dirs' locks, which the learner holds too (see `ownership`).
+    lock_fds: Vec<std::os::fd::RawFd>,
     bin_dir: PathBuf,
     /// The run's env is a Gymnasium env: actors and evaluator are Python processes.
     python: bool,
@@ -88,17 +117,14 @@ struct Supervisor {
     incarnations: HashMap<Role, u32>,
     /// When a process that died is started again, and when the run stops instead.
     restart_rule: RestartRule<Role>,
-    actor_restarts: u64,
-    evaluator_restarts: u64,
-    gateway_restarts: u64,
+    /// Of the one learner, kept in every run's counts.
     learner_restarts: u64,
     learner_epoch: u32,
-    /// Dead iceoryx2 nodes of the run found and removed.
-    dead_nodes_cleaned: u64,
 }
 
-/// The restart counts and learner epoch kept in `supervisor.json`.
-#[derive(Debug, Default, serde::Deserialize)]
+/// The restart counts and learner epoch kept in `supervisor.json` (with the dead iceoryx2
+/// nodes of the run found and removed).
+#[derive(Debug, Default, Clone, serde::Deserialize)]
 struct Counts {
     #[serde(default)]
     actor_restarts: u64,
@@ -120,36 +146,42 @@ impl Counts {
     }
 }
 
-/// What the checks before a start found: where the binaries are and the run's namespace.
+/// What the checks before a start found: where the binaries are and the runs' namespaces.
 pub struct Prepared {
     bin_dir: PathBuf,
-    namespace: RunNamespace,
+    namespaces: Vec<RunNamespace>,
 }
 
-/// The checks before anything starts: the binaries are there, the run's stale shared memory
-/// is removed, and what the run needs of /dev/shm is free.
-pub async fn prepare(plan: &Plan) -> Result<Prepared> {
+/// The checks before anything starts: the binaries are there, the runs' stale shared memory
+/// is removed, and what the runs need of /dev/shm is free.
+pub async fn prepare(launch: &Launch) -> Result<Prepared> {
     let exe = std::env::current_exe().context("locating the launcher binary")?;
     let bin_dir = exe.parent().context("launcher binary has no folder")?.to_path_buf();
-    let gateway = plan.listen.as_ref().map(|_| "cocrit-gateway");
+    let gateway = launch.runs.iter().any(|p| p.listen.is_some()).then_some("cocrit-gateway");
     for bin in ["cocrit-learner", "cocrit-actor"].into_iter().chain(gateway) {
         if !bin_dir.join(bin).exists() {
             bail!("{} not found next to the launcher; build the workspace first (deploy/launch.sh does)", bin);
         }
     }
-    let namespace = RunNamespace::for_run_dir(&plan.run_dir)?;
-    let cleaned = clean_dead_nodes(&namespace)?;
-    if !cleaned.is_empty() {
-        tracing::info!(?cleaned, "removed stale shared memory of this run");
+    let mut namespaces = Vec::with_capacity(launch.runs.len());
+    for plan in &launch.runs {
+        let namespace = RunNamespace::for_run_dir(&plan.run_dir)?;
+        let cleaned = clean_dead_nodes(&namespace)?;
+        if !cleaned.is_empty() {
+            tracing::info!(run_dir = %plan.run_dir.display(), ?cleaned, "removed stale shared memory of this run");
+        }
+        namespaces.push(namespace);
     }
     // After the clean-up, which may have freed some of it.
-    crate::cli::check_shared_memory(&plan.config, plan.actors, shm_fault::space(shm_fault::SHM_DIR).map(|(free, _)| free))?;
-    Ok(Prepared { bin_dir, namespace })
+    let plan = &launch.runs[0];
+    let actors = launch.runs.iter().map(|p| p.actors).sum();
+    crate::cli::check_shared_memory(&plan.config, actors, shm_fault::space(shm_fault::SHM_DIR).map(|(free, _)| free))?;
+    Ok(Prepared { bin_dir, namespaces })
 }
 
-/// Runs the plan to its end; returns the launcher's exit code.
-pub async fn supervise(plan: Plan, prepared: Prepared, lock: &RunLock) -> i32 {
-    match run(plan, prepared, lock).await {
+/// Runs the launch to its end; returns the launcher's exit code.
+pub async fn supervise(launch: Launch, prepared: Prepared, locks: &[RunLock]) -> i32 {
+    match run(launch, prepared, locks).await {
         Ok(code) => code,
         Err(e) => {
             tracing::error!("{e:#}");
@@ -158,45 +190,59 @@ pub async fn supervise(plan: Plan, prepared: Prepared, lock: &RunLock) -> i32 {
     }
 }
 
-async fn run(plan: Plan, prepared: Prepared, lock: &RunLock) -> Result<i32> {
-    let Prepared { bin_dir, namespace } = prepared;
-    tracing::info!(run_dir = %plan.run_dir.display(), env = %plan.config.run.env, algo = %plan.config.run.algo, actors = plan.actors, "starting run");
+async fn run(launch: Launch, prepared: Prepared, locks: &[RunLock]) -> Result<i32> {
+    let Prepared { bin_dir, namespaces } = prepared;
+    let first = &launch.runs[0];
+    match &launch.pack_dir {
+        None => tracing::info!(run_dir = %first.run_dir.display(), env = %first.config.run.env, algo = %first.config.run.algo, actors = first.actors, "starting run"),
+        Some(parent) => tracing::info!(pack = %parent.display(), runs = launch.runs.len(), env = %first.config.run.env, algo = %first.config.run.algo, actors_per_run = first.actors, "starting a pack of runs in one learner"),
+    }
 
     let (tx, mut rx) = mpsc::unbounded_channel();
     // A resumed run continues its counts and starts a new learner epoch.
-    let counts = if plan.resume { Counts::read(&plan.run_dir) } else { Counts::default() };
+    let runs: Vec<Run> = launch
+        .runs
+        .into_iter()
+        .zip(namespaces)
+        .map(|(plan, namespace)| {
+            let counts = if plan.resume { Counts::read(&plan.run_dir) } else { Counts::default() };
+            let mut run = Run { plan, namespace, counts, former_summary: None, ended: false };
+            run.former_summary = run.summary_time();
+            run
+        })
+        .collect();
+    let learner_restarts = runs.iter().map(|r| r.counts.learner_restarts).max().unwrap_or(0);
+    let learner_epoch = runs.iter().map(|r| r.counts.learner_epoch).max().unwrap_or(0) + 1;
     let mut sup = Supervisor {
-        python: plan.config.gym.is_some(),
-        plan,
-        lock_fd: lock.raw_fd(),
-        namespace: namespace.clone(),
+        python: runs[0].plan.config.gym.is_some(),
+        runs,
+        pack_dir: launch.pack_dir,
+        lock_fds: locks.iter().map(RunLock::raw_fd).collect(),
         bin_dir,
         exits: tx,
         live: HashMap::new(),
         incarnations: HashMap::new(),
         restart_rule: RestartRule::default(),
-        actor_restarts: counts.actor_restarts,
-        evaluator_restarts: counts.evaluator_restarts,
-        gateway_restarts: counts.gateway_restarts,
-        learner_restarts: counts.learner_restarts,
-        learner_epoch: counts.learner_epoch + 1,
-        dead_nodes_cleaned: counts.dead_nodes_cleaned,
+        learner_restarts,
+        learner_epoch,
     };
     sup.write_counts()?;
     sup.spawn(Role::Learner)?;
-    for i in 0..sup.plan.actors as u32 {
-        sup.spawn(Role::Actor(i))?;
+    for run in 0..sup.runs.len() {
+        for id in 0..sup.runs[run].plan.actors as u32 {
+            sup.spawn(Role::Actor { run, id })?;
+        }
+        sup.spawn(Role::Evaluator(run))?;
     }
-    sup.spawn(Role::Evaluator)?;
-    if let Some(listen) = &sup.plan.listen {
-        let name = sup.plan.run_dir.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
+    if let Some(listen) = &sup.runs[0].plan.listen {
+        let name = sup.runs[0].plan.run_dir.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
         tracing::info!(run = %name, listen = %listen.endpoint, "remote hosts join with: deploy/actors.sh --connect ENDPOINT --run {name} --actors N");
         sup.spawn(Role::Gateway)?;
     }
 
     let mut sigterm = signal(SignalKind::terminate())?;
     let mut watchdog = tokio::time::interval(WATCHDOG_PERIOD);
-    let total = sup.plan.config.run.steps;
+    let total = sup.runs[0].plan.config.run.steps;
     tracing::info!("{} env steps to go; the time they take follows in a minute", thousands(total));
     let estimate = tokio::time::sleep(FIRST_ESTIMATE_AFTER);
     tokio::pin!(estimate);
@@ -205,7 +251,7 @@ async fn run(plan: Plan, prepared: Prepared, lock: &RunLock) -> Result<i32> {
         tokio::select! {
             () = &mut estimate, if estimate_tries < 5 => {
                 estimate_tries += 1;
-                match cocrit_learner::metrics::newest_train_rate(&sup.plan.run_dir) {
+                match cocrit_learner::metrics::newest_train_rate(&sup.runs[0].plan.run_dir) {
                     Some((steps, rate)) if rate > 0.0 && rate.is_finite() => {
                         tracing::info!("{} env steps; at the first minute's rate ({rate:.0} env steps/s) about {} to go", thousands(total), human_duration(total.saturating_sub(steps) as f64 / rate));
                         estimate_tries = 5;
@@ -218,6 +264,7 @@ async fn run(plan: Plan, prepared: Prepared, lock: &RunLock) -> Result<i32> {
                 if let Err(e) = sup.sweep_dead_nodes() {
                     tracing::warn!("looking for dead nodes: {e:#}");
                 }
+                sup.stop_ended_runs();
             }
             _ = tokio::signal::ctrl_c() => {
                 tracing::warn!("interrupted: stopping the run");
@@ -257,10 +304,13 @@ async fn run(plan: Plan, prepared: Prepared, lock: &RunLock) -> Result<i32> {
                 if exit.role == Role::Learner {
                     sup.stop_all(&mut rx).await;
                     match code {
-                        Some(0) => tracing::info!(run_dir = %sup.plan.run_dir.display(), "run finished"),
+                        Some(0) => break sup.report_end(),
                         _ => tracing::error!(status = ?exit.status, "the learner failed; see {}", sup.log_path(Role::Learner).display()),
                     }
                     break code.unwrap_or(1);
+                }
+                if exit.role.run().is_some_and(|run| sup.runs[run].ended) {
+                    continue;
                 }
                 tracing::warn!(role = ?exit.role, status = ?exit.status, "process died; restarting it");
                 if let Err(e) = sup.restart(exit.role, exit.lived) {
@@ -271,53 +321,69 @@ async fn run(plan: Plan, prepared: Prepared, lock: &RunLock) -> Result<i32> {
             }
         }
     };
-    match clean_dead_nodes(&namespace) {
-        Ok(cleaned) if !cleaned.is_empty() => tracing::info!(?cleaned, "removed the shared memory of killed processes"),
-        Ok(_) => {}
-        Err(e) => tracing::warn!("cleaning shared memory: {e}"),
+    for run in &sup.runs {
+        match clean_dead_nodes(&run.namespace) {
+            Ok(cleaned) if !cleaned.is_empty() => tracing::info!(?cleaned, "removed the shared memory of killed processes"),
+            Ok(_) => {}
+            Err(e) => tracing::warn!("cleaning shared memory: {e}"),
+        }
     }
     Ok(code)
 }
 
 impl Supervisor {
     fn log_path(&self, role: Role) -> PathBuf {
-        self.plan.run_dir.join("logs").join(format!("{}.log", role.log_name()))
+        let dir = match role.run() {
+            Some(run) => &self.runs[run].plan.run_dir,
+            None => self.pack_dir.as_ref().unwrap_or(&self.runs[0].plan.run_dir),
+        };
+        dir.join("logs").join(format!("{}.log", role.log_name()))
     }
 
     fn spawn(&mut self, role: Role) -> Result<()> {
         let incarnation = *self.incarnations.entry(role).or_insert(0);
-        let run_dir = self.plan.run_dir.to_str().context("run dir is not valid UTF-8")?.to_string();
+        let run_dir_of = |run: usize| -> Result<String> { Ok(self.runs[run].plan.run_dir.to_str().context("run dir is not valid UTF-8")?.to_string()) };
         let mut cmd = match role {
             Role::Learner => {
                 let mut c = Command::new(self.bin_dir.join("cocrit-learner"));
-                c.args(["--run-dir", &run_dir, "--epoch", &self.learner_epoch.to_string()]);
+                for run in 0..self.runs.len() {
+                    c.args(["--run-dir", &run_dir_of(run)?]);
+                }
+                c.args(["--epoch", &self.learner_epoch.to_string()]);
+                if self.pack_dir.is_some() {
+                    c.arg("--log").arg(self.log_path(Role::Learner));
+                }
                 // A run with checkpoints continues from them: a learner that started afresh
                 // would overwrite it (and refuses to).
-                if self.plan.resume || !checkpoint::list(&self.plan.run_dir)?.is_empty() {
+                let mut resume = false;
+                for run in &self.runs {
+                    resume |= run.plan.resume || !checkpoint::list(&run.plan.run_dir)?.is_empty();
+                }
+                if resume {
                     c.arg("--resume");
                 }
                 c
             }
-            Role::Actor(i) => {
+            Role::Actor { run, id } => {
                 let mut c = if self.python { self.python_command("actor") } else { Command::new(self.bin_dir.join("cocrit-actor")) };
-                c.args(["--run-dir", &run_dir, "--actor-id", &i.to_string(), "--incarnation", &incarnation.to_string()]);
+                c.args(["--run-dir", &run_dir_of(run)?, "--actor-id", &id.to_string(), "--incarnation", &incarnation.to_string()]);
                 c
             }
-            Role::Evaluator => {
+            Role::Evaluator(run) => {
                 if self.python {
                     let mut c = self.python_command("evaluator");
-                    c.args(["--run-dir", &run_dir]);
+                    c.args(["--run-dir", &run_dir_of(run)?]);
                     c
                 } else {
                     let mut c = Command::new(self.bin_dir.join("cocrit-actor"));
-                    c.args(["--run-dir", &run_dir, "--evaluator"]);
+                    c.args(["--run-dir", &run_dir_of(run)?, "--evaluator"]);
                     c
                 }
             }
             Role::Gateway => {
-                let listen = self.plan.listen.as_ref().context("a gateway without --listen")?;
+                let listen = self.runs[0].plan.listen.as_ref().context("a gateway without --listen")?;
                 let mut c = Command::new(self.bin_dir.join("cocrit-gateway"));
-                c.args(["serve", "--run-dir", &run_dir, "--listen", &listen.endpoint]);
+                c.args(["serve", "--run-dir", &run_dir_of(0)?, "--listen", &listen.endpoint]);
                 match &listen.certs {
                     Some(certs) => c.arg("--certs").arg(certs),
                     None => c.arg("--insecure"),
@@ -336,16 +402,17 @@ impl Supervisor {
         // its current-thread runtime, ends. A launcher that died before the child set this up
         // has left it with another parent: then the child does not start.
         let launcher = nix::unistd::getpid();
-        // The learner holds the run dir's lock too: its copy of the descriptor stays open
-        // across exec (an orphaned learner keeps the dir locked until it ends).
-        let inherit_lock = (role == Role::Learner).then_some(self.lock_fd);
+        // The learner holds the run dirs' locks too: its copies of the descriptors stay open
+        // across exec (an orphaned learner keeps the dirs locked until it ends).
+        let inherit_locks = if role == Role::Learner { self.lock_fds.clone() } else { Vec::new() };
         // SAFETY: between fork and exec the closure only makes system calls (prctl, fcntl and
-        // getppid), all async-signal-safe, and allocates nothing (its error is an errno).
+        // getppid), all async-signal-safe, and allocates nothing (its error is an errno; the
+        // descriptors' list was made before the fork).
         unsafe {
             cmd.pre_exec(move || {
                 nix::sys::prctl::set_pdeathsig(Signal::SIGTERM)?;
-                if let Some(fd) = inherit_lock {
-                    // SAFETY: the launcher's lock descriptor, open for the launcher's life.
+                for &fd in &inherit_locks {
+                    // SAFETY: the launcher's lock descriptors, open for the launcher's life.
                     let fd = std::os::fd::BorrowedFd::borrow_raw(fd);
                     nix::fcntl::fcntl(fd, nix::fcntl::FcntlArg::F_SETFD(nix::fcntl::FdFlag::empty()))?;
                 }
@@ -383,9 +450,9 @@ impl Supervisor {
         }
         *self.incarnations.entry(role).or_insert(0) += 1;
         match role {
-            Role::Evaluator => self.evaluator_restarts += 1,
-            Role::Gateway => self.gateway_restarts += 1,
-            Role::Actor(_) => self.actor_restarts += 1,
+            Role::Evaluator(run) => self.runs[run].counts.evaluator_restarts += 1,
+            Role::Gateway => self.runs[0].counts.gateway_restarts += 1,
+            Role::Actor { run, .. } => self.runs[run].counts.actor_restarts += 1,
             Role::Learner => {
                 self.learner_restarts += 1;
                 self.learner_epoch += 1;
@@ -398,7 +465,7 @@ impl Supervisor {
         self.spawn(role)
     }
 
-    /// The watchdog's round: removes the run's dead nodes and counts them.
+    /// The watchdog's round: removes the runs' dead nodes and counts them.
     fn sweep_dead_nodes(&mut self) -> Result<()> {
         let cleaned = self.clean_dead_nodes()?;
         if cleaned.is_empty() {
@@ -408,26 +475,83 @@ impl Supervisor {
         self.write_counts()
     }
 
-    /// Removes the run's dead nodes (iceoryx2's dead-node detection) and counts them.
+    /// Removes the runs' dead nodes (iceoryx2's dead-node detection) and counts them.
     fn clean_dead_nodes(&mut self) -> Result<Vec<String>> {
-        let cleaned = clean_dead_nodes(&self.namespace)?;
-        self.dead_nodes_cleaned += cleaned.len() as u64;
-        Ok(cleaned)
+        let mut all = Vec::new();
+        for run in &mut self.runs {
+            let cleaned = clean_dead_nodes(&run.namespace)?;
+            run.counts.dead_nodes_cleaned += cleaned.len() as u64;
+            all.extend(cleaned);
+        }
+        Ok(all)
+    }
+
+    /// A pack's runs whose learner wrote their summary while the others train: their actors
+    /// and evaluator are stopped (SIGTERM) and not started again.
+    fn stop_ended_runs(&mut self) {
+        if self.pack_dir.is_none() {
+            return;
+        }
+        for run in 0..self.runs.len() {
+            let r = &self.runs[run];
+            if r.ended || r.summary_time().is_none_or(|t| Some(t) == r.former_summary) {
+                continue;
+            }
+            self.runs[run].ended = true;
+            tracing::info!(run_dir = %self.runs[run].plan.run_dir.display(), "the run has ended; stopping its actors and evaluator while the pack's others go on");
+            for (role, &pid) in &self.live {
+                if role.run() == Some(run) {
+                    let _ = kill(Pid::from_raw(pid as i32), Signal::SIGTERM);
+                }
+            }
+        }
+    }
+
+    /// The launch's exit code once its learner finished: 0 where every run completed; for a
+    /// pack with runs that did not, each named with why, and 1.
+    fn report_end(&self) -> i32 {
+        let Some(parent) = &self.pack_dir else {
+            tracing::info!(run_dir = %self.runs[0].plan.run_dir.display(), "run finished");
+            return 0;
+        };
+        let mut incomplete = 0;
+        for run in &self.runs {
+            let summary: Option<serde_json::Value> = std::fs::read_to_string(run.plan.run_dir.join("summary.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
+            let completed = summary.as_ref().and_then(|s| s["completed"].as_bool()) == Some(true);
+            if !completed {
+                incomplete += 1;
+                let why = summary.as_ref().and_then(|s| s["stopped_because"].as_str().map(str::to_string)).unwrap_or_else(|| "it has no completed summary".into());
+                tracing::error!(run_dir = %run.plan.run_dir.display(), "the run did not complete: {why}");
+            }
+        }
+        match incomplete {
+            0 => {
+                tracing::info!(pack = %parent.display(), runs = self.runs.len(), "every run of the pack finished");
+                0
+            }
+            n => {
+                tracing::error!(pack = %parent.display(), "{n} of the pack's {} runs did not complete (the others did)", self.runs.len());
+                1
+            }
+        }
     }
 
     fn write_counts(&self) -> Result<()> {
-        let path = self.plan.run_dir.join("supervisor.json");
-        let tmp = self.plan.run_dir.join("supervisor.json.tmp");
-        let text = serde_json::json!({
-            "actor_restarts": self.actor_restarts,
-            "evaluator_restarts": self.evaluator_restarts,
-            "gateway_restarts": self.gateway_restarts,
-            "learner_restarts": self.learner_restarts,
-            "learner_epoch": self.learner_epoch,
-            "dead_nodes_cleaned": self.dead_nodes_cleaned,
-        });
-        std::fs::write(&tmp, text.to_string()).context("writing supervisor.json")?;
-        std::fs::rename(&tmp, &path).context("renaming supervisor.json")?;
+        for run in &self.runs {
+            let dir = &run.plan.run_dir;
+            let (path, tmp) = (dir.join("supervisor.json"), dir.join("supervisor.json.tmp"));
+            let c = &run.counts;
+            let text = serde_json::json!({
+                "actor_restarts": c.actor_restarts,
+                "evaluator_restarts": c.evaluator_restarts,
+                "gateway_restarts": c.gateway_restarts,
+                "learner_restarts": self.learner_restarts,
+                "learner_epoch": self.learner_epoch,
+                "dead_nodes_cleaned": c.dead_nodes_cleaned,
+            });
+            std::fs::write(&tmp, text.to_string()).context("writing supervisor.json")?;
+            std::fs::rename(&tmp, &path).context("renaming supervisor.json")?;
+        }
         Ok(())
     }
 

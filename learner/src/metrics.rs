@@ -190,8 +190,11 @@ pub struct Summary {
     /// Mean time to flatten and publish the actor's weights once, in microseconds.
     pub mean_broadcast_us: f64,
     pub broadcasts: u64,
-    /// False when the run was stopped (SIGINT/SIGTERM) before its step budget.
+    /// False when the run was stopped (SIGINT/SIGTERM, or by `stopped_because`) before its step budget.
     pub completed: bool,
+    /// Why the learner stopped the run before its step budget (its losses went non-finite);
+    /// null otherwise.
+    pub stopped_because: Option<String>,
     /// Final Q_max (null while infinite).
     pub q_max: f64,
     /// Share of the evaluations after the first update whose mean Q exceeded the maximum mean
@@ -368,6 +371,17 @@ impl RunLog {
         Ok(())
     }
 
+    /// Shows the run's progress bar (where it has one: stderr is a terminal) in `group`, one
+    /// of several runs' bars, named `name`.
+    pub fn show_in(&mut self, group: &indicatif::MultiProgress, name: &str) {
+        if let Some(bar) = self.progress.take() {
+            let bar = group.add(bar);
+            bar.set_style(ProgressStyle::with_template("{prefix} [{bar:24}] {pos}/{len} steps, ~{eta} left {msg}").expect("a valid template").progress_chars("=> "));
+            bar.set_prefix(name.to_string());
+            self.progress = Some(bar);
+        }
+    }
+
     pub fn finish(&mut self) {
         if let Some(bar) = self.progress.take() {
             bar.finish_and_clear();
@@ -435,6 +449,7 @@ pub struct OnPolicySummary {
     pub mean_broadcast_us: f64,
     pub broadcasts: u64,
     pub completed: bool,
+    pub stopped_because: Option<String>,
     /// The probe with the value network: share of the evaluations after the first update whose
     /// mean V(s) exceeded the maximum mean discounted return so far, and the peak excess.
     pub overestimation_share_above_max: f64,

@@ -122,6 +122,10 @@ impl Algorithm for D4pg {
         UpdateFigures { critic_loss, actor_loss: actor_loss.detach(), mean_q, target_clipped_share: None, rates: None, warmup_share: batch.warmup_share() }
     }
 
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
+    }
+
     fn policy(&self) -> &ActorNet {
         &self.actor
     }

@@ -244,6 +244,10 @@ impl Algorithm for Ddpg {
         })
     }
 
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
+    }
+
     fn policy(&self) -> &ActorNet {
         &self.actor
     }

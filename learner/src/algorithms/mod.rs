@@ -89,6 +89,10 @@ pub trait Algorithm: Checkpointed {
     fn device(&self) -> Device {
         self.policy().device()
     }
+
+    /// The algorithm as its own type: what a pack of runs updated together (`crate::pack`)
+    /// takes its runs as.
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any;
 }
 
 /// What the on-policy learner loop needs of A2C and PPO: an update over one iteration's

@@ -252,6 +252,10 @@ impl Algorithm for Sac {
         })
     }
 
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
+    }
+
     fn policy(&self) -> &ActorNet {
         &self.actor
     }

@@ -161,6 +161,10 @@ impl Algorithm for Td3 {
         })
     }
 
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
+    }
+
     fn policy(&self) -> &ActorNet {
         &self.actor
     }

@@ -15,7 +15,7 @@ pub mod segments;
 use crate::algorithms::Checkpointed;
 use crate::checkpoint::DataPathState;
 use crate::overestimation::Estimator;
-use crate::shell::{Ports, Shell};
+use crate::shell::{Ending, Ports, Shell};
 use anyhow::Result;
 use cocrit_protocol::messages::EpisodeSummary;
 use std::path::Path;
@@ -86,6 +86,12 @@ pub trait DataPath: Sized {
     /// Writes what the path leaves besides the networks into the run's `networks` folder.
     fn save_data(&self, dir: &Path) -> Result<()>;
 
+    /// Why the run must stop now, where its numbers have gone non-finite; None while it may
+    /// go on (the default).
+    fn stopped_because(&self) -> Option<String> {
+        None
+    }
+
     /// The run's summary.
-    fn summary<X: Ports>(&self, shell: &Shell<X>, interrupted: bool) -> Self::Summary;
+    fn summary<X: Ports>(&self, shell: &Shell<X>, ending: &Ending) -> Self::Summary;
 }

@@ -13,13 +13,13 @@ use crate::algorithms::settings::AlgorithmSettings;
 use crate::algorithms::{self, Algorithm, Checkpointed};
 use crate::checkpoint::{DataPathState, ReplayState};
 use crate::compat;
-use crate::figures::FigureLog;
+use crate::figures::{FigureLog, UpdateFigures};
 use crate::metrics::{CompatRow, Summary, SupervisorCounts, TrainRow};
 use crate::overestimation::Estimator;
 use crate::q_max::QMax;
 use crate::replay::{Batch, ReplayBuffer};
 use crate::schedule::Schedule;
-use crate::shell::{Ports, Shell};
+use crate::shell::{Ending, Ports, Shell};
 use anyhow::Result;
 use cocrit_protocol::messages::{EpisodeSummary, TransitionHeader, TransitionRow};
 use cocrit_protocol::{ActorLayout, EnvShape, RunConfig, services};
@@ -67,6 +67,8 @@ pub struct ReplayPath {
     compat_scores: bool,
     /// Lockstep: the batch whose updates are being done, acknowledged once they are.
     ack_due: Option<u32>,
+    /// Set once a period's losses are non-finite: why the run must stop.
+    diverged: Option<String>,
     /// The period's update figures (read once per train.csv row).
     figures: FigureLog,
     totals: Totals,
@@ -89,6 +91,7 @@ impl ReplayPath {
             lockstep: config.run.lockstep,
             compat_scores: lc.compat_scores,
             ack_due: None,
+            diverged: None,
             figures: FigureLog::new(device),
             totals: Totals::default(),
         })
@@ -105,8 +108,22 @@ impl ReplayPath {
         }
     }
 
+    /// Whether the steps so far are owed an update.
+    pub fn owes_update<X: Ports>(&self, shell: &Shell<X>) -> bool {
+        shell.counters.updates < self.updates_due(&shell.config, shell.counters.env_steps)
+    }
+
     /// One update, the algorithm's refresh (the compatible critic's baseline) first when due.
-    fn update<X: Ports>(&mut self, shell: &mut Shell<X>) -> Result<()> {
+    pub fn update<X: Ports>(&mut self, shell: &mut Shell<X>) -> Result<()> {
+        self.prepare_update(shell);
+        let t0 = Instant::now();
+        let figures = self.algo.update(&self.batches, &self.q_max, &mut shell.rng);
+        self.record_update(shell, &figures, t0, t0.elapsed())
+    }
+
+    /// What comes before an update's gradient steps: the algorithm's refresh where due, then
+    /// the update's minibatches sampled (from the run's generator).
+    pub fn prepare_update<X: Ports>(&mut self, shell: &mut Shell<X>) {
         let env_steps = shell.counters.env_steps;
         if let Some(refresh) = self.refresh.as_mut().filter(|r| r.due(env_steps)) {
             let t0 = Instant::now();
@@ -118,20 +135,37 @@ impl ReplayPath {
             let wait = if retry_soon == Some(true) { 1 } else { refresh.every };
             refresh.advance_by(env_steps, wait);
         }
-        let t0 = Instant::now();
         for batch in &mut self.batches {
             self.replay.sample_into(batch, &mut shell.rng);
         }
-        let figures = self.algo.update(&self.batches, &self.q_max, &mut shell.rng);
-        shell.totals.update_time += t0.elapsed();
+    }
+
+    /// What an update leaves, started at `t0` and (of a pack's update, this run's share) taking
+    /// `took`: the counts and figures, and the weights broadcast where due.
+    pub fn record_update<X: Ports>(&mut self, shell: &mut Shell<X>, figures: &UpdateFigures, t0: Instant, took: Duration) -> Result<()> {
+        shell.totals.update_time += took;
         shell.counters.updates += 1;
         self.totals.first_update.get_or_insert(t0);
         self.totals.last_update = Some(Instant::now());
-        self.figures.record(&figures);
+        self.figures.record(figures);
         if !self.lockstep && shell.counters.updates.is_multiple_of(shell.config.learner.broadcast_every) {
             shell.broadcast(self, 0)?;
         }
         Ok(())
+    }
+
+    /// Lockstep: acknowledges the batch whose updates are done, if one waits.
+    pub fn acknowledge<X: Ports>(&mut self, shell: &mut Shell<X>) -> Result<()> {
+        if let Some(sequence) = self.ack_due.take() {
+            shell.broadcast(self, sequence)?;
+        }
+        Ok(())
+    }
+
+    /// What a pack's update of this run takes: its algorithm, its sampled minibatches and its
+    /// Q_max.
+    pub fn update_parts(&mut self) -> (&mut dyn Algorithm, &[Batch], QMax) {
+        (self.algo.as_mut(), &self.batches, self.q_max)
     }
 
     /// The actor-critic compatibility scores on the replay buffer, written to compat.csv.
@@ -200,13 +234,11 @@ impl DataPath for ReplayPath {
     /// An update while the steps so far are owed one; else the acknowledgement of the
     /// lockstep batch whose updates are done.
     fn work<X: Ports<Input = TransitionHeader>>(&mut self, shell: &mut Shell<X>) -> Result<bool> {
-        if shell.counters.updates < self.updates_due(&shell.config, shell.counters.env_steps) {
+        if self.owes_update(shell) {
             self.update(shell)?;
             return Ok(true);
         }
-        if let Some(sequence) = self.ack_due.take() {
-            shell.broadcast(self, sequence)?;
-        }
+        self.acknowledge(shell)?;
         Ok(false)
     }
 
@@ -280,6 +312,12 @@ impl DataPath for ReplayPath {
         let (p, counters) = (&shell.period, &shell.counters);
         let dt = p.start.elapsed().as_secs_f64().max(1e-9);
         let figures = self.figures.read();
+        if figures.updates > 0 && self.diverged.is_none() {
+            let losses = [("critic loss", figures.critic_loss), ("actor loss", figures.actor_loss), ("mean Q", figures.mean_q)];
+            if let Some((name, value)) = losses.into_iter().find(|(_, v)| !v.is_finite()) {
+                self.diverged = Some(format!("its {name} went non-finite ({value}) in the updates before env step {} (update {})", counters.env_steps, counters.updates));
+            }
+        }
         let rates = figures.rates;
         let row = TrainRow {
             env_steps: counters.env_steps,
@@ -319,6 +357,10 @@ impl DataPath for ReplayPath {
         Ok(())
     }
 
+    fn stopped_because(&self) -> Option<String> {
+        self.diverged.clone()
+    }
+
     fn resume_record(&self) -> serde_json::Map<String, serde_json::Value> {
         let record = serde_json::json!({ "replay_size": self.replay.len(), "q_max": self.q_max.value() });
         record.as_object().expect("an object").clone()
@@ -349,7 +391,7 @@ impl DataPath for ReplayPath {
         tch::Tensor::write_safetensors(&[("rows", self.replay.rows_tensor())], &path).map_err(|e| anyhow::anyhow!("saving {}: {e}", path.display()))
     }
 
-    fn summary<X: Ports>(&self, shell: &Shell<X>, interrupted: bool) -> Summary {
+    fn summary<X: Ports>(&self, shell: &Shell<X>, ending: &Ending) -> Summary {
         let (totals, ours, counters, book) = (&shell.totals, &self.totals, &shell.counters, &shell.book);
         let wall_s = shell.started.elapsed().as_secs_f64();
         let counts = SupervisorCounts::read(&shell.run_dir);
@@ -389,7 +431,8 @@ impl DataPath for ReplayPath {
             mean_checkpoint_s: if totals.checkpoints > 0 { totals.checkpoint_time.as_secs_f64() / totals.checkpoints as f64 } else { 0.0 },
             mean_broadcast_us: if totals.broadcasts > 0 { totals.broadcast_time.as_secs_f64() * 1e6 / totals.broadcasts as f64 } else { 0.0 },
             broadcasts: totals.broadcasts,
-            completed: !interrupted,
+            completed: ending.completed(),
+            stopped_because: ending.stopped_because(),
             q_max: self.q_max.value(),
             overestimation_share_above_max: book.overestimation.share_above_max(),
             overestimation_peak_excess_pct: book.overestimation.peak_excess_pct(),

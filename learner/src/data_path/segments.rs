@@ -17,7 +17,7 @@ use crate::algorithms::{self, Checkpointed, OnPolicy};
 use crate::checkpoint::DataPathState;
 use crate::metrics::{OnPolicySummary, OnPolicyTrainRow, SupervisorCounts};
 use crate::overestimation::Estimator;
-use crate::shell::{Ports, Shell};
+use crate::shell::{Ending, Ports, Shell};
 use anyhow::{Context, Result};
 use cocrit_protocol::messages::{SegmentHeader, SegmentStep};
 use cocrit_protocol::{ActorLayout, RunConfig};
@@ -281,7 +281,7 @@ impl DataPath for SegmentPath {
         Ok(())
     }
 
-    fn summary<X: Ports>(&self, shell: &Shell<X>, interrupted: bool) -> OnPolicySummary {
+    fn summary<X: Ports>(&self, shell: &Shell<X>, ending: &Ending) -> OnPolicySummary {
         let (totals, ours, counters, book) = (&shell.totals, &self.totals, &shell.counters, &shell.book);
         let wall_s = shell.started.elapsed().as_secs_f64();
         let counts = SupervisorCounts::read(&shell.run_dir);
@@ -318,7 +318,8 @@ impl DataPath for SegmentPath {
             checkpoints_written: totals.checkpoints,
             mean_broadcast_us: if totals.broadcasts > 0 { totals.broadcast_time.as_secs_f64() * 1e6 / totals.broadcasts as f64 } else { 0.0 },
             broadcasts: totals.broadcasts,
-            completed: !interrupted,
+            completed: ending.completed(),
+            stopped_because: ending.stopped_because(),
             overestimation_share_above_max: book.overestimation.share_above_max(),
             overestimation_peak_excess_pct: book.overestimation.peak_excess_pct(),
         }

@@ -6,11 +6,12 @@
 //! the data path (`crate::data_path`); what the loop sends and receives, behind [`Ports`].
 
 pub mod eval_book;
+pub mod pack;
 pub mod ports;
 #[cfg(test)]
 pub(crate) mod memory_ports;
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;
 
 pub use eval_book::EvalBook;
 pub use ports::{Ports, ServicePorts};
@@ -66,12 +67,69 @@ pub fn run(run_dir: &Path, config: &RunConfig, epoch: u32, resume: bool) -> Resu
     if config.run.algo.on_policy() {
         let ports = ServicePorts::open(run_dir, layout.param_count(), RunServices::segments)?;
         let path = SegmentPath::new(device, layout, config)?;
-        Learner::start(run_dir, config, epoch, resume, env, actors, path, ports)?.run()
+        stopped_is_an_error(Learner::start(run_dir, config, epoch, resume, env, actors, path, ports)?.run()?)
     } else {
         let ports = ServicePorts::open(run_dir, layout.param_count(), RunServices::transitions)?;
         let path = ReplayPath::new(device, layout, config, &env)?;
-        Learner::start(run_dir, config, epoch, resume, env, actors, path, ports)?.run()
+        stopped_is_an_error(Learner::start(run_dir, config, epoch, resume, env, actors, path, ports)?.run()?)
     }
+}
+
+/// A run stopped by its path ends its learner with the reason, as an error that a restart
+/// would not mend ([`Stopped`]).
+fn stopped_is_an_error(ending: Ending) -> Result<()> {
+    match ending {
+        Ending::Stopped(why) => Err(anyhow::anyhow!(why).context(Stopped)),
+        Ending::Completed | Ending::Interrupted => Ok(()),
+    }
+}
+
+/// Context of an error for which a run was stopped ([`Ending::Stopped`]): its summary says why,
+/// and a restart would resume into the same state. `main` exits as for [`CannotStart`].
+#[derive(Debug, Clone, Copy)]
+pub struct Stopped;
+
+impl std::fmt::Display for Stopped {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("the run was stopped")
+    }
+}
+
+/// How a run's training ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Ending {
+    /// The run's steps are in.
+    Completed,
+    /// A stop (SIGINT, SIGTERM) was requested: a checkpoint where it stands, for `--resume`.
+    Interrupted,
+    /// The run was stopped for the reason given (its losses went non-finite): no final
+    /// evaluation and no checkpoint of the state it ended in; the summary says why.
+    Stopped(String),
+}
+
+impl Ending {
+    pub fn completed(&self) -> bool {
+        *self == Ending::Completed
+    }
+
+    /// Why the run was stopped, where it was.
+    pub fn stopped_because(&self) -> Option<String> {
+        match self {
+            Ending::Stopped(why) => Some(why.clone()),
+            _ => None,
+        }
+    }
+}
+
+/// What a round of the loop's own work (beside the updates) did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Served {
+    /// Input was taken in (and an evaluation, train.csv row or checkpoint made where due).
+    Took,
+    /// Nothing had arrived.
+    Idle,
+    /// The run's steps are in.
+    Done,
 }
 
 /// One logging period's sums over what the loop took in (the data path keeps its own).
@@ -310,59 +368,85 @@ impl<P: DataPath, X: Ports<Input = P::Input>> Learner<P, X> {
         Ok(Self { shell, path })
     }
 
-    /// Trains to the end and finishes.
-    pub fn run(mut self) -> Result<()> {
-        let interrupted = self.train()?;
-        self.finish(interrupted).map(drop)
+    /// Trains to the end and finishes; returns how it ended.
+    pub fn run(mut self) -> Result<Ending> {
+        let ending = self.train()?;
+        self.finish(ending.clone())?;
+        Ok(ending)
     }
 
-    /// The loop: until the run's steps are in or a stop is requested (then returns true).
-    pub fn train(&mut self) -> Result<bool> {
-        let (shell, path) = (&mut self.shell, &mut self.path);
+    /// The loop: until the run's steps are in, a stop is requested or the path stops the run.
+    pub fn train(&mut self) -> Result<Ending> {
         loop {
-            if shell.ports.stop_requested() {
-                return Ok(true);
+            if self.shell.ports.stop_requested() {
+                return Ok(Ending::Interrupted);
             }
-            shell.take_episodes(path)?;
-            shell.book.collect(&mut shell.ports, &mut shell.log)?;
-            if path.work(shell)? {
+            self.take_reports()?;
+            if self.path.work(&mut self.shell)? {
                 continue;
             }
-            if shell.counters.env_steps >= shell.config.run.steps {
-                return Ok(false);
+            match self.serve()? {
+                Served::Done => return Ok(Ending::Completed),
+                Served::Idle => self.shell.ports.wait(IDLE_WAIT)?,
+                Served::Took => {}
             }
-            if !path.ingest(shell)? {
-                shell.ports.wait(IDLE_WAIT)?;
-                continue;
+            if let Some(why) = self.path.stopped_because() {
+                return Ok(Ending::Stopped(why));
             }
-            if shell.book.evals.due(shell.counters.env_steps) {
-                shell.evaluate(path)?;
-            }
-            shell.log_if_due(path)?;
-            shell.checkpoint_if_due(path)?;
         }
     }
 
-    /// The end of the run: the final evaluation and checkpoint (or, after a stop request, a
-    /// checkpoint where it stands), the final networks and the summary, which it returns.
-    pub fn finish(mut self, interrupted: bool) -> Result<P::Summary> {
+    /// Takes the episode summaries and the evaluator's answers that have arrived.
+    pub fn take_reports(&mut self) -> Result<()> {
         let (shell, path) = (&mut self.shell, &mut self.path);
-        if !interrupted {
-            if !shell.book.evals.requested_at(shell.counters.env_steps) {
-                shell.evaluate(path)?;
+        shell.take_episodes(path)?;
+        shell.book.collect(&mut shell.ports, &mut shell.log)
+    }
+
+    /// The loop's work once the path owes none: unless the run's steps are in, takes the input
+    /// that has arrived, then asks for an evaluation, writes a train.csv row and a checkpoint
+    /// where due.
+    pub fn serve(&mut self) -> Result<Served> {
+        let (shell, path) = (&mut self.shell, &mut self.path);
+        if shell.counters.env_steps >= shell.config.run.steps {
+            return Ok(Served::Done);
+        }
+        if !path.ingest(shell)? {
+            return Ok(Served::Idle);
+        }
+        if shell.book.evals.due(shell.counters.env_steps) {
+            shell.evaluate(path)?;
+        }
+        shell.log_if_due(path)?;
+        shell.checkpoint_if_due(path)?;
+        Ok(Served::Took)
+    }
+
+    /// The end of the run: the final evaluation and checkpoint (after a stop request, a
+    /// checkpoint where it stands; for a run stopped by its path, neither), the final networks
+    /// and the summary, which it returns.
+    pub fn finish(mut self, ending: Ending) -> Result<P::Summary> {
+        let (shell, path) = (&mut self.shell, &mut self.path);
+        match &ending {
+            Ending::Completed => {
+                if !shell.book.evals.requested_at(shell.counters.env_steps) {
+                    shell.evaluate(path)?;
+                }
+                if shell.book.await_answers(&mut shell.ports, &mut shell.log)? {
+                    shell.write_checkpoint(path)?;
+                }
             }
-            if shell.book.await_answers(&mut shell.ports, &mut shell.log)? {
+            Ending::Interrupted => {
+                // A graceful stop (SIGINT, SIGTERM) checkpoints where it stands, so that `--resume`
+                // continues from here; evaluations in flight are made good after the resume.
+                let cancelled = shell.book.evals.cancel_pending();
+                shell.book.critics.clear();
+                if cancelled > 0 {
+                    tracing::info!(cancelled, "evaluations in flight at the stop will be made at the resume's first step");
+                }
                 shell.write_checkpoint(path)?;
             }
-        } else {
-            // A graceful stop (SIGINT, SIGTERM) checkpoints where it stands, so that `--resume`
-            // continues from here; evaluations in flight are made good after the resume.
-            let cancelled = shell.book.evals.cancel_pending();
-            shell.book.critics.clear();
-            if cancelled > 0 {
-                tracing::info!(cancelled, "evaluations in flight at the stop will be made at the resume's first step");
-            }
-            shell.write_checkpoint(path)?;
+            Ending::Stopped(why) => tracing::error!(env_steps = shell.counters.env_steps, "the run is stopped: {why}"),
         }
         shell.log.finish();
         let dir = shell.run_dir.join("networks");
@@ -371,7 +455,7 @@ impl<P: DataPath, X: Ports<Input = P::Input>> Learner<P, X> {
             net.save(&dir.join(format!("{name}.safetensors")))?;
         }
         path.save_data(&dir)?;
-        let summary = path.summary(shell, interrupted);
+        let summary = path.summary(shell, &ending);
         metrics::write_summary(&shell.run_dir, &summary)?;
         tracing::info!(env_steps = shell.counters.env_steps, updates = shell.counters.updates, best = shell.book.evals.best().unwrap_or(f64::NAN), wall_s = format!("{:.1}", shell.started.elapsed().as_secs_f64()), "learner finished");
         Ok(summary)

@@ -11,7 +11,7 @@ use cocrit_protocol::messages::{EpisodeSummary, SegmentHeader, SegmentStep, Tran
 use cocrit_protocol::Algo;
 use tch::Device;
 
-fn temp_run_dir(name: &str) -> PathBuf {
+pub(super) fn temp_run_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("cocrit-shell-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
@@ -20,7 +20,7 @@ fn temp_run_dir(name: &str) -> PathBuf {
 
 /// A lockstep DDPG run of `steps` env steps: warm-up 20, batches of 4, one update per step,
 /// evaluations every 30 steps, train.csv rows every 25, checkpoints every 50.
-fn replay_config(steps: u64) -> RunConfig {
+pub(super) fn replay_config(steps: u64) -> RunConfig {
     let mut c = RunConfig::default();
     (c.run.algo, c.run.actors, c.run.lockstep, c.run.steps, c.run.warmup, c.run.eval_every) = (Algo::Ddpg, ActorCount::Fixed(1), true, steps, 20, 30);
     let l = &mut c.learner;
@@ -28,7 +28,7 @@ fn replay_config(steps: u64) -> RunConfig {
     c
 }
 
-fn replay_learner(dir: &Path, config: &RunConfig, resume: bool, seed: i64) -> Learner<ReplayPath, MemoryPorts<TransitionHeader>> {
+pub(super) fn replay_learner(dir: &Path, config: &RunConfig, resume: bool, seed: i64) -> Learner<ReplayPath, MemoryPorts<TransitionHeader>> {
     let env = crate::env_shape(config).unwrap();
     tch::manual_seed(seed);
     let path = ReplayPath::new(Device::Cpu, config.actor_layout(env.obs_dim, env.act_dim), config, &env).unwrap();
@@ -36,7 +36,7 @@ fn replay_learner(dir: &Path, config: &RunConfig, resume: bool, seed: i64) -> Le
 }
 
 /// Queues `batches` lockstep batches of 10 warm-up rows each (sequences 1, 2, ...).
-fn queue_batches(ports: &mut MemoryPorts<TransitionHeader>, env: &EnvShape, batches: u32) {
+pub(super) fn queue_batches(ports: &mut MemoryPorts<TransitionHeader>, env: &EnvShape, batches: u32) {
     let (o, a) = (env.obs_dim, env.act_dim);
     for sequence in 1..=batches {
         let mut rows = Vec::new();
@@ -50,7 +50,7 @@ fn queue_batches(ports: &mut MemoryPorts<TransitionHeader>, env: &EnvShape, batc
     }
 }
 
-fn csv_column(path: &Path, column: &str) -> Vec<String> {
+pub(super) fn csv_column(path: &Path, column: &str) -> Vec<String> {
     let mut reader = csv::Reader::from_path(path).unwrap();
     let k = reader.headers().unwrap().iter().position(|h| h == column).unwrap();
     reader.records().map(|r| r.unwrap()[k].to_string()).collect()
@@ -69,7 +69,7 @@ fn a_lockstep_replay_run_updates_at_the_replay_ratio_acknowledges_each_batch_and
     let env = learner.shell.env.clone();
     queue_batches(&mut learner.shell.ports, &env, 10);
     learner.shell.ports.episodes.push_back(EpisodeSummary { episode_return: 3.0, max_discounted_return: 5.0, ..Default::default() });
-    assert!(!learner.train().unwrap(), "the run's steps are in");
+    assert_eq!(learner.train().unwrap(), Ending::Completed, "the run's steps are in");
     let ports = &learner.shell.ports;
     // One update per step after the warm-up of 20: 80 in all.
     assert_eq!((learner.shell.counters.env_steps, learner.shell.counters.updates), (100, 80));
@@ -83,7 +83,7 @@ fn a_lockstep_replay_run_updates_at_the_replay_ratio_acknowledges_each_batch_and
     let requests: Vec<(u64, u64, u64)> = ports.eval_requests.iter().map(|r| (r.env_steps, r.updates, r.weights.version)).collect();
     assert_eq!(requests, vec![(30, 0, 0), (60, 30, 30), (90, 60, 60)]);
 
-    let summary = learner.finish(false).unwrap();
+    let summary = learner.finish(Ending::Completed).unwrap();
     assert_eq!(csv_column(&dir.join("evals.csv"), "env_steps"), ["30", "60", "90", "100"], "and the final evaluation at the end");
     assert_eq!(csv_column(&dir.join("evals.csv"), "mean_return"), ["1.0", "2.0", "3.0", "4.0"], "the answers, by request id");
     assert_eq!(csv_column(&dir.join("train.csv"), "env_steps"), ["30", "50", "80", "100"], "a row once each 25 steps are passed");
@@ -109,7 +109,7 @@ fn a_replay_checkpoint_restores_the_loop_the_buffer_and_the_networks_and_a_locks
     let env = learner.shell.env.clone();
     queue_batches(&mut learner.shell.ports, &env, 6);
     learner.shell.ports.episodes.push_back(EpisodeSummary { max_discounted_return: 2.5, ..Default::default() });
-    assert!(!learner.train().unwrap());
+    assert_eq!(learner.train().unwrap(), Ending::Completed);
     learner.shell.write_checkpoint(&mut learner.path).unwrap();
     let written = learner.shell.loop_state();
     let weights = policy_values(&mut learner);
@@ -144,8 +144,8 @@ fn a_stop_request_ends_the_loop_with_a_checkpoint_where_it_stands() {
     let env = learner.shell.env.clone();
     queue_batches(&mut learner.shell.ports, &env, 3);
     learner.shell.ports.stop_when_idle = true;
-    assert!(learner.train().unwrap(), "stopped");
-    let summary = learner.finish(true).unwrap();
+    assert_eq!(learner.train().unwrap(), Ending::Interrupted);
+    let summary = learner.finish(Ending::Interrupted).unwrap();
     assert_eq!((summary.env_steps, summary.updates, summary.completed, summary.checkpoints_written), (30, 10, false, 1));
     let newest = checkpoint::list(&dir).unwrap();
     assert_eq!(newest.len(), 1);
@@ -193,14 +193,14 @@ fn a_segment_run_updates_once_all_actors_segments_arrived_refuses_stale_ones_and
     for version in [1, 1, 2, 1, 3, 3] {
         learner.shell.ports.input.push_back(segment(&env, version));
     }
-    assert!(!learner.train().unwrap());
+    assert_eq!(learner.train().unwrap(), Ending::Completed);
     let ports = &learner.shell.ports;
     let versions: Vec<u64> = ports.weights.iter().map(|w| w.version).collect();
     assert_eq!(versions, [1, 2, 3, 4], "the initial networks, then one broadcast per iteration");
     assert_eq!(ports.wake_ups, 4, "the actors wait for every broadcast");
     let requests: Vec<(u64, u64, u64)> = ports.eval_requests.iter().map(|r| (r.env_steps, r.updates, r.weights.version)).collect();
     assert_eq!(requests, vec![(6, 0, 1), (12, 1, 2), (18, 2, 3)]);
-    let summary = learner.finish(false).unwrap();
+    let summary = learner.finish(Ending::Completed).unwrap();
     assert_eq!((summary.env_steps, summary.updates, summary.fresh_segments, summary.stale_segments, summary.rejected_steps), (18, 3, 5, 1, 3));
     assert_eq!(summary.gradient_steps, 30, "10 epochs of one minibatch per iteration");
     assert_eq!((summary.evaluations, summary.checkpoints_written), (3, 1), "no checkpoint while an evaluation is in flight: the final one only");
