@@ -44,6 +44,8 @@ pub struct Sweep {
     pub section: String,
     pub key: String,
     pub values: Vec<f64>,
+    /// The values as given (the runs' names).
+    pub labels: Vec<String>,
 }
 
 impl Sweep {
@@ -51,16 +53,17 @@ impl Sweep {
         let usage = "allowed: --sweep SECTION.FIELD=V1,V2,... e.g. --sweep ddpg.compat_lambda=0.1,0.3 or --sweep learner.critic_lr=1e-4,1e-3";
         let (field, values) = text.split_once('=').with_context(|| format!("--sweep {text}: no '='; {usage}"))?;
         let (section, key) = field.trim().split_once('.').with_context(|| format!("--sweep {text}: '{field}' names no section; {usage}"))?;
-        let values = values
-            .split(',')
-            .map(|v| v.trim().parse::<f64>().ok().filter(|v| v.is_finite()).with_context(|| format!("--sweep {text}: '{v}' is not a finite number; {usage}")))
+        let labels: Vec<String> = values.split(',').map(|v| v.trim().to_string()).collect();
+        let values = labels
+            .iter()
+            .map(|v| v.parse::<f64>().ok().filter(|v| v.is_finite()).with_context(|| format!("--sweep {text}: '{v}' is not a finite number; {usage}")))
             .collect::<Result<Vec<_>>>()?;
         for (i, v) in values.iter().enumerate() {
             if values[..i].contains(v) {
                 bail!("--sweep {text}: the value {v} is given twice");
             }
         }
-        Ok(Self { section: section.into(), key: key.into(), values })
+        Ok(Self { section: section.into(), key: key.into(), values, labels })
     }
 
     /// The field as `section.key`.
@@ -116,20 +119,20 @@ pub fn members(base: &RunConfig, seeds: Option<&[u64]>, sweep: Option<&Sweep>) -
         Some(seeds) => seeds.iter().copied().map(Some).collect(),
         None => vec![None],
     };
-    let values: Vec<Option<f64>> = match sweep {
-        Some(sweep) => sweep.values.iter().copied().map(Some).collect(),
+    let values: Vec<Option<(f64, &str)>> = match sweep {
+        Some(sweep) => sweep.values.iter().zip(&sweep.labels).map(|(v, l)| Some((*v, l.as_str()))).collect(),
         None => vec![None],
     };
     let mut members = Vec::new();
     for value in &values {
         for seed in &seeds {
             let mut config = match (sweep, value) {
-                (Some(sweep), Some(value)) => sweep.apply(base, *value)?,
+                (Some(sweep), Some((value, _))) => sweep.apply(base, *value)?,
                 _ => base.clone(),
             };
             let mut name = Vec::new();
-            if let (Some(sweep), Some(value)) = (sweep, value) {
-                name.push(format!("{}-{value}", sweep.key));
+            if let (Some(sweep), Some((_, label))) = (sweep, value) {
+                name.push(format!("{}-{label}", sweep.key));
             }
             if let Some(seed) = seed {
                 config.run.seed = *seed;

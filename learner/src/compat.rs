@@ -137,17 +137,18 @@ fn cka_centered(a: &Tensor, b: &Tensor) -> f64 {
 fn nbs_centered(a_half: &Tensor, a: &Tensor, b: &Tensor) -> f64 {
     let c = a_half.matmul(b).matmul(a_half);
     let c = (&c + c.transpose(0, 1)) / 2.0;
-    let eig = c.linalg_eigvalsh("L");
+    // Kernels of networks gone non-finite have no eigenvalues: their score is NaN, not a crash.
+    let Ok(eig) = c.f_linalg_eigvalsh("L") else { return f64::NAN };
     let num = eig.clamp_min(0.0).sqrt().sum(Kind::Double).double_value(&[]);
     let den = (a.trace().double_value(&[]) * b.trace().double_value(&[])).sqrt();
     if den > 0.0 { num / den } else { 0.0 }
 }
 
 /// The square root of a symmetric positive semi-definite matrix (negative rounding-error
-/// eigenvalues clipped to 0).
+/// eigenvalues clipped to 0); NaN where the decomposition fails (a matrix with non-finite entries).
 pub fn psd_sqrt(a: &Tensor) -> Tensor {
     let sym = (a + a.transpose(0, 1)) / 2.0;
-    let (values, vectors) = sym.linalg_eigh("L");
+    let Ok((values, vectors)) = sym.f_linalg_eigh("L") else { return a.full_like(f64::NAN) };
     (&vectors * values.clamp_min(0.0).sqrt().unsqueeze(0)).matmul(&vectors.transpose(0, 1))
 }
 
@@ -237,6 +238,16 @@ mod tests {
 
     fn gram(x: &Tensor) -> Tensor {
         x.matmul(&x.transpose(0, 1))
+    }
+
+    #[test]
+    fn kernels_gone_non_finite_score_nan_instead_of_failing() {
+        let _generator = crate::test_generator::hold();
+        tch::manual_seed(2);
+        let k = gram(&randn(20, 3));
+        let broken = k.full_like(f64::NAN);
+        assert!(nbs(&broken, &k).is_nan() && nbs(&k, &broken).is_nan() && cka(&broken, &k).is_nan());
+        assert!(psd_sqrt(&broken).isnan().all().int64_value(&[]) == 1);
     }
 
     #[test]

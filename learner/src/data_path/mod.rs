@@ -92,6 +92,13 @@ pub trait DataPath: Sized {
         None
     }
 
+    /// Whether the weights the actors act with are finite, looked at before each evaluation
+    /// (at `env_steps`); a path that finds them not says so in [`Self::stopped_because`]. True
+    /// by default.
+    fn weights_finite(&mut self, _env_steps: u64) -> bool {
+        true
+    }
+
     /// The run's summary.
     fn summary<X: Ports>(&self, shell: &Shell<X>, ending: &Ending) -> Self::Summary;
 }

@@ -361,6 +361,14 @@ impl DataPath for ReplayPath {
         self.diverged.clone()
     }
 
+    fn weights_finite(&mut self, env_steps: u64) -> bool {
+        let finite = self.algo.policy_mut().broadcast_values().iter().all(|w| w.is_finite());
+        if !finite && self.diverged.is_none() {
+            self.diverged = Some(format!("its actor's weights went non-finite before env step {env_steps}"));
+        }
+        finite
+    }
+
     fn resume_record(&self) -> serde_json::Map<String, serde_json::Value> {
         let record = serde_json::json!({ "replay_size": self.replay.len(), "q_max": self.q_max.value() });
         record.as_object().expect("an object").clone()

@@ -214,6 +214,10 @@ impl<X: Ports> Shell<X> {
     /// Sends the current weights to the evaluator, keeping the path's estimator to compare
     /// with the returns the test episodes will see; then what the path adds.
     fn evaluate(&mut self, path: &mut impl DataPath) -> Result<()> {
+        if path.stopped_because().is_some() || !path.weights_finite(self.counters.env_steps) {
+            // Nothing to evaluate: the run stops at the loop's next look.
+            return Ok(());
+        }
         let (env_steps, updates) = (self.counters.env_steps, self.counters.updates);
         let request_id = self.book.evals.request(env_steps, updates);
         self.book.critics.insert(request_id, path.estimator());
@@ -418,7 +422,10 @@ impl<P: DataPath, X: Ports<Input = P::Input>> Learner<P, X> {
             shell.evaluate(path)?;
         }
         shell.log_if_due(path)?;
-        shell.checkpoint_if_due(path)?;
+        // No checkpoint of a run that stops for its state.
+        if path.stopped_because().is_none() {
+            shell.checkpoint_if_due(path)?;
+        }
         Ok(Served::Took)
     }
 
