@@ -6,7 +6,8 @@
 #   deploy/bench/batched.sh [--runs K] [--steps N] [--env NAME] [--algo A] [--rounds R]
 #
 # Defaults: 4 runs of half_cheetah ddpg-cos, 20000 env steps each (warm-up 2000, an evaluation of 2
-# test episodes every N/2 steps, one actor a run), 1 round. Each round runs the pack, then the runs
+# test episodes every N/2 steps, one actor a run; the pack's learner with as many intra-op threads as
+# there are cores or runs, the launcher's default for a pack), 1 round. Each round runs the pack, then the runs
 # apart (so a load that drifts affects both), sampling every learner process's resident memory
 # (VmRSS) twice a second. Prints one JSON line a round, {"round", "runs", "env", "algo",
 # "steps_per_run", "together_s", "separate_s", "together_env_steps_per_s",
@@ -46,13 +47,10 @@ flags=(--env "$env" --algo "$algo" --steps "$steps" --actors 1 --warmup 2000 --e
 
 # Every cocrit-learner's peak VmRSS (kB) by pid, into $1, until killed.
 sample_learners() {
-    local out="$1"
+    local out="$1" pid rss
     while true; do
-        for status in /proc/[0-9]*/status; do
-            read -r name < <(awk '/^Name:/ {print $2; exit}' "$status" 2>/dev/null) || continue
-            [[ "$name" == cocrit-learner ]] || continue
-            rss=$(awk '/^VmRSS:/ {print $2}' "$status" 2>/dev/null) || continue
-            [[ -n "$rss" ]] && echo "${status//[^0-9]/} $rss" >> "$out"
+        for pid in $(pgrep -x cocrit-learner); do
+            rss=$(awk '/^VmRSS:/ {print $2}' "/proc/$pid/status" 2>/dev/null) && [[ -n "$rss" ]] && echo "$pid $rss" >> "$out"
         done
         sleep 0.5
     done

@@ -300,6 +300,16 @@ impl Args {
             ActorCount::Auto => (cores.saturating_sub(1) / k).max(1),
             ActorCount::Fixed(n) => n,
         };
+        // The learner's intra-op threads: one learner does the K runs' updates, so unless the
+        // config sets `learner.threads` it spreads them over the cores (measured on 2 cores, 4
+        // half_cheetah runs: 2 threads 1.79x the pack's env steps/s of 1; deploy/reports/packed_updates.md).
+        let threads = if self.config.as_deref().is_some_and(sets_learner_threads) { None } else { Some(cores.min(k).max(1)) };
+        let mut members = members;
+        if let Some(threads) = threads {
+            for (_, config) in &mut members {
+                config.learner.threads = threads;
+            }
+        }
         for (_, config) in &members {
             check_replay_memory(config, available_memory().map(|bytes| bytes / k as u64)).context(format!("{k} runs' buffers in one learner"))?;
         }
@@ -341,6 +351,12 @@ impl Args {
         }
         Ok(Some(Listen { endpoint: endpoint.clone(), certs: self.certs.clone() }))
     }
+}
+
+/// Whether the config file at `path` sets `learner.threads` itself.
+fn sets_learner_threads(path: &Path) -> bool {
+    let table = std::fs::read_to_string(path).ok().and_then(|text| text.parse::<toml::Table>().ok());
+    table.is_some_and(|t| t.get("learner").and_then(|l| l.get("threads")).is_some())
 }
 
 /// `--resume PARENT` of a pack: every run of it, each continuing from its newest valid

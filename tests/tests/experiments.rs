@@ -1,10 +1,17 @@
 //! A grid on real processes (`cocrit-experiment`, `deploy/experiment.sh`): two tiny cells run
-//! side by side to their summaries, scaled by `--budget`; run again, both are skipped. A plan
+//! side by side to their summaries, scaled by `--budget`; run again, both are skipped; with
+//! `--pack`, the two seeds as one pack launch. A plan
 //! file's cells get their line's flags; a cell failing twice the same way is held back.
 
 use cocrit_tests::{bin_dir, csv_rows, fresh_run_dir, summary, wait_with_limit};
 use std::process::{Command, Stdio};
 use std::time::Duration;
+
+/// Runs the grid runner with `args` to its end (at most 5 minutes).
+fn experiment(args: &[&str]) -> std::process::ExitStatus {
+    let mut child = Command::new(bin_dir().join("cocrit-experiment")).args(args).stdin(Stdio::null()).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    wait_with_limit(&mut child, Duration::from_secs(300))
+}
 
 #[test]
 fn a_grid_runs_its_cells_in_parallel_at_the_budget_and_skips_them_once_finished() {
@@ -14,16 +21,7 @@ fn a_grid_runs_its_cells_in_parallel_at_the_budget_and_skips_them_once_finished(
     // 20000 steps scaled to 2000 by --budget: evaluations every 1000, warm-up 500.
     let text = "name = \"tiny\"\nenvs = [\"inverted_pendulum_swingup\"]\nalgos = [\"ddpg\"]\nseeds = [0, 1]\n[config.run]\nsteps = 20000\neval_every = 10000\nwarmup = 5000\neval_episodes = 1\nactors = 1\n";
     std::fs::write(&grid, text).unwrap();
-    let run = || {
-        let mut child = Command::new(bin_dir().join("cocrit-experiment"))
-            .args([grid.to_str().unwrap(), "--budget", "2000", "--parallel", "2", "--runs-root", dir.to_str().unwrap()])
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap();
-        wait_with_limit(&mut child, Duration::from_secs(300))
-    };
+    let run = || experiment(&[grid.to_str().unwrap(), "--budget", "2000", "--parallel", "2", "--runs-root", dir.to_str().unwrap()]);
     assert!(run().success(), "the grid failed; logs under {}", dir.display());
     for seed in [0, 1] {
         let run_dir = dir.join(format!("tiny/inverted_pendulum_swingup-ddpg-s{seed}"));
@@ -40,6 +38,31 @@ fn a_grid_runs_its_cells_in_parallel_at_the_budget_and_skips_them_once_finished(
     assert!(run().success());
     let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("tiny/grid.json")).unwrap()).unwrap();
     assert!(record["cells"].as_array().unwrap().iter().all(|c| c["outcome"]["status"] == "skipped"), "finished cells are not run again: {record}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_packed_grid_trains_the_seeds_of_a_cell_in_one_launch_and_skips_it_once_finished() {
+    let dir = fresh_run_dir("experiment-pack");
+    std::fs::create_dir_all(&dir).unwrap();
+    let grid = dir.join("packed.toml");
+    let text = "name = \"packed\"\nenvs = [\"inverted_pendulum_swingup\"]\nalgos = [\"ddpg\"]\nseeds = [0, 1]\n[config.run]\nsteps = 2000\neval_every = 1000\nwarmup = 500\neval_episodes = 1\nactors = 1\n";
+    std::fs::write(&grid, text).unwrap();
+    let run = || experiment(&[grid.to_str().unwrap(), "--pack", "--runs-root", dir.to_str().unwrap()]);
+    assert!(run().success(), "the grid failed; logs under {}", dir.display());
+    let pack = dir.join("packed/inverted_pendulum_swingup-ddpg-pack");
+    let start: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("packed/.cells/inverted_pendulum_swingup-ddpg-pack.start.json")).unwrap()).unwrap();
+    assert!(start["args"].as_array().unwrap().windows(2).any(|w| w[0] == "--seeds" && w[1] == "0,1"), "one launch of both seeds: {start}");
+    for seed in [0, 1] {
+        let s = summary(&pack.join(format!("s{seed}")));
+        assert_eq!((s["seed"].as_u64(), s["completed"].as_bool(), s["env_steps"].as_u64() >= Some(2000)), (Some(seed), Some(true), true), "{s}");
+    }
+    let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("packed/grid.json")).unwrap()).unwrap();
+    let cells = record["cells"].as_array().unwrap();
+    assert!(cells.len() == 1 && cells[0]["outcome"]["status"] == "finished", "{record}");
+    assert!(run().success());
+    let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("packed/grid.json")).unwrap()).unwrap();
+    assert_eq!(record["cells"][0]["outcome"]["status"], "skipped", "a finished pack is not run again: {record}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -31,8 +31,15 @@ pub enum Progress {
 
 /// Whether the run in `dir` ran to its end: its summary.json says `completed` (a run stopped
 /// early, by Ctrl-C or SIGTERM, writes one too, with `completed = false`; one without the field
-/// is taken at its word).
+/// is taken at its word). A pack's dir: whether every run of it did.
 pub fn finished(dir: &Path) -> bool {
+    if let Some(runs) = crate::packing::runs_of(dir) {
+        return !runs.is_empty() && runs.iter().all(|run| run_finished(run));
+    }
+    run_finished(dir)
+}
+
+fn run_finished(dir: &Path) -> bool {
     let Ok(text) = std::fs::read_to_string(dir.join("summary.json")) else { return false };
     serde_json::from_str::<serde_json::Value>(&text).is_ok_and(|s| s.get("completed").is_none_or(|c| c.as_bool() == Some(true)))
 }
@@ -40,6 +47,9 @@ pub fn finished(dir: &Path) -> bool {
 pub fn progress(dir: &Path) -> Progress {
     if finished(dir) {
         Progress::Finished
+    } else if dir.join(cocrit_launch::pack::PACK_FILE).exists() {
+        // A pack resumes as a whole: each run from its own checkpoint, or afresh without one.
+        Progress::Interrupted { checkpointed: true }
     } else if dir.join("config.toml").exists() {
         Progress::Interrupted { checkpointed: cocrit_learner::checkpoint::list(dir).is_ok_and(|found| !found.is_empty()) }
     } else if dir.exists() {
@@ -90,6 +100,10 @@ pub fn write_start(root: &Path, cell: &Cell, launcher: &Path) -> Result<()> {
         }
         Start::Flags(flags) => flags.clone(),
     };
+    let mut args = args;
+    if let Some(seeds) = &cell.seeds {
+        args.extend(["--seeds".to_string(), seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(",")]);
+    }
     let spec = StartSpec { launcher: std::path::absolute(launcher)?, cwd: std::env::current_dir()?, args };
     let path = start_path(root, &cell.name);
     std::fs::write(&path, serde_json::to_string_pretty(&spec)? + "\n").with_context(|| format!("writing {}", path.display()))

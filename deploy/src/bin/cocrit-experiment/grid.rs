@@ -59,6 +59,16 @@ pub struct Cell {
     pub config: RunConfig,
     /// How the launcher is told the config of its first start.
     pub start: Start,
+    /// A pack's seeds (`--pack`): the cell is one launch of these seeds in one learner, its run
+    /// dir their parent (`packing`); None for a run.
+    pub seeds: Option<Vec<u64>>,
+}
+
+impl Cell {
+    /// Runs the cell's launch trains.
+    pub fn runs(&self) -> usize {
+        self.seeds.as_ref().map_or(1, Vec::len)
+    }
 }
 
 /// How a cell's first start gives the launcher its config.
@@ -161,7 +171,7 @@ impl Grid {
                         let config = config_file::from_toml(&toml::to_string(&table).expect("a table serializes"), &origin).map_err(|e| anyhow::anyhow!("{e}"))?.config;
                         config.validate().map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
                         settings::resolve(config.clone()).map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
-                        cells.push(Cell { name, config, start: Start::Config });
+                        cells.push(Cell { name, config, start: Start::Config, seeds: None });
                     }
                 }
             }

@@ -16,11 +16,13 @@
 //! `--status` shows the grid's cells from the run dirs (and Slurm), `--no-wait` submits to Slurm
 //! and returns, `--cancel` cancels the grid's Slurm tasks. `--budget STEPS` scales every cell to
 //! STEPS env steps (its evaluation, warm-up, logging and checkpoint cadences in proportion).
+//! `--pack` trains the cells that differ only in seed as one pack launch each (`packing`).
 //! `cocrit-experiment run-cell` runs one cell: what each engine starts.
 
 mod backend;
 mod cell;
 mod grid;
+mod packing;
 mod plan;
 mod status;
 
@@ -68,6 +70,10 @@ struct Args {
     /// Start the cells held back for failing twice the same way again
     #[arg(long)]
     retry_failed: bool,
+    /// Train the cells that differ only in seed as one pack each (`deploy/launch.sh --seeds`: one
+    /// learner, each run its own actors, evaluator and run dir), under RUNS_ROOT/<grid>/<cell stem>-pack/s<seed>
+    #[arg(long)]
+    pack: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -108,7 +114,7 @@ enum Outcome {
 /// one-actor half_cheetah DDPG cells at once on 2 cores make 1.8x the env steps of one), else a
 /// core for each of the cell's actors and one for its learner.
 fn default_parallel(cells: &[Cell], cores: usize) -> usize {
-    let cores_of = |cell: &Cell| match cell.config.run.actors.resolve(cores) {
+    let cores_of = |cell: &Cell| match cell.config.run.actors.resolve(cores) * cell.runs() {
         1 => 1,
         actors => actors + 1,
     };
@@ -197,6 +203,9 @@ fn run() -> Result<()> {
         for cell in &mut grid.cells {
             cell.config = grid::with_budget(&cell.config, budget);
         }
+    }
+    if args.pack {
+        grid.cells = packing::pack(grid.cells)?;
     }
     if args.parallel == Some(0) {
         bail!("--parallel 0 is not allowed; allowed: an integer > 0");

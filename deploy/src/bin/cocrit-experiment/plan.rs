@@ -47,7 +47,7 @@ pub fn parse(text: &str, name: &str, origin: &str) -> Result<Grid> {
         }
         let args = Args::try_parse_from(std::iter::once("launch.sh".to_string()).chain(flags.iter().cloned())).map_err(|e| anyhow::anyhow!("{at} ({cell}): {}", e.to_string().lines().next().unwrap_or_default()))?;
         let config = args.fresh_config().map_err(|e| anyhow::anyhow!("{at} ({cell}): {e:#}"))?;
-        cells.push(Cell { name: cell, config, start: Start::Flags(flags) });
+        cells.push(Cell { name: cell, config, start: Start::Flags(flags), seeds: None });
     }
     if cells.is_empty() {
         bail!("plan {origin} has no runs; allowed: one line a run, `NAME launch flags...`");

@@ -130,9 +130,11 @@ pub fn resources(cell: &Cell) -> Result<(usize, u64)> {
         ActorCount::Fixed(n) => n,
         ActorCount::Auto => bail!("cell {}: run.actors = \"auto\" means this machine's cores, not a cluster node's: give the cells a number of actors (their tasks get that many CPUs and one for the learner)", cell.name),
     };
-    let replay = cocrit_launch::cli::replay_bytes(&cell.config)?;
+    // A pack: each run its actors and replay buffer, one learner for all.
+    let (runs, actors) = (cell.runs() as u64, actors * cell.runs());
+    let replay = cocrit_launch::cli::replay_bytes(&cell.config)? * runs;
     let mib = 1u64 << 20;
-    let memory = replay.div_ceil(mib) * 5 / 4 + 1024 + 256 * (actors as u64 + 1);
+    let memory = replay.div_ceil(mib) * 5 / 4 + 1024 + 256 * (actors as u64 + runs);
     Ok((actors + 1, memory))
 }
 
