@@ -2,10 +2,11 @@
 # Lockstep seeds trained as one pack against the same seeds trained alone, evaluation by
 # evaluation, in one command:
 #
-#   deploy/bench/pack_vs_alone.sh [--seeds 0-2] [--steps N] [--env NAME] [--algo A] [--out DIR]
+#   deploy/bench/pack_vs_alone.sh [--seeds 0-2] [--steps N] [--env NAME] [--algo A] [--pack-update M] [--out DIR]
 #
 # Defaults: seeds 0-2 of the swing-up's ddpg-cos, 20000 env steps (warm-up 2000, an evaluation of
-# 5 test episodes every 2000 steps), `--lockstep`, so each alone run is exactly repeatable. Runs the
+# 5 test episodes every 2000 steps), `--lockstep`, so each alone run is exactly repeatable;
+# `learner.pack_update` M = batched (default) or each, and one learner thread on both sides. Runs the
 # pack (`deploy/launch.sh --seeds`), then each seed alone, one after another. Prints whether each
 # packed run's evals.csv is byte-identical to its seed alone, then one JSON line per evaluation
 # {"env_steps", "alone": [seed's return ...], "packed": [...], "alone_min", "alone_max",
@@ -17,7 +18,7 @@ set -eo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/../setup.sh"
 cd "$COCRIT_ROOT"
 
-seeds=0-2 steps=20000 env=inverted_pendulum_swingup algo=ddpg-cos out=
+seeds=0-2 steps=20000 env=inverted_pendulum_swingup algo=ddpg-cos out= mode=batched
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --seeds) seeds="$2"; shift 2 ;;
@@ -25,8 +26,9 @@ while [[ $# -gt 0 ]]; do
         --env) env="$2"; shift 2 ;;
         --algo) algo="$2"; shift 2 ;;
         --out) out="$2"; shift 2 ;;
-        -h|--help) sed -n '2,16p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
-        *) echo "pack_vs_alone.sh: unknown argument '$1' (allowed: --seeds LIST, --steps N, --env NAME, --algo A, --out DIR)" >&2; exit 2 ;;
+        --pack-update) mode="$2"; shift 2 ;;
+        -h|--help) sed -n '2,17p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        *) echo "pack_vs_alone.sh: unknown argument '$1' (allowed: --seeds LIST, --steps N, --env NAME, --algo A, --pack-update batched|each, --out DIR)" >&2; exit 2 ;;
     esac
 done
 [[ "$steps" =~ ^[0-9]+$ && "$steps" -ge 4000 ]] || { echo "pack_vs_alone.sh: --steps takes an integer >= 4000, not '$steps'" >&2; exit 2; }
@@ -39,7 +41,8 @@ if [[ -z "$out" ]]; then
 else
     mkdir -p "$out"
 fi
-flags=(--env "$env" --algo "$algo" --steps "$steps" --lockstep --warmup 2000 --eval-every 2000 --eval-episodes 5)
+printf '[learner]\nthreads = 1\npack_update = "%s"\n' "$mode" > "$out/learner.toml"
+flags=(--env "$env" --algo "$algo" --steps "$steps" --lockstep --warmup 2000 --eval-every 2000 --eval-episodes 5 --config "$out/learner.toml")
 
 "$launch" "${flags[@]}" --seeds "$seeds" --run-dir "$out/pack" > "$out/pack.log" 2>&1 \
     || { echo "pack_vs_alone.sh: the pack failed; its output:" >&2; tail -20 "$out/pack.log" >&2; exit 1; }

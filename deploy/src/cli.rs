@@ -303,7 +303,9 @@ impl Args {
         // The learner's intra-op threads: one learner does the K runs' updates, so unless the
         // config sets `learner.threads` it spreads them over the cores (measured on 2 cores, 4
         // half_cheetah runs: 2 threads 1.79x the pack's env steps/s of 1; deploy/reports/packed_updates.md).
-        let threads = if self.config.as_deref().is_some_and(sets_learner_threads) { None } else { Some(cores.min(k).max(1)) };
+        // Not for `pack_update = "each"`, whose runs are to match runs alone (one thread).
+        let batched = base.learner.pack_update == cocrit_protocol::PackUpdate::Batched;
+        let threads = if !batched || self.config.as_deref().is_some_and(sets_learner_threads) { None } else { Some(cores.min(k).max(1)) };
         let mut members = members;
         if let Some(threads) = threads {
             for (_, config) in &mut members {

@@ -153,6 +153,18 @@ impl LearnerDevice {
     }
 }
 
+/// How the one learner of a pack (`--seeds`, `--sweep`) updates its runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PackUpdate {
+    /// One update of every run still training, in batched kernels, whenever each owes one.
+    Batched,
+    /// Each run's own update, one after another, with the kernels of a run alone: a lockstep
+    /// pack's runs then write the files of the same seeds alone, byte for byte (at the same
+    /// `learner.threads`).
+    Each,
+}
+
 impl fmt::Display for Algo {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.name())
@@ -335,6 +347,9 @@ pub struct LearnerSection {
     pub compat_samples: usize,
     /// Env steps between checkpoints (one is also written at the end). Default 1e5.
     pub checkpoint_every: u64,
+    /// How a pack's one learner (`--seeds`, `--sweep`) updates its runs: `batched` (default) or
+    /// `each` (byte-identical to the runs alone, no batching). A run alone ignores it.
+    pub pack_update: PackUpdate,
 }
 
 impl Default for LearnerSection {
@@ -358,6 +373,7 @@ impl Default for LearnerSection {
             compat_buckets: 256,
             compat_samples: 0,
             checkpoint_every: 100_000,
+            pack_update: PackUpdate::Batched,
         }
     }
 }

@@ -15,7 +15,7 @@ pub mod services;
 pub mod shm_budget;
 pub mod shm_fault;
 
-pub use config::{ActingSection, Algo, ConfigError, EnvShape, GymSection, LearnerDevice, NetworkInit, NoiseKind, RunConfig};
+pub use config::{ActingSection, Algo, ConfigError, EnvShape, GymSection, LearnerDevice, NetworkInit, NoiseKind, PackUpdate, RunConfig};
 pub use messages::{
     EpisodeSummary, EvalRequestHeader, EvalResultHeader, SegmentHeader, SegmentStep, TransitionHeader,
     TransitionRow, WeightsHeader,

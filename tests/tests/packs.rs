@@ -1,7 +1,8 @@
 //! Packs of runs in one learner (`deploy/launch.sh --seeds/--sweep`), end to end on real
 //! processes: each run's files as a run alone, a run gone non-finite stopped with its summary
-//! saying why while the other completes, a killed actor restarted in its own run only, and a pack
-//! stopped mid-run resumed run by run (one alone, the rest as the pack).
+//! saying why while the other completes, a killed actor restarted in its own run only, a pack
+//! stopped mid-run resumed run by run (one alone, the rest as the pack), and a lockstep pack whose
+//! runs update each with the kernels of a run alone writing the seeds' evals.csv byte for byte.
 
 use cocrit_tests::{bin_dir, fresh_run_dir, launch, pids_matching, summary, wait_for_path, wait_with_limit};
 use std::path::Path;
@@ -87,5 +88,26 @@ fn a_pack_stopped_mid_run_resumes_run_by_run_one_alone_and_the_rest_as_the_pack(
     let again = resume(&parent);
     assert_eq!(again.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&again.stderr).contains("nothing to resume"));
+    std::fs::remove_dir_all(&parent).unwrap();
+}
+
+#[test]
+fn a_lockstep_pack_updating_each_run_as_alone_writes_each_seeds_evaluations_byte_for_byte() {
+    let parent = fresh_run_dir("pack-each");
+    std::fs::create_dir_all(&parent).unwrap();
+    let config = parent.join("each.toml");
+    std::fs::write(&config, "[learner]\npack_update = \"each\"\n").unwrap();
+    let flags = ["--lockstep", "--steps", "3000", "--warmup", "1000", "--eval-every", "1000", "--eval-episodes", "1", "--config", config.to_str().unwrap()];
+    let pack = parent.join("pack");
+    let mut child = launch(&pack, &[&flags[..], &["--seeds", "0-2"]].concat());
+    assert!(wait_with_limit(&mut child, Duration::from_secs(240)).success());
+    for seed in 0..3 {
+        let alone = parent.join(format!("alone-s{seed}"));
+        let mut child = launch(&alone, &[&flags[..], &["--seed", &seed.to_string()]].concat());
+        assert!(wait_with_limit(&mut child, Duration::from_secs(240)).success());
+        let (ours, theirs) = (std::fs::read(pack.join(format!("s{seed}/evals.csv"))).unwrap(), std::fs::read(alone.join("evals.csv")).unwrap());
+        assert!(ours == theirs, "seed {seed}: the packed run's evals.csv differs from the seed alone's:\n{}\n---\n{}", String::from_utf8_lossy(&ours), String::from_utf8_lossy(&theirs));
+        assert_eq!(eval_steps(&alone).len(), 3, "an evaluation every 1000 steps and the last");
+    }
     std::fs::remove_dir_all(&parent).unwrap();
 }

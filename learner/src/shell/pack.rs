@@ -19,7 +19,7 @@ use crate::shell::{CannotStart, Ports};
 use anyhow::{Context, Result};
 use cocrit_protocol::messages::TransitionHeader;
 use cocrit_protocol::services::RunServices;
-use cocrit_protocol::{Algo, RunConfig};
+use cocrit_protocol::{Algo, PackUpdate, RunConfig};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -100,6 +100,7 @@ pub fn check(configs: &[(PathBuf, RunConfig)]) -> Result<()> {
         same("learner.hidden", first.learner.hidden.to_string(), config.learner.hidden.to_string())?;
         same("learner.device", format!("{:?}", first.learner.device), format!("{:?}", config.learner.device))?;
         same("learner.threads", first.learner.threads.to_string(), config.learner.threads.to_string())?;
+        same("learner.pack_update", format!("{:?}", first.learner.pack_update), format!("{:?}", config.learner.pack_update))?;
     }
     Ok(())
 }
@@ -129,7 +130,7 @@ pub fn run(configs: &[(PathBuf, RunConfig)], epoch: u32, resume: bool) -> Result
         let actors = config.run.actors.resolve(cores);
         members.push(Member::new(name, Learner::start(run_dir, config, epoch, resume, env, actors, path, ports)?));
     }
-    let mut pack = PackLearner::new(members, first.run.lockstep);
+    let mut pack = PackLearner::new(members, first.run.lockstep, lc.pack_update == PackUpdate::Batched);
     pack.show_progress();
     pack.train()
 }
@@ -141,6 +142,8 @@ pub struct PackLearner<X: Ports<Input = TransitionHeader>> {
     joint: Option<Joint>,
     /// Members that owe an update wait for the others to owe one too (lockstep runs).
     wait_for_each_other: bool,
+    /// Whether the runs update together (`learner.pack_update = "batched"`), or each alone.
+    batched: bool,
     /// Which member's ports the next idle wait is on.
     round: usize,
     /// Updates made together (one a round, of all runs training), and updates of a run alone.
@@ -149,8 +152,9 @@ pub struct PackLearner<X: Ports<Input = TransitionHeader>> {
 }
 
 impl<X: Ports<Input = TransitionHeader>> PackLearner<X> {
-    pub fn new(members: Vec<Member<X>>, lockstep: bool) -> Self {
-        let mut pack = Self { members, joint: None, wait_for_each_other: lockstep, round: 0, joint_updates: 0, single_updates: 0 };
+    /// The pack of `members`; `batched`: whether they update together where they can.
+    pub fn new(members: Vec<Member<X>>, lockstep: bool, batched: bool) -> Self {
+        let mut pack = Self { members, joint: None, wait_for_each_other: lockstep, batched, round: 0, joint_updates: 0, single_updates: 0 };
         pack.repack();
         pack
     }
@@ -172,6 +176,9 @@ impl<X: Ports<Input = TransitionHeader>> PackLearner<X> {
     /// Packs the members still training.
     fn repack(&mut self) {
         self.joint = None;
+        if !self.batched {
+            return;
+        }
         let algos = self.members.iter_mut().filter(|m| m.training()).map(|m| m.learner().path.update_parts().0).collect();
         self.joint = Joint::of(algos);
         tracing::info!(training = self.members.iter().filter(|m| m.training()).count(), packed = self.packed().unwrap_or(0), "the pack's runs");
@@ -350,7 +357,7 @@ mod tests {
             queue_batches(&mut learner.shell.ports, &env, 10);
             members.push(Member::new(format!("s{k}"), learner));
         }
-        let mut pack = PackLearner::new(members, true);
+        let mut pack = PackLearner::new(members, true, true);
         assert_eq!(pack.packed(), Some(3));
         pack.train().unwrap();
         // Lockstep: every update of the runs training was made together, 80 of each run.
