@@ -49,8 +49,8 @@ impl<X: Ports<Input = TransitionHeader>> Member<X> {
 
 /// The batched update of the runs still training, where their algorithm packs.
 enum Joint {
-    Ddpg(DdpgPack),
-    Td3(Td3Pack),
+    Ddpg(Box<DdpgPack>),
+    Td3(Box<Td3Pack>),
 }
 
 impl Joint {
@@ -61,9 +61,9 @@ impl Joint {
             return None;
         }
         let packed = if let Some(mut runs) = algos.iter_mut().map(|a| a.as_any_mut().downcast_mut::<Ddpg>()).collect::<Option<Vec<_>>>() {
-            DdpgPack::new(&mut runs).map(Joint::Ddpg)
+            DdpgPack::new(&mut runs).map(|pack| Joint::Ddpg(Box::new(pack)))
         } else if let Some(mut runs) = algos.iter_mut().map(|a| a.as_any_mut().downcast_mut::<Td3>()).collect::<Option<Vec<_>>>() {
-            Td3Pack::new(&mut runs).map(Joint::Td3)
+            Td3Pack::new(&mut runs).map(|pack| Joint::Td3(Box::new(pack)))
         } else {
             return None;
         };
