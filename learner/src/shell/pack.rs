@@ -121,14 +121,16 @@ pub fn run(configs: &[(PathBuf, RunConfig)], epoch: u32, resume: bool) -> Result
         let env = crate::env_shape(config).context(CannotStart)?;
         let layout = config.actor_layout(env.obs_dim, env.act_dim);
         let name = run_dir.file_name().and_then(|n| n.to_str()).unwrap_or("run").to_string();
-        let _span = tracing::info_span!("run", name = %name).entered();
-        // Each run's networks start as they would alone: from tch's generator, seeded with its seed.
-        tch::manual_seed(config.run.seed as i64);
-        let ports = ServicePorts::open(run_dir, layout.param_count(), RunServices::transitions)?;
-        let path = ReplayPath::new(device, layout, config, &env)?;
-        let resume = resume && !checkpoint::list(run_dir)?.is_empty();
-        let actors = config.run.actors.resolve(cores);
-        members.push(Member::new(name, Learner::start(run_dir, config, epoch, resume, env, actors, path, ports)?));
+        let learner = tracing::info_span!("run", name = %name).in_scope(|| -> Result<_> {
+            // Each run's networks start as they would alone: from tch's generator, seeded with its seed.
+            tch::manual_seed(config.run.seed as i64);
+            let ports = ServicePorts::open(run_dir, layout.param_count(), RunServices::transitions)?;
+            let path = ReplayPath::new(device, layout, config, &env)?;
+            let resume = resume && !checkpoint::list(run_dir)?.is_empty();
+            let actors = config.run.actors.resolve(cores);
+            Learner::start(run_dir, config, epoch, resume, env, actors, path, ports)
+        })?;
+        members.push(Member::new(name, learner));
     }
     let mut pack = PackLearner::new(members, first.run.lockstep, lc.pack_update == PackUpdate::Batched);
     pack.show_progress();
