@@ -64,6 +64,25 @@ impl Batch {
         self.size
     }
 
+    /// The same batch, its tensors shared (what another thread of the learner reads).
+    pub fn shallow_clone(&self) -> Self {
+        let t = |t: &Tensor| t.shallow_clone();
+        Self {
+            states: t(&self.states),
+            obs: t(&self.obs),
+            next_obs: t(&self.next_obs),
+            action: t(&self.action),
+            reward: t(&self.reward),
+            terminated: t(&self.terminated),
+            from_warmup: t(&self.from_warmup),
+            steps: t(&self.steps),
+            warmup_rows: self.warmup_rows,
+            size: self.size,
+            storage: t(&self.storage),
+            host_staging: self.host_staging.as_ref().map(t),
+        }
+    }
+
     /// Share of the batch's rows that came from the warm-up.
     pub fn warmup_share(&self) -> f64 {
         self.warmup_rows as f64 / self.size.max(1) as f64

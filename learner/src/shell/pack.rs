@@ -15,7 +15,11 @@ use crate::algorithms::ddpg::{Ddpg, pack::DdpgPack};
 use crate::algorithms::td3::{Td3, pack::Td3Pack};
 use crate::checkpoint;
 use crate::data_path::{DataPath, replay::ReplayPath};
+use crate::figures::UpdateFigures;
+use crate::q_max::QMax;
+use crate::replay::Batch;
 use crate::shell::{CannotStart, Ports};
+use rand_chacha::ChaCha8Rng;
 use anyhow::{Context, Result};
 use cocrit_protocol::messages::TransitionHeader;
 use cocrit_protocol::services::RunServices;
@@ -47,7 +51,7 @@ impl<X: Ports<Input = TransitionHeader>> Member<X> {
     }
 }
 
-/// The batched update of the runs still training, where their algorithm packs.
+/// The batched update of some of the runs still training (a group), where their algorithm packs.
 enum Joint {
     Ddpg(Box<DdpgPack>),
     Td3(Box<Td3Pack>),
@@ -57,9 +61,6 @@ impl Joint {
     /// The pack of `algos` (in this order), or None where their algorithm does not pack (or
     /// the runs cannot, as when TD3 runs have taken different numbers of critic steps).
     fn of(mut algos: Vec<&mut dyn Algorithm>) -> Option<Self> {
-        if algos.len() < 2 {
-            return None;
-        }
         let packed = if let Some(mut runs) = algos.iter_mut().map(|a| a.as_any_mut().downcast_mut::<Ddpg>()).collect::<Option<Vec<_>>>() {
             DdpgPack::new(&mut runs).map(|pack| Joint::Ddpg(Box::new(pack)))
         } else if let Some(mut runs) = algos.iter_mut().map(|a| a.as_any_mut().downcast_mut::<Td3>()).collect::<Option<Vec<_>>>() {
@@ -113,7 +114,9 @@ pub fn run(configs: &[(PathBuf, RunConfig)], epoch: u32, resume: bool) -> Result
     let first = &configs[0].1;
     let lc = &first.learner;
     crate::denormals::flush_to_zero();
-    tch::set_num_threads(lc.threads as i32);
+    // A pack's `learner.threads` are its update's threads, a group of runs each, each group's
+    // operations on its own thread (libtorch's own pool would make them wait for each other).
+    tch::set_num_threads(1);
     let device = crate::device::resolve(lc.device).context(CannotStart)?;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let mut members = Vec::with_capacity(configs.len());
@@ -132,16 +135,39 @@ pub fn run(configs: &[(PathBuf, RunConfig)], epoch: u32, resume: bool) -> Result
         })?;
         members.push(Member::new(name, learner));
     }
-    let mut pack = PackLearner::new(members, first.run.lockstep, lc.pack_update == PackUpdate::Batched);
+    let mut pack = PackLearner::new(members, first.run.lockstep, lc.pack_update == PackUpdate::Batched, lc.threads);
     pack.show_progress();
     pack.train()
+}
+
+/// Runs of the pack (indices into its members) updated together on one thread.
+struct Group {
+    runs: Vec<usize>,
+    joint: Joint,
+}
+
+/// What a group's update takes of its runs, for the thread it runs on.
+struct GroupWork<'a, A> {
+    algos: Vec<&'a mut A>,
+    batches: Vec<Vec<Batch>>,
+    q_max: Vec<QMax>,
+    rngs: Vec<&'a mut ChaCha8Rng>,
+}
+
+impl<A> GroupWork<'_, A> {
+    fn new() -> Self {
+        Self { algos: Vec::new(), batches: Vec::new(), q_max: Vec::new(), rngs: Vec::new() }
+    }
 }
 
 /// The loop of a pack's learner.
 pub struct PackLearner<X: Ports<Input = TransitionHeader>> {
     pub members: Vec<Member<X>>,
-    /// The batched update of the members still training (built again when one finishes).
-    joint: Option<Joint>,
+    /// The batched updates of the members still training, a group of them each (built again
+    /// when one finishes); empty where they update one at a time.
+    groups: Vec<Group>,
+    /// Threads the batched update runs on, a group of runs each (`learner.threads`).
+    threads: usize,
     /// Members that owe an update wait for the others to owe one too (lockstep runs).
     wait_for_each_other: bool,
     /// Whether the runs update together (`learner.pack_update = "batched"`), or each alone.
@@ -154,9 +180,10 @@ pub struct PackLearner<X: Ports<Input = TransitionHeader>> {
 }
 
 impl<X: Ports<Input = TransitionHeader>> PackLearner<X> {
-    /// The pack of `members`; `batched`: whether they update together where they can.
-    pub fn new(members: Vec<Member<X>>, lockstep: bool, batched: bool) -> Self {
-        let mut pack = Self { members, joint: None, wait_for_each_other: lockstep, batched, round: 0, joint_updates: 0, single_updates: 0 };
+    /// The pack of `members`; `batched`: whether they update together where they can, in
+    /// `threads` groups on as many threads.
+    pub fn new(members: Vec<Member<X>>, lockstep: bool, batched: bool, threads: usize) -> Self {
+        let mut pack = Self { members, groups: Vec::new(), threads: threads.max(1), wait_for_each_other: lockstep, batched, round: 0, joint_updates: 0, single_updates: 0 };
         pack.repack();
         pack
     }
@@ -170,20 +197,32 @@ impl<X: Ports<Input = TransitionHeader>> PackLearner<X> {
         }
     }
 
-    /// Whether the runs still training update together.
+    /// How many runs still training update together, where they do.
     pub fn packed(&self) -> Option<usize> {
-        self.joint.as_ref().map(Joint::runs)
+        (!self.groups.is_empty()).then(|| self.groups.iter().map(|g| g.joint.runs()).sum())
     }
 
-    /// Packs the members still training.
+    /// Packs the members still training: into `threads` groups of as equal sizes as can be, in
+    /// pack order.
     fn repack(&mut self) {
-        self.joint = None;
-        if !self.batched {
+        self.groups.clear();
+        let training: Vec<usize> = (0..self.members.len()).filter(|&i| self.members[i].training()).collect();
+        if !self.batched || training.len() < 2 {
             return;
         }
-        let algos = self.members.iter_mut().filter(|m| m.training()).map(|m| m.learner().path.update_parts().0).collect();
-        self.joint = Joint::of(algos);
-        tracing::info!(training = self.members.iter().filter(|m| m.training()).count(), packed = self.packed().unwrap_or(0), "the pack's runs");
+        let count = self.threads.min(training.len());
+        for g in 0..count {
+            let runs: Vec<usize> = training[g * training.len() / count..(g + 1) * training.len() / count].to_vec();
+            let algos = self.members.iter_mut().enumerate().filter(|(i, _)| runs.contains(i)).map(|(_, m)| m.learner().path.update_parts().0).collect();
+            match Joint::of(algos) {
+                Some(joint) => self.groups.push(Group { runs, joint }),
+                None => {
+                    self.groups.clear();
+                    break;
+                }
+            }
+        }
+        tracing::info!(training = training.len(), packed = self.packed().unwrap_or(0), groups = self.groups.len(), "the pack's runs");
     }
 
     /// Trains every run to its end and finishes it.
@@ -226,12 +265,12 @@ impl<X: Ports<Input = TransitionHeader>> PackLearner<X> {
         }
         let owing: Vec<bool> = self.members.iter().map(|m| m.training() && m.learner.as_ref().is_some_and(|l| l.path.owes_update(&l.shell))).collect();
         let training = self.members.iter().filter(|m| m.training()).count();
-        if self.joint.is_some() && owing.iter().filter(|&&o| o).count() == training {
+        if !self.groups.is_empty() && owing.iter().filter(|&&o| o).count() == training {
             self.joint_update()?;
             return Ok(Vec::new());
         }
         let (mut busy, mut ended) = (false, Vec::new());
-        let wait = self.wait_for_each_other && self.joint.is_some();
+        let wait = self.wait_for_each_other && !self.groups.is_empty();
         for (i, member) in self.members.iter_mut().enumerate().filter(|(_, m)| m.training()) {
             let _span = member.span.clone().entered();
             let learner = member.learner();
@@ -264,43 +303,75 @@ impl<X: Ports<Input = TransitionHeader>> PackLearner<X> {
         Ok(ended)
     }
 
-    /// One update of every run still training, together.
+    /// One update of every run still training: each group's batched update on a thread of its
+    /// own (the first on this one).
     fn joint_update(&mut self) -> Result<()> {
-        let mut training: Vec<&mut Member<X>> = self.members.iter_mut().filter(|m| m.training()).collect();
-        for member in &mut training {
+        for member in self.members.iter_mut().filter(|m| m.training()) {
             let learner = member.learner();
             learner.path.prepare_update(&mut learner.shell);
         }
         let t0 = Instant::now();
-        let figures = {
-            let (mut algos, mut batches, mut q_max, mut rngs) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-            for member in &mut training {
-                let Learner { shell, path } = member.learner.as_mut().expect("training");
-                let (algo, member_batches, member_q_max) = path.update_parts();
-                algos.push(algo);
-                batches.push(member_batches);
-                q_max.push(member_q_max);
-                rngs.push(&mut shell.rng as &mut dyn rand::RngCore);
-            }
-            match self.joint.as_mut().expect("packed") {
-                Joint::Ddpg(pack) => {
-                    let mut runs: Vec<&mut Ddpg> = algos.into_iter().map(|a| a.as_any_mut().downcast_mut::<Ddpg>().expect("the pack's algorithm")).collect();
-                    pack.update(&mut runs, &batches, &q_max)
-                }
-                Joint::Td3(pack) => {
-                    let mut runs: Vec<&mut Td3> = algos.into_iter().map(|a| a.as_any_mut().downcast_mut::<Td3>().expect("the pack's algorithm")).collect();
-                    pack.update(&mut runs, &batches, &mut rngs)
-                }
-            }
+        let figures = match self.groups[0].joint {
+            Joint::Ddpg(_) => self.run_groups(|joint, work: GroupWork<Ddpg>| {
+                let Joint::Ddpg(pack) = joint else { unreachable!("one algorithm a pack") };
+                let batches: Vec<&[Batch]> = work.batches.iter().map(Vec::as_slice).collect();
+                let mut runs = work.algos;
+                pack.update(&mut runs, &batches, &work.q_max)
+            }),
+            Joint::Td3(_) => self.run_groups(|joint, work: GroupWork<Td3>| {
+                let Joint::Td3(pack) = joint else { unreachable!("one algorithm a pack") };
+                let batches: Vec<&[Batch]> = work.batches.iter().map(Vec::as_slice).collect();
+                let mut rngs: Vec<&mut dyn rand::RngCore> = work.rngs.into_iter().map(|r| r as &mut dyn rand::RngCore).collect();
+                let mut runs = work.algos;
+                pack.update(&mut runs, &batches, &mut rngs)
+            }),
         };
         self.joint_updates += 1;
-        let share = t0.elapsed() / training.len() as u32;
-        for (member, figures) in training.iter_mut().zip(&figures) {
+        let share = t0.elapsed() / figures.len() as u32;
+        for (index, figures) in figures {
+            let member = &mut self.members[index];
             let _span = member.span.enter();
             let learner = member.learner.as_mut().expect("training");
-            learner.path.record_update(&mut learner.shell, figures, t0, share)?;
+            learner.path.record_update(&mut learner.shell, &figures, t0, share)?;
         }
         Ok(())
+    }
+
+    /// Runs `update` for each group, on a thread of its own but the first's, over its runs'
+    /// algorithms (as `A`), minibatches, Q_max and generators; returns each run's figures by
+    /// member index.
+    fn run_groups<A: Send + 'static>(&mut self, update: impl Fn(&mut Joint, GroupWork<A>) -> Vec<UpdateFigures> + Sync) -> Vec<(usize, UpdateFigures)> {
+        let Self { members, groups, .. } = self;
+        let mut work: Vec<GroupWork<A>> = groups.iter().map(|_| GroupWork::new()).collect();
+        for (index, member) in members.iter_mut().enumerate() {
+            let Some(g) = groups.iter().position(|g| g.runs.contains(&index)) else { continue };
+            let Learner { shell, path } = member.learner.as_mut().expect("training");
+            let (algo, batches, q_max) = path.update_parts();
+            work[g].algos.push(algo.as_any_mut().downcast_mut::<A>().expect("the pack's algorithm"));
+            work[g].batches.push(batches.iter().map(Batch::shallow_clone).collect());
+            work[g].q_max.push(q_max);
+            work[g].rngs.push(&mut shell.rng);
+        }
+        let update = &update;
+        let per_group: Vec<Vec<UpdateFigures>> = std::thread::scope(|scope| {
+            let mut work = work.into_iter();
+            let mut joints = groups.iter_mut().map(|g| &mut g.joint);
+            let (first_joint, first_work) = (joints.next().expect("a group"), work.next().expect("a group"));
+            let others: Vec<_> = joints
+                .zip(work)
+                .map(|(joint, work)| {
+                    scope.spawn(move || {
+                        // The flush is a per-thread setting of the FPU (see `denormals`).
+                        crate::denormals::flush_to_zero();
+                        update(joint, work)
+                    })
+                })
+                .collect();
+            let mut all = vec![update(first_joint, first_work)];
+            all.extend(others.into_iter().map(|h| h.join().expect("a group's update thread panicked")));
+            all
+        });
+        groups.iter().zip(per_group).flat_map(|(g, figures)| g.runs.iter().copied().zip(figures).collect::<Vec<_>>()).collect()
     }
 }
 
@@ -359,7 +430,7 @@ mod tests {
             queue_batches(&mut learner.shell.ports, &env, 10);
             members.push(Member::new(format!("s{k}"), learner));
         }
-        let mut pack = PackLearner::new(members, true, true);
+        let mut pack = PackLearner::new(members, true, true, 2);
         assert_eq!(pack.packed(), Some(3));
         pack.train().unwrap();
         // Lockstep: every update of the runs training was made together, 80 of each run.
