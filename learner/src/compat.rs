@@ -130,7 +130,7 @@ pub fn nbs(k1: &Tensor, k2: &Tensor) -> f64 {
 fn cka_centered(a: &Tensor, b: &Tensor) -> f64 {
     let num = (a * b).sum(Kind::Double).double_value(&[]);
     let den = a.square().sum(Kind::Double).sqrt().double_value(&[]) * b.square().sum(Kind::Double).sqrt().double_value(&[]);
-    if den > 0.0 { num / den } else { 0.0 }
+    ratio_or_zero(num, den)
 }
 
 /// nbs from A^1/2, A and B (all centered): sum sqrt(max(0, eig(A^1/2 B A^1/2))) / sqrt(tr A tr B).
@@ -141,7 +141,12 @@ fn nbs_centered(a_half: &Tensor, a: &Tensor, b: &Tensor) -> f64 {
     let Ok(eig) = c.f_linalg_eigvalsh("L") else { return f64::NAN };
     let num = eig.clamp_min(0.0).sqrt().sum(Kind::Double).double_value(&[]);
     let den = (a.trace().double_value(&[]) * b.trace().double_value(&[])).sqrt();
-    if den > 0.0 { num / den } else { 0.0 }
+    ratio_or_zero(num, den)
+}
+
+/// `num / den`, 0 for a kernel that is zero (`den` = 0), NaN for one gone non-finite.
+fn ratio_or_zero(num: f64, den: f64) -> f64 {
+    if den == 0.0 { 0.0 } else { num / den }
 }
 
 /// The square root of a symmetric positive semi-definite matrix (negative rounding-error
