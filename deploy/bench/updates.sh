@@ -14,7 +14,7 @@
 # ratios, each the median of the ratios measured round by round (A and B ran back to back, so a
 # load that drifts over the minutes cancels). On a shared machine say how loaded it was.
 #
-# With --runs K it times K runs of each algorithm (the DDPG family, td3) updated as one pack (one
+# With --runs K it times K runs of each algorithm (the DDPG family, td3, sac) updated as one pack (one
 # learner's batched update) against the same K runs updated one after another, beside
 # deploy/bench/gemm_bound.py (the matrix products of one DDPG update alone, what no rewrite of the
 # update can beat on this CPU), alternating R rounds: one JSON line per algorithm {"algo", "env",

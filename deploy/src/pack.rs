@@ -228,10 +228,10 @@ mod tests {
         let seeds = members(&base, Some(&[4, 7]), None).unwrap();
         assert_eq!(seeds.iter().map(|(n, c)| (n.as_str(), c.run.seed)).collect::<Vec<_>>(), [("s4", 4), ("s7", 7)]);
         assert!(members(&base, Some(&[4]), None).unwrap_err().to_string().contains("at least two runs"));
-        let mut sac = RunConfig::default();
-        sac.run.algo = Algo::Sac;
-        let e = members(&settings::resolve(sac).unwrap(), Some(&[0, 1]), None).unwrap_err().to_string();
-        assert!(e.contains("sac does not") && e.contains("ddpg-cos") && e.contains("td3"), "{e}");
+        let mut d4pg = RunConfig::default();
+        d4pg.run.algo = Algo::D4pg;
+        let e = members(&settings::resolve(d4pg).unwrap(), Some(&[0, 1]), None).unwrap_err().to_string();
+        assert!(e.contains("d4pg does not") && e.contains("ddpg-cos") && e.contains("td3") && e.contains("sac"), "{e}");
     }
 
     #[test]

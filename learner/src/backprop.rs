@@ -232,7 +232,7 @@ impl ActorStepPasses {
         let mu = self.actor.output();
         let x = self.critic.assemble_input(&[obs, mu]);
         let q = self.critic.forward(critic, CriticNet::ACTIVATIONS, x);
-        let actor_loss = if q.dim() == 3 { -q.mean_dim([1i64, 2].as_slice(), false, Kind::Float) } else { -q.mean(Kind::Float) };
+        let actor_loss = -per_run_mean(q);
         self.critic.backward(critic, CriticNet::ACTIVATIONS, x, &self.q_grad, Wanted::InputGradient);
         let last = obs.dim() as i64 - 1;
         let (obs_dim, act_dim) = (obs.size()[last as usize], mu.size()[last as usize]);
@@ -243,13 +243,19 @@ impl ActorStepPasses {
 }
 
 /// One critic's gradient of L_Q = mean (y - Q(x))^2 through `pass` on its assembled input `x`
-/// (dL/dQ = 2 (Q - y) / rows), written into its gradient buffer; returns the loss and mean Q.
-pub fn squared_error_gradients(pass: &Pass, critic: &Mlp, x: &Tensor, y: &Tensor) -> (Tensor, Tensor) {
+/// (dL/dQ = 2 (Q - y) / rows), written into its gradient buffer; returns the loss and mean Q
+/// (K stacked critics: each run's, [K] each).
+pub fn squared_error_gradients(pass: &Pass, critic: &impl Layers, x: &Tensor, y: &Tensor) -> (Tensor, Tensor) {
     let q = pass.forward(critic, CriticNet::ACTIVATIONS, x);
     let error = q - y;
     let q_grad = &error * (2.0 / pass.rows() as f64);
     pass.backward(critic, CriticNet::ACTIVATIONS, x, &q_grad, Wanted::ParameterGradients);
-    (error.square().mean(Kind::Float), q.mean(Kind::Float))
+    (per_run_mean(&error.square()), per_run_mean(q))
+}
+
+/// The mean of a pass's [rows, cols] output, or each run's of a stacked [K, rows, cols] one ([K]).
+pub fn per_run_mean(t: &Tensor) -> Tensor {
+    if t.dim() == 3 { t.mean_dim([1i64, 2].as_slice(), false, Kind::Float) } else { t.mean(Kind::Float) }
 }
 
 #[cfg(test)]

@@ -63,7 +63,7 @@ pub trait Checkpointed {
 }
 
 /// What the learner loop needs of an off-policy training algorithm.
-pub trait Algorithm: Checkpointed {
+pub trait Algorithm: Checkpointed + Send {
     /// One update: a critic step per batch of `critic_batches` (all of one size) and whatever
     /// the algorithm does after them (actor step, temperature, target updates). Random draws
     /// (TD3's smoothing noise, SAC's samples) come from `rng`, the learner's checkpointed

@@ -21,12 +21,13 @@
 //!   dL_alpha/dlog alpha = -mean (log pi + H_target)
 
 pub mod config;
+pub mod pack;
 
 use super::twin_critics::{TwinCritics, TwinPasses};
 use super::{Algorithm, Checkpointed, standard_normal};
 use crate::adam::Adam;
 use crate::algorithms::ddpg::td_target;
-use crate::backprop::{Pass, Wanted};
+use crate::backprop::{Layers, Pass, Wanted, per_run_mean};
 use crate::figures::UpdateFigures;
 use crate::flat::FlatParameters;
 use crate::networks::{ActorNet, CriticNet, Mlp};
@@ -44,10 +45,27 @@ const HALF_LOG_TWO_PI: f64 = 0.918_938_533_204_672_8;
 /// A reparameterized sample of `actor`'s squashed Gaussian at `obs` with standard normal
 /// `eps` ([rows, act]): the action tanh(u) and log pi of it ([rows, 1], summed over action
 /// dimensions), u = m + exp(clamp(log sigma, lo, hi)) eps.
-pub fn sample_with_log_prob(actor: &ActorNet, obs: &Tensor, eps: &Tensor, log_std_range: (f64, f64)) -> (Tensor, Tensor) {
+pub fn sample_with_log_prob(actor: &ActorNet, obs: &Tensor, eps: &Tensor, (lo, hi): (f64, f64)) -> (Tensor, Tensor) {
     let (mean, log_std) = actor.gaussian(obs);
-    let sample = SquashedSample::new(&mean, &log_std, eps, log_std_range);
+    let sample = SquashedSample::new(&mean, &log_std, eps, &LogStdRange::One(lo, hi));
     (sample.action, sample.log_prob)
+}
+
+/// Where log sigma is clamped: one range, or each run's of a pack ([K, 1, 1] bounds).
+enum LogStdRange {
+    One(f64, f64),
+    PerRun(Tensor, Tensor),
+}
+
+impl LogStdRange {
+    /// The clamped log sigma, and where the raw one lies within the range (its gradient
+    /// passes there).
+    fn clamp(&self, raw: &Tensor) -> (Tensor, Tensor) {
+        match self {
+            LogStdRange::One(lo, hi) => (raw.clamp(*lo, *hi), raw.ge(*lo).logical_and(&raw.le(*hi))),
+            LogStdRange::PerRun(lo, hi) => (raw.maximum(lo).minimum(hi), raw.ge_tensor(lo).logical_and(&raw.le_tensor(hi))),
+        }
+    }
 }
 
 /// A squashed Gaussian sample and what its gradients need.
@@ -61,17 +79,17 @@ struct SquashedSample {
 }
 
 impl SquashedSample {
-    /// From the Gaussian's mean and raw log sigma ([rows, act] each).
-    fn new(mean: &Tensor, raw_log_std: &Tensor, eps: &Tensor, (lo, hi): (f64, f64)) -> Self {
-        let log_std = raw_log_std.clamp(lo, hi);
+    /// From the Gaussian's mean and raw log sigma ([rows, act] each, or [K, rows, act] for a
+    /// pack's K runs).
+    fn new(mean: &Tensor, raw_log_std: &Tensor, eps: &Tensor, range: &LogStdRange) -> Self {
+        let (log_std, log_std_in_range) = range.clamp(raw_log_std);
         let std_eps = log_std.exp() * eps;
         let u = mean + &std_eps;
         // log N(u; m, sigma) per dimension: (u - m) / sigma is eps.
         let gaussian = eps.square() * -0.5 - &log_std - HALF_LOG_TWO_PI;
         // log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), without the rounding of 1 - tanh^2.
         let log_det = (-&u * 2.0).softplus().neg() - &u + std::f64::consts::LN_2;
-        let log_prob = (gaussian - log_det * 2.0).sum_dim_intlist(1, true, Kind::Float);
-        let log_std_in_range = raw_log_std.ge(lo).logical_and(&raw_log_std.le(hi));
+        let log_prob = (gaussian - log_det * 2.0).sum_dim_intlist(-1, true, Kind::Float);
         Self { action: u.tanh(), log_prob, std_eps, log_std_in_range }
     }
 }
@@ -89,18 +107,53 @@ struct Passes {
 }
 
 impl Passes {
-    fn new(rows: usize, actor: &ActorNet, critic: &CriticNet) -> Self {
-        let device = actor.device();
-        let (a, c) = (actor.mlp.sizes(), critic.mlp.sizes());
-        let critic_pass = || Pass::new(rows, c, device);
+    /// Through one run's actor and critics, or each of K stacked ones (`pack`).
+    fn new(rows: usize, actor: &impl Layers, critic: &impl Layers) -> Self {
+        let actor_pass = Pass::for_layers(rows, actor);
         Self {
-            next_actor: Pass::new(rows, a, device),
-            actor: Pass::new(rows, a, device),
+            next_actor: Pass::for_layers(rows, actor),
+            actor_output_grad: actor_pass.output().zeros_like(),
+            actor: actor_pass,
             twins: TwinPasses::new(rows, critic),
-            actor_critics: [critic_pass(), critic_pass()],
-            actor_output_grad: Tensor::zeros([rows as i64, a[3]], (Kind::Float, device)),
+            actor_critics: [Pass::for_layers(rows, critic), Pass::for_layers(rows, critic)],
         }
     }
+}
+
+/// The squashed Gaussian sample at `obs` through `pass` of `actor` (its output stays in the
+/// pass), with noise `eps`.
+fn sample_through(pass: &Pass, actor: &impl Layers, obs: &Tensor, eps: &Tensor, range: &LogStdRange) -> SquashedSample {
+    let out = pass.forward(actor, ActorNet::GAUSSIAN_ACTIVATIONS, obs);
+    let (last, act) = (out.dim() as i64 - 1, *eps.size().last().expect("an action dimension"));
+    SquashedSample::new(&out.narrow(last, 0, act), &out.narrow(last, act, act), eps, range)
+}
+
+/// L_pi = mean (alpha log pi(a~|s) - min_i Qi(s, a~)) through `critics` as they stand, with
+/// `actor`'s parameter gradients written into its gradient buffer (no critic's); `sample` is
+/// a~ from the latest forward pass of `passes.actor`, on `obs`. Stacked (a pack's K runs,
+/// `alpha` [K, 1, 1]): each run's loss, [K].
+fn actor_gradients<C: Layers>(passes: &Passes, actor: &impl Layers, critics: [&C; 2], obs: &Tensor, sample: &SquashedSample, alpha: &Tensor) -> Tensor {
+    let last = obs.dim() - 1;
+    let rows = obs.size()[last - 1] as f64;
+    let (obs_dim, act) = (obs.size()[last], sample.action.size()[last]);
+    let x = passes.actor_critics[0].assemble_input(&[obs, &sample.action]);
+    let [q1, q2] = [0, 1].map(|i| passes.actor_critics[i].forward(critics[i], CriticNet::ACTIVATIONS, x));
+    let loss = per_run_mean(&(&sample.log_prob * alpha - q1.minimum(q2)));
+    // torch.minimum's gradient: to the smaller, halved on a tie.
+    let first_weight = q1.lt_tensor(q2).to_kind(Kind::Float) + q1.eq_tensor(q2).to_kind(Kind::Float) * 0.5;
+    let q_grads = [&first_weight * (-1.0 / rows), (1.0 - &first_weight) * (-1.0 / rows)];
+    let mut action_grad = Tensor::zeros_like(&sample.action);
+    for (i, q_grad) in q_grads.iter().enumerate() {
+        passes.actor_critics[i].backward(critics[i], CriticNet::ACTIVATIONS, x, q_grad, Wanted::InputGradient);
+        action_grad += passes.actor_critics[i].input_grad().narrow(last as i64, obs_dim, act);
+    }
+    let a = &sample.action;
+    let alpha_per_row = alpha / rows;
+    let u_grad = action_grad * (1.0 - a.square()) + a * &alpha_per_row * 2.0;
+    let log_std_grad = (&u_grad * &sample.std_eps - &alpha_per_row) * sample.log_std_in_range.to_kind(Kind::Float);
+    let _ = Tensor::cat_out(&passes.actor_output_grad, &[&u_grad, &log_std_grad], last as i64);
+    passes.actor.backward(actor, ActorNet::GAUSSIAN_ACTIVATIONS, obs, &passes.actor_output_grad, Wanted::ParameterGradients);
+    loss
 }
 
 /// The actor, the twin critics, the temperature and the optimizers.
@@ -141,15 +194,14 @@ impl Sac {
     /// The passes' buffers for batches of `rows`.
     fn ensure_passes(&mut self, rows: usize) {
         if self.passes.as_ref().is_none_or(|p| p.actor.rows() != rows) {
-            self.passes = Some(Passes::new(rows, &self.actor, &self.twins.critics[0]));
+            self.passes = Some(Passes::new(rows, &self.actor.mlp, &self.twins.critics[0].mlp));
         }
     }
 
     /// The squashed Gaussian sample at `obs` through `pass` (the actor's output stays in it).
     fn sample_through(&self, pass: &Pass, obs: &Tensor, eps: &Tensor) -> SquashedSample {
-        let out = pass.forward(&self.actor.mlp, ActorNet::GAUSSIAN_ACTIVATIONS, obs);
-        let act = eps.size()[1];
-        SquashedSample::new(&out.narrow(1, 0, act), &out.narrow(1, act, act), eps, self.log_std_range())
+        let (lo, hi) = self.log_std_range();
+        sample_through(pass, &self.actor.mlp, obs, eps, &LogStdRange::One(lo, hi))
     }
 
     fn log_std_range(&self) -> (f64, f64) {
@@ -199,32 +251,6 @@ impl Sac {
         self.log_alpha.gradients().shallow_clone().copy_(&gradient.view([1]));
         self.alpha_opt.step(&mut self.log_alpha);
     }
-
-    /// L_pi = mean (alpha log pi(a~|s) - min_i Qi(s, a~)) through the critics as they stand,
-    /// with the actor's parameter gradients written into its gradient buffer (no critic's);
-    /// `sample` is a~ from the latest forward pass of `passes.actor`, on `obs` with noise `eps`.
-    fn actor_gradients(&self, passes: &Passes, obs: &Tensor, sample: &SquashedSample, alpha: &Tensor) -> Tensor {
-        let rows = obs.size()[0] as f64;
-        let (obs_dim, act) = (obs.size()[1], sample.action.size()[1]);
-        let x = passes.actor_critics[0].assemble_input(&[obs, &sample.action]);
-        let [q1, q2] = [0, 1].map(|i| passes.actor_critics[i].forward(&self.twins.critics[i].mlp, CriticNet::ACTIVATIONS, x));
-        let loss = (&sample.log_prob * alpha - q1.minimum(q2)).mean(Kind::Float);
-        // torch.minimum's gradient: to the smaller, halved on a tie.
-        let first_weight = q1.lt_tensor(q2).to_kind(Kind::Float) + q1.eq_tensor(q2).to_kind(Kind::Float) * 0.5;
-        let q_grads = [&first_weight * (-1.0 / rows), (1.0 - &first_weight) * (-1.0 / rows)];
-        let mut action_grad = Tensor::zeros_like(&sample.action);
-        for (i, q_grad) in q_grads.iter().enumerate() {
-            passes.actor_critics[i].backward(&self.twins.critics[i].mlp, CriticNet::ACTIVATIONS, x, q_grad, Wanted::InputGradient);
-            action_grad += passes.actor_critics[i].input_grad().narrow(1, obs_dim, act);
-        }
-        let a = &sample.action;
-        let alpha_per_row = alpha / rows;
-        let u_grad = action_grad * (1.0 - a.square()) + a * &alpha_per_row * 2.0;
-        let log_std_grad = (&u_grad * &sample.std_eps - &alpha_per_row) * sample.log_std_in_range.to_kind(Kind::Float);
-        let _ = Tensor::cat_out(&passes.actor_output_grad, &[&u_grad, &log_std_grad], 1);
-        passes.actor.backward(&self.actor.mlp, ActorNet::GAUSSIAN_ACTIVATIONS, obs, &passes.actor_output_grad, Wanted::ParameterGradients);
-        loss
-    }
 }
 
 impl Algorithm for Sac {
@@ -245,7 +271,8 @@ impl Algorithm for Sac {
                 self.temperature_step(&sample.log_prob);
             }
             let (critic_loss, mean_q) = self.critic_step(last, &alpha, rng);
-            let actor_loss = self.actor_gradients(self.passes.as_ref().expect("made above"), &last.obs, &sample, &alpha);
+            let critics = [&self.twins.critics[0].mlp, &self.twins.critics[1].mlp];
+            let actor_loss = actor_gradients(self.passes.as_ref().expect("made above"), &self.actor.mlp, critics, &last.obs, &sample, &alpha);
             self.actor_opt.step(&mut self.actor.mlp.flat);
             self.twins.soft_update(self.tau);
             UpdateFigures { critic_loss, actor_loss, mean_q, target_clipped_share: None, rates: None, warmup_share: last.warmup_share() }

@@ -45,7 +45,7 @@ impl Passes {
     fn new(rows: usize, actor: &ActorNet, critic: &CriticNet) -> Self {
         Self {
             target_actor: Pass::new(rows, actor.mlp.sizes(), actor.device()),
-            twins: TwinPasses::new(rows, critic),
+            twins: TwinPasses::new(rows, &critic.mlp),
             actor_step: ActorStepPasses::new(rows, &actor.mlp, &critic.mlp),
         }
     }

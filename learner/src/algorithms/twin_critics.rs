@@ -1,12 +1,14 @@
 //! Clipped double Q (Fujimoto et al. 2018), shared by TD3 and SAC: two critics with their own
 //! targets and optimizers, each fitted to the same targets y, the minimum of the two where a
-//! value is read.
+//! value is read. [`TwinStacks`] are the twins of K runs of a pack (`td3::pack`, `sac::pack`),
+//! stacked (`stacked`).
 
 use super::{descend, mse};
 use crate::adam::Adam;
-use crate::backprop::{Pass, squared_error_gradients};
+use crate::backprop::{Layers, Pass, squared_error_gradients};
 use crate::networks::{CriticNet, Mlp};
 use crate::replay::Batch;
+use crate::stacked::Stack;
 use cocrit_protocol::ActorLayout;
 use cocrit_protocol::config::LearnerSection;
 use tch::{Device, Kind, Tensor};
@@ -20,8 +22,9 @@ pub struct TwinPasses {
 }
 
 impl TwinPasses {
-    pub fn new(rows: usize, critic: &CriticNet) -> Self {
-        let pass = || Pass::new(rows, critic.mlp.sizes(), critic.mlp.device());
+    /// Through one run's critics, or (`TwinStacks`) each of K stacked ones.
+    pub fn new(rows: usize, critic: &impl Layers) -> Self {
+        let pass = || Pass::for_layers(rows, critic);
         Self { targets: [pass(), pass()], critics: [pass(), pass()] }
     }
 }
@@ -89,11 +92,6 @@ impl TwinCritics {
         first.expect("two critics")
     }
 
-    /// One Adam step of critic `i` along the gradients in its gradient buffer (a pack's
-    /// update writes them, see `td3::pack`).
-    pub fn descend(&mut self, i: usize) {
-        self.opts[i].step(&mut self.critics[i].mlp.flat);
-    }
 
     /// theta_i' <- tau theta_i + (1 - tau) theta_i' for both.
     pub fn soft_update(&mut self, tau: f64) {
@@ -124,5 +122,61 @@ impl TwinCritics {
     pub fn optimizers_mut(&mut self) -> [(&'static str, &mut Adam); 2] {
         let [o1, o2] = &mut self.opts;
         [("critic", o1), ("critic2", o2)]
+    }
+}
+
+/// The twin critics and targets of a pack's K runs, each network moved into the rows of one
+/// stack (`stacked`); each run keeps its `TwinCritics` (its optimizers, and its networks as
+/// rows of these).
+pub struct TwinStacks {
+    critics: [Stack; 2],
+    targets: [Stack; 2],
+}
+
+impl TwinStacks {
+    /// Stacks the runs' twins, in this order (one network shape).
+    pub fn adopt(runs: &mut [&mut TwinCritics]) -> Self {
+        let mut stack = |pick: fn(&mut TwinCritics) -> &mut Mlp| Stack::adopt(&mut runs.iter_mut().map(|r| pick(r)).collect::<Vec<_>>());
+        let critics = [stack(|r| &mut r.critics[0].mlp), stack(|r| &mut r.critics[1].mlp)];
+        let targets = [stack(|r| &mut r.targets[0].mlp), stack(|r| &mut r.targets[1].mlp)];
+        Self { critics, targets }
+    }
+
+    /// The first critic's stack (the passes' shapes; a deterministic actor's step through it).
+    pub fn first_critic(&self) -> &Stack {
+        &self.critics[0]
+    }
+
+    pub fn critic(&self, i: usize) -> &Stack {
+        &self.critics[i]
+    }
+
+    /// Whether run `k`'s four networks are row k of the stacks.
+    pub fn holds(&self, k: usize, twins: &TwinCritics) -> bool {
+        let row_of = |stack: &Stack, net: &Mlp| stack.values().get(k as i64).data_ptr() == net.flat.values().data_ptr();
+        (0..2).all(|i| row_of(&self.critics[i], &twins.critics[i].mlp) && row_of(&self.targets[i], &twins.targets[i].mlp))
+    }
+
+    /// Each run's min(Q1', Q2') at ([K, rows, obs], [K, rows, act]), under `no_grad`.
+    pub fn target_min(&self, passes: &TwinPasses, obs: &Tensor, action: &Tensor) -> Tensor {
+        let x = passes.targets[0].assemble_input(&[obs, action]);
+        let [q1, q2] = [0, 1].map(|i| passes.targets[i].forward(&self.targets[i], CriticNet::ACTIVATIONS, x));
+        q1.minimum(q2)
+    }
+
+    /// One Adam step of each run's two critics on mean (y - Qi(s, a))^2, run k's `y` row k
+    /// ([K, rows, 1]), under `no_grad`; `runs` are the pack's twins in its order. Returns each
+    /// run's first critic loss and mean Q, [K] each.
+    pub fn step(&self, passes: &TwinPasses, obs: &Tensor, action: &Tensor, y: &Tensor, runs: &mut [&mut TwinCritics]) -> (Tensor, Tensor) {
+        let x = passes.critics[0].assemble_input(&[obs, action]);
+        let mut first = None;
+        for (i, pass) in passes.critics.iter().enumerate() {
+            let figures = squared_error_gradients(pass, &self.critics[i], x, y);
+            for run in runs.iter_mut() {
+                run.opts[i].step(&mut run.critics[i].mlp.flat);
+            }
+            first.get_or_insert(figures);
+        }
+        first.expect("two critics")
     }
 }

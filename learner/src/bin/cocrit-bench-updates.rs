@@ -8,8 +8,8 @@
 //!
 //! With `--json` it prints only the update rates, one JSON line per algorithm
 //! (`deploy/bench/updates.sh` sets them beside PyTorch's). With `--runs K` it times K runs of
-//! each algorithm (the DDPG family, td3) updated as one pack (`algorithms::ddpg::pack`,
-//! `algorithms::td3::pack`) against the same K runs updated one after another, in alternating
+//! each algorithm (the DDPG family, td3, sac) updated as one pack (`algorithms::ddpg::pack`,
+//! `algorithms::td3::pack`, `algorithms::sac::pack`) against the same K runs updated one after another, in alternating
 //! rounds, and prints one JSON line per algorithm: run-updates/s both ways and their ratio.
 
 use anyhow::Result;
@@ -22,6 +22,7 @@ use cocrit_learner::replay::ReplayBuffer;
 use cocrit_protocol::messages::TransitionRow;
 use cocrit_learner::replay::Batch;
 use cocrit_learner::algorithms::ddpg::{pack::DdpgPack, Ddpg};
+use cocrit_learner::algorithms::sac::{pack::SacPack, Sac};
 use cocrit_learner::algorithms::td3::{pack::Td3Pack, Td3};
 use cocrit_learner::figures::UpdateFigures;
 use cocrit_protocol::{Algo, LearnerDevice, RunConfig};
@@ -64,7 +65,7 @@ struct Args {
     /// Print one JSON line of updates/s per algorithm and nothing else
     #[arg(long)]
     json: bool,
-    /// Time K runs updated as one pack against K updated apart (the DDPG family and td3)
+    /// Time K runs updated as one pack against K updated apart (the DDPG family, td3, sac)
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=256))]
     runs: Option<u64>,
 }
@@ -94,19 +95,32 @@ impl PackBench for DdpgPackBench {
     }
 }
 
-/// K TD3 runs: a pack of K with a generator each, and K more updated apart.
-struct Td3PackBench {
-    packed: Vec<Td3>,
-    pack: Td3Pack,
-    apart: Vec<Td3>,
+/// The batched update of a pack whose runs draw from their own generators (td3, sac).
+type DrawingUpdate<A, P> = fn(&mut P, &mut [&mut A], &[&[Batch]], &mut [&mut dyn rand::RngCore]) -> Vec<UpdateFigures>;
+
+/// K runs of td3 or sac: a pack of K with a generator each, and K more updated apart.
+struct DrawingPackBench<A, P> {
+    packed: Vec<A>,
+    pack: P,
+    update: DrawingUpdate<A, P>,
+    apart: Vec<A>,
     rngs: Vec<ChaCha8Rng>,
 }
 
-impl PackBench for Td3PackBench {
+impl<A: Algorithm, P> DrawingPackBench<A, P> {
+    /// `runs` runs made by `build` (from their seed) packed by `pack`, and `runs` more apart.
+    fn new(runs: usize, build: impl Fn(usize) -> A, pack: impl FnOnce(&mut [&mut A]) -> Result<P>, update: DrawingUpdate<A, P>) -> Result<Self> {
+        let (mut packed, apart): (Vec<A>, Vec<A>) = ((0..runs).map(&build).collect(), (0..runs).map(&build).collect());
+        let pack = pack(&mut packed.iter_mut().collect::<Vec<_>>())?;
+        Ok(Self { packed, pack, update, apart, rngs: (0..runs as u64).map(ChaCha8Rng::seed_from_u64).collect() })
+    }
+}
+
+impl<A: Algorithm, P> PackBench for DrawingPackBench<A, P> {
     fn packed(&mut self, batches: &[Vec<Batch>]) -> Vec<UpdateFigures> {
         let lists: Vec<&[Batch]> = batches.iter().map(Vec::as_slice).collect();
         let mut rngs: Vec<&mut dyn rand::RngCore> = self.rngs.iter_mut().map(|r| r as &mut dyn rand::RngCore).collect();
-        self.pack.update(&mut self.packed.iter_mut().collect::<Vec<_>>(), &lists, &mut rngs)
+        (self.update)(&mut self.pack, &mut self.packed.iter_mut().collect::<Vec<_>>(), &lists, &mut rngs)
     }
 
     fn apart(&mut self, batches: &[Vec<Batch>]) -> Vec<UpdateFigures> {
@@ -129,15 +143,26 @@ fn pack_bench(algo: Algo, runs: usize, run_config: &RunConfig, layout: cocrit_pr
         let pack = DdpgPack::new(&mut packed.iter_mut().collect::<Vec<_>>())?;
         return Ok(Box::new(DdpgPackBench { packed, pack, apart, q_max: vec![q_max; runs] }));
     }
-    anyhow::ensure!(algo == Algo::Td3, "--runs packs the DDPG family and td3; {algo} is neither");
-    let settings = algorithms::td3::config::Td3Config::default();
-    let build = |seed: usize| {
-        seeded(seed);
-        Td3::new(device, layout, &run_config.learner, &settings)
-    };
-    let (mut packed, apart): (Vec<Td3>, Vec<Td3>) = ((0..runs).map(build).collect(), (0..runs).map(build).collect());
-    let pack = Td3Pack::new(&mut packed.iter_mut().collect::<Vec<_>>())?;
-    Ok(Box::new(Td3PackBench { packed, pack, apart, rngs: (0..runs as u64).map(ChaCha8Rng::seed_from_u64).collect() }))
+    match algo {
+        Algo::Td3 => {
+            let settings = algorithms::td3::config::Td3Config::default();
+            let build = |seed: usize| {
+                seeded(seed);
+                Td3::new(device, layout, &run_config.learner, &settings)
+            };
+            Ok(Box::new(DrawingPackBench::new(runs, build, |r| Td3Pack::new(r), Td3Pack::update)?))
+        }
+        Algo::Sac => {
+            let settings = algorithms::sac::config::SacConfig::default();
+            let layout = layout.with_head(cocrit_protocol::PolicyHead::SquashedGaussian);
+            let build = |seed: usize| {
+                seeded(seed);
+                Sac::new(device, layout, &run_config.learner, &settings)
+            };
+            Ok(Box::new(DrawingPackBench::new(runs, build, |r| SacPack::new(r), SacPack::update)?))
+        }
+        _ => anyhow::bail!("--runs packs the DDPG family, td3 and sac; {algo} is none of them"),
+    }
 }
 
 /// K runs of each algorithm in `args.algos` (default the DDPG family's four; td3 too) as one

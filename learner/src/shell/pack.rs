@@ -3,7 +3,7 @@
 //! dir and files, its ports (so its own actors and evaluator), replay buffer, Q_max, generators,
 //! checkpoints and summary. What they share is the process and the update: whenever every run
 //! still training owes one, one update of all of them runs in batched kernels
-//! (`algorithms::ddpg::pack`, `algorithms::td3::pack`); otherwise the runs that owe one update
+//! (`algorithms::ddpg::pack`, `algorithms::td3::pack`, `algorithms::sac::pack`); otherwise the runs that owe one update
 //! alone (in lockstep they wait for each other instead, so that a pack's runs always update
 //! together and a rerun repeats them). A run whose losses go non-finite is stopped there, its
 //! summary saying why, while the others go on; a run whose steps are in finishes while the
@@ -12,6 +12,7 @@
 use super::{Ending, IDLE_WAIT, Learner, Served, ServicePorts};
 use crate::algorithms::Algorithm;
 use crate::algorithms::ddpg::{Ddpg, pack::DdpgPack};
+use crate::algorithms::sac::{Sac, pack::SacPack};
 use crate::algorithms::td3::{Td3, pack::Td3Pack};
 use crate::checkpoint;
 use crate::data_path::{DataPath, replay::ReplayPath};
@@ -51,37 +52,68 @@ impl<X: Ports<Input = TransitionHeader>> Member<X> {
     }
 }
 
-/// The batched update of some of the runs still training (a group), where their algorithm packs.
-enum Joint {
-    Ddpg(Box<DdpgPack>),
-    Td3(Box<Td3Pack>),
+/// The batched update of some of the runs still training (a group): their algorithm's pack.
+trait JointUpdate: Send {
+    /// Runs in the group.
+    fn runs(&self) -> usize;
+    /// One update of the group's runs, from what `work` holds of them (in the pack's order).
+    fn update(&mut self, work: GroupWork<'_>) -> Vec<UpdateFigures>;
 }
 
-impl Joint {
-    /// The pack of `algos` (in this order), or None where their algorithm does not pack (or
-    /// the runs cannot, as when TD3 runs have taken different numbers of critic steps).
-    fn of(mut algos: Vec<&mut dyn Algorithm>) -> Option<Self> {
-        let packed = if let Some(mut runs) = algos.iter_mut().map(|a| a.as_any_mut().downcast_mut::<Ddpg>()).collect::<Option<Vec<_>>>() {
-            DdpgPack::new(&mut runs).map(|pack| Joint::Ddpg(Box::new(pack)))
-        } else if let Some(mut runs) = algos.iter_mut().map(|a| a.as_any_mut().downcast_mut::<Td3>()).collect::<Option<Vec<_>>>() {
-            Td3Pack::new(&mut runs).map(|pack| Joint::Td3(Box::new(pack)))
-        } else {
-            return None;
-        };
-        packed.map_err(|e| tracing::warn!("the runs update one at a time: {e:#}")).ok()
+impl JointUpdate for DdpgPack {
+    fn runs(&self) -> usize {
+        DdpgPack::runs(self)
     }
 
-    fn runs(&self) -> usize {
-        match self {
-            Joint::Ddpg(pack) => pack.runs(),
-            Joint::Td3(pack) => pack.runs(),
-        }
+    fn update(&mut self, work: GroupWork<'_>) -> Vec<UpdateFigures> {
+        let (mut runs, batches, q_max, _) = work.parts::<Ddpg>();
+        DdpgPack::update(self, &mut runs, &batches.iter().map(Vec::as_slice).collect::<Vec<_>>(), &q_max)
     }
+}
+
+impl JointUpdate for Td3Pack {
+    fn runs(&self) -> usize {
+        Td3Pack::runs(self)
+    }
+
+    fn update(&mut self, work: GroupWork<'_>) -> Vec<UpdateFigures> {
+        let (mut runs, batches, _, mut rngs) = work.parts::<Td3>();
+        Td3Pack::update(self, &mut runs, &batches.iter().map(Vec::as_slice).collect::<Vec<_>>(), &mut rngs)
+    }
+}
+
+impl JointUpdate for SacPack {
+    fn runs(&self) -> usize {
+        SacPack::runs(self)
+    }
+
+    fn update(&mut self, work: GroupWork<'_>) -> Vec<UpdateFigures> {
+        let (mut runs, batches, _, mut rngs) = work.parts::<Sac>();
+        SacPack::update(self, &mut runs, &batches.iter().map(Vec::as_slice).collect::<Vec<_>>(), &mut rngs)
+    }
+}
+
+/// The batched update of `algos` (in this order), or None where their algorithm does not pack
+/// (or the runs cannot, as when TD3 runs have taken different numbers of critic steps).
+fn joint_update_of(mut algos: Vec<&mut dyn Algorithm>) -> Option<Box<dyn JointUpdate>> {
+    fn all<'a, A: 'static>(algos: &'a mut [&mut dyn Algorithm]) -> Option<Vec<&'a mut A>> {
+        algos.iter_mut().map(|a| a.as_any_mut().downcast_mut::<A>()).collect()
+    }
+    let packed: Result<Box<dyn JointUpdate>> = if let Some(mut runs) = all::<Ddpg>(&mut algos) {
+        DdpgPack::new(&mut runs).map(|pack| Box::new(pack) as _)
+    } else if let Some(mut runs) = all::<Td3>(&mut algos) {
+        Td3Pack::new(&mut runs).map(|pack| Box::new(pack) as _)
+    } else if let Some(mut runs) = all::<Sac>(&mut algos) {
+        SacPack::new(&mut runs).map(|pack| Box::new(pack) as _)
+    } else {
+        return None;
+    };
+    packed.map_err(|e| tracing::warn!("the runs update one at a time: {e:#}")).ok()
 }
 
 /// The algorithms a pack updates together; the others' runs are refused a pack (they would
 /// gain nothing from sharing a process but the memory of K-1 libtorch).
-pub const PACKED_ALGORITHMS: [Algo; 5] = [Algo::Ddpg, Algo::DdpgC, Algo::DdpgOs, Algo::DdpgCos, Algo::Td3];
+pub const PACKED_ALGORITHMS: [Algo; 6] = [Algo::Ddpg, Algo::DdpgC, Algo::DdpgOs, Algo::DdpgCos, Algo::Td3, Algo::Sac];
 
 /// Checks that `configs` make a pack: an algorithm that packs, and one env, algorithm,
 /// network shape, device, step budget and lockstep mode for all.
@@ -143,20 +175,28 @@ pub fn run(configs: &[(PathBuf, RunConfig)], epoch: u32, resume: bool) -> Result
 /// Runs of the pack (indices into its members) updated together on one thread.
 struct Group {
     runs: Vec<usize>,
-    joint: Joint,
+    joint: Box<dyn JointUpdate>,
 }
 
 /// What a group's update takes of its runs, for the thread it runs on.
-struct GroupWork<'a, A> {
-    algos: Vec<&'a mut A>,
+struct GroupWork<'a> {
+    algos: Vec<&'a mut dyn Algorithm>,
     batches: Vec<Vec<Batch>>,
     q_max: Vec<QMax>,
     rngs: Vec<&'a mut ChaCha8Rng>,
 }
 
-impl<A> GroupWork<'_, A> {
+impl<'a> GroupWork<'a> {
     fn new() -> Self {
         Self { algos: Vec::new(), batches: Vec::new(), q_max: Vec::new(), rngs: Vec::new() }
+    }
+
+    /// The runs' algorithms as the pack's `A`, their batches, Q_max and generators.
+    #[allow(clippy::type_complexity)]
+    fn parts<A: 'static>(self) -> (Vec<&'a mut A>, Vec<Vec<Batch>>, Vec<QMax>, Vec<&'a mut dyn rand::RngCore>) {
+        let algos = self.algos.into_iter().map(|a| a.as_any_mut().downcast_mut::<A>().expect("the pack's algorithm")).collect();
+        let rngs = self.rngs.into_iter().map(|r| r as &mut dyn rand::RngCore).collect();
+        (algos, self.batches, self.q_max, rngs)
     }
 }
 
@@ -214,7 +254,7 @@ impl<X: Ports<Input = TransitionHeader>> PackLearner<X> {
         for g in 0..count {
             let runs: Vec<usize> = training[g * training.len() / count..(g + 1) * training.len() / count].to_vec();
             let algos = self.members.iter_mut().enumerate().filter(|(i, _)| runs.contains(i)).map(|(_, m)| m.learner().path.update_parts().0).collect();
-            match Joint::of(algos) {
+            match joint_update_of(algos) {
                 Some(joint) => self.groups.push(Group { runs, joint }),
                 None => {
                     self.groups.clear();
@@ -311,21 +351,7 @@ impl<X: Ports<Input = TransitionHeader>> PackLearner<X> {
             learner.path.prepare_update(&mut learner.shell);
         }
         let t0 = Instant::now();
-        let figures = match self.groups[0].joint {
-            Joint::Ddpg(_) => self.run_groups(|joint, work: GroupWork<Ddpg>| {
-                let Joint::Ddpg(pack) = joint else { unreachable!("one algorithm a pack") };
-                let batches: Vec<&[Batch]> = work.batches.iter().map(Vec::as_slice).collect();
-                let mut runs = work.algos;
-                pack.update(&mut runs, &batches, &work.q_max)
-            }),
-            Joint::Td3(_) => self.run_groups(|joint, work: GroupWork<Td3>| {
-                let Joint::Td3(pack) = joint else { unreachable!("one algorithm a pack") };
-                let batches: Vec<&[Batch]> = work.batches.iter().map(Vec::as_slice).collect();
-                let mut rngs: Vec<&mut dyn rand::RngCore> = work.rngs.into_iter().map(|r| r as &mut dyn rand::RngCore).collect();
-                let mut runs = work.algos;
-                pack.update(&mut runs, &batches, &mut rngs)
-            }),
-        };
+        let figures = self.run_groups();
         self.joint_updates += 1;
         let share = t0.elapsed() / figures.len() as u32;
         for (index, figures) in figures {
@@ -337,22 +363,20 @@ impl<X: Ports<Input = TransitionHeader>> PackLearner<X> {
         Ok(())
     }
 
-    /// Runs `update` for each group, on a thread of its own but the first's, over its runs'
-    /// algorithms (as `A`), minibatches, Q_max and generators; returns each run's figures by
-    /// member index.
-    fn run_groups<A: Send + 'static>(&mut self, update: impl Fn(&mut Joint, GroupWork<A>) -> Vec<UpdateFigures> + Sync) -> Vec<(usize, UpdateFigures)> {
+    /// Each group's update, on a thread of its own but the first's, over its runs' algorithms,
+    /// minibatches, Q_max and generators; returns each run's figures by member index.
+    fn run_groups(&mut self) -> Vec<(usize, UpdateFigures)> {
         let Self { members, groups, .. } = self;
-        let mut work: Vec<GroupWork<A>> = groups.iter().map(|_| GroupWork::new()).collect();
+        let mut work: Vec<GroupWork> = groups.iter().map(|_| GroupWork::new()).collect();
         for (index, member) in members.iter_mut().enumerate() {
             let Some(g) = groups.iter().position(|g| g.runs.contains(&index)) else { continue };
             let Learner { shell, path } = member.learner.as_mut().expect("training");
             let (algo, batches, q_max) = path.update_parts();
-            work[g].algos.push(algo.as_any_mut().downcast_mut::<A>().expect("the pack's algorithm"));
+            work[g].algos.push(algo);
             work[g].batches.push(batches.iter().map(Batch::shallow_clone).collect());
             work[g].q_max.push(q_max);
             work[g].rngs.push(&mut shell.rng);
         }
-        let update = &update;
         let per_group: Vec<Vec<UpdateFigures>> = std::thread::scope(|scope| {
             let mut work = work.into_iter();
             let mut joints = groups.iter_mut().map(|g| &mut g.joint);
@@ -363,11 +387,11 @@ impl<X: Ports<Input = TransitionHeader>> PackLearner<X> {
                     scope.spawn(move || {
                         // The flush is a per-thread setting of the FPU (see `denormals`).
                         crate::denormals::flush_to_zero();
-                        update(joint, work)
+                        joint.update(work)
                     })
                 })
                 .collect();
-            let mut all = vec![update(first_joint, first_work)];
+            let mut all = vec![first_joint.update(first_work)];
             all.extend(others.into_iter().map(|h| h.join().expect("a group's update thread panicked")));
             all
         });
@@ -465,15 +489,59 @@ mod tests {
     }
 
     #[test]
+    fn a_lockstep_pack_of_sac_runs_trains_each_as_it_would_alone() {
+        let _generator = crate::test_generator::hold();
+        let root = temp_run_dir("sac-pack");
+        // Two SAC runs that differ in seed, tau and initial temperature.
+        let configs: Vec<RunConfig> = (0..2)
+            .map(|k| {
+                let mut config = replay_config(100);
+                config.run.algo = Algo::Sac;
+                config.run.seed = 10 + k as u64;
+                config.learner.tau = [0.005, 0.05][k];
+                let mut config = crate::algorithms::settings::resolve(config).unwrap();
+                config.algorithm.insert("initial_alpha".into(), toml::Value::Float([1.0, 0.1][k]));
+                config
+            })
+            .collect();
+        let mut members = Vec::new();
+        for (k, config) in configs.iter().enumerate() {
+            let (packed, alone) = (root.join(format!("s{k}")), root.join(format!("alone-s{k}")));
+            for dir in [&packed, &alone] {
+                std::fs::create_dir_all(dir).unwrap();
+            }
+            run_alone(&alone, config, k as i64);
+            let mut learner: Learner<ReplayPath, MemoryPorts<TransitionHeader>> = replay_learner(&packed, config, false, k as i64);
+            let env = learner.shell.env.clone();
+            queue_batches(&mut learner.shell.ports, &env, 10);
+            members.push(Member::new(format!("s{k}"), learner));
+        }
+        let mut pack = PackLearner::new(members, true, true, 1);
+        assert_eq!(pack.packed(), Some(2));
+        pack.train().unwrap();
+        assert_eq!((pack.joint_updates, pack.single_updates), (80, 0));
+        for k in 0..2 {
+            let (packed, alone) = (root.join(format!("s{k}")), root.join(format!("alone-s{k}")));
+            assert_eq!(csv_column(&packed.join("train.csv"), "updates"), csv_column(&alone.join("train.csv"), "updates"), "run {k}");
+            for (net, (ours, theirs)) in final_networks(&packed).iter().zip(final_networks(&alone)).enumerate() {
+                let scale = theirs.iter().fold(0f32, |m, v| m.max(v.abs()));
+                let worst = ours.iter().zip(&theirs).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+                assert!(worst <= 1e-4 * scale, "run {k}'s network {net}: {worst} apart at scale {scale}");
+            }
+        }
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    #[test]
     fn runs_that_cannot_share_a_learner_are_refused_with_the_field_named() {
         let (a, mut b) = (replay_config(100), replay_config(100));
         b.learner.hidden = 16;
         let e = check(&[(PathBuf::from("a"), a.clone()), (PathBuf::from("b"), b)]).unwrap_err().to_string();
         assert!(e.contains("learner.hidden") && e.contains("8") && e.contains("16"), "{e}");
-        let mut sac = a.clone();
-        sac.run.algo = Algo::Sac;
-        let e = check(&[(PathBuf::from("a"), sac.clone()), (PathBuf::from("b"), sac)]).unwrap_err().to_string();
-        assert!(e.contains("sac does not train in packs") && e.contains("ddpg-cos"), "{e}");
+        let mut d4pg = a.clone();
+        d4pg.run.algo = Algo::D4pg;
+        let e = check(&[(PathBuf::from("a"), d4pg.clone()), (PathBuf::from("b"), d4pg)]).unwrap_err().to_string();
+        assert!(e.contains("d4pg does not train in packs") && e.contains("ddpg-cos") && e.contains("sac"), "{e}");
         check(&[(PathBuf::from("a"), a.clone()), (PathBuf::from("b"), a)]).unwrap();
     }
 }

@@ -86,10 +86,10 @@ mod tests {
 
     #[test]
     fn cells_that_differ_in_seed_alone_become_one_pack_and_the_others_stay_cells() {
-        let grid = Grid::parse("name = \"t\"\nenvs = [\"hopper\"]\nalgos = [\"ddpg\", \"ddpg-cos\", \"sac\"]\nseeds = [0, 1, 2]\n", "t").unwrap();
+        let grid = Grid::parse("name = \"t\"\nenvs = [\"hopper\"]\nalgos = [\"ddpg\", \"ddpg-cos\", \"d4pg\"]\nseeds = [0, 1, 2]\n", "t").unwrap();
         let cells = pack(grid.cells).unwrap();
         let names: Vec<&str> = cells.iter().map(|c| c.name.as_str()).collect();
-        assert_eq!(names, ["hopper-ddpg-pack", "hopper-ddpg-cos-pack", "hopper-sac-s0", "hopper-sac-s1", "hopper-sac-s2"], "SAC does not pack");
+        assert_eq!(names, ["hopper-ddpg-pack", "hopper-ddpg-cos-pack", "hopper-d4pg-s0", "hopper-d4pg-s1", "hopper-d4pg-s2"], "D4PG does not pack");
         assert_eq!(cells[1].seeds, Some(vec![0, 1, 2]));
         assert_eq!((cells[1].config.run.algo.name(), cells[2].seeds.clone()), ("ddpg-cos", None));
         let plan = crate::plan::parse(

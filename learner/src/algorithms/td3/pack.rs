@@ -7,22 +7,21 @@
 
 use super::Td3;
 use crate::algorithms::standard_normal;
-use crate::backprop::{ActorStepPasses, Layers, Pass, Wanted};
+use crate::algorithms::twin_critics::{TwinCritics, TwinPasses, TwinStacks};
+use crate::backprop::{ActorStepPasses, Layers, Pass};
 use crate::figures::UpdateFigures;
-use crate::networks::{ActorNet, CriticNet, Mlp};
+use crate::networks::{ActorNet, Mlp};
 use crate::replay::Batch;
 use crate::stacked::{Stack, StackedBatch};
 use anyhow::Result;
-use tch::{Kind, Tensor};
+use tch::Tensor;
 
 /// The buffers of a pack's update, for batches of one size.
 struct Passes {
     batch: StackedBatch,
     /// mu'(s').
     target_actor: Pass,
-    /// Both target critics' at (s', a'), both critics' at (s, a).
-    targets: [Pass; 2],
-    critics: [Pass; 2],
+    twins: TwinPasses,
     /// mu(s) and Q1(s, mu(s)).
     actor_step: ActorStepPasses,
 }
@@ -36,8 +35,7 @@ fn per_run(runs: &[&mut Td3], value: impl Fn(&Td3) -> f64) -> Tensor {
 pub struct Td3Pack {
     actor: Stack,
     actor_target: Stack,
-    critics: [Stack; 2],
-    targets: [Stack; 2],
+    twins: TwinStacks,
     /// Each run's gamma, smoothing noise scale and clip, [K, 1, 1].
     gamma: Tensor,
     policy_noise: Tensor,
@@ -60,9 +58,8 @@ impl Td3Pack {
         let (gamma, policy_noise, noise_clip) = (values(|r| r.gamma), values(|r| r.settings.policy_noise), values(|r| r.settings.noise_clip));
         let mut stack = |pick: fn(&mut Td3) -> &mut Mlp| Stack::adopt(&mut runs.iter_mut().map(|r| pick(r)).collect::<Vec<_>>());
         let (actor, actor_target) = (stack(|r| &mut r.actor.mlp), stack(|r| &mut r.actor_target.mlp));
-        let critics = [stack(|r| &mut r.twins.critics[0].mlp), stack(|r| &mut r.twins.critics[1].mlp)];
-        let targets = [stack(|r| &mut r.twins.targets[0].mlp), stack(|r| &mut r.twins.targets[1].mlp)];
-        Ok(Self { actor, actor_target, critics, targets, gamma, policy_noise, noise_clip, passes: None })
+        let twins = TwinStacks::adopt(&mut runs.iter_mut().map(|r| &mut r.twins).collect::<Vec<_>>());
+        Ok(Self { actor, actor_target, twins, gamma, policy_noise, noise_clip, passes: None })
     }
 
     /// Runs in the pack.
@@ -74,23 +71,17 @@ impl Td3Pack {
     fn holds(&self, runs: &[&mut Td3]) -> bool {
         let row_of = |stack: &Stack, k: usize, net: &Mlp| stack.values().get(k as i64).data_ptr() == net.flat.values().data_ptr();
         runs.len() == self.runs()
-            && runs.iter().enumerate().all(|(k, r)| {
-                row_of(&self.actor, k, &r.actor.mlp)
-                    && row_of(&self.actor_target, k, &r.actor_target.mlp)
-                    && (0..2).all(|i| row_of(&self.critics[i], k, &r.twins.critics[i].mlp) && row_of(&self.targets[i], k, &r.twins.targets[i].mlp))
-            })
+            && runs.iter().enumerate().all(|(k, r)| row_of(&self.actor, k, &r.actor.mlp) && row_of(&self.actor_target, k, &r.actor_target.mlp) && self.twins.holds(k, &r.twins))
     }
 
     fn ensure_passes(&mut self, rows: usize) {
         if self.passes.as_ref().is_none_or(|p| p.actor_step.rows() != rows) {
             let [obs_dim, .., act_dim] = Layers::sizes(&self.actor);
-            let critic_pass = || Pass::for_layers(rows, &self.critics[0]);
             self.passes = Some(Passes {
                 batch: StackedBatch::new(self.runs(), rows, obs_dim, act_dim, self.gamma.device()),
                 target_actor: Pass::for_layers(rows, &self.actor_target),
-                targets: [critic_pass(), critic_pass()],
-                critics: [critic_pass(), critic_pass()],
-                actor_step: ActorStepPasses::new(rows, &self.actor, &self.critics[0]),
+                twins: TwinPasses::new(rows, self.twins.first_critic()),
+                actor_step: ActorStepPasses::new(rows, &self.actor, self.twins.first_critic()),
             });
         }
     }
@@ -103,9 +94,8 @@ impl Td3Pack {
         let mu_target = passes.target_actor.forward(&self.actor_target, ActorNet::ACTIVATIONS, &batch.next_obs);
         let smoothing = (noise * &self.policy_noise).maximum(&-&self.noise_clip).minimum(&self.noise_clip);
         let next_action = (mu_target + smoothing).clamp(-1.0, 1.0);
-        let x = passes.targets[0].assemble_input(&[&batch.next_obs, &next_action]);
-        let [q1, q2] = [0, 1].map(|i| passes.targets[i].forward(&self.targets[i], CriticNet::ACTIVATIONS, x));
-        &batch.reward + (1.0 - &batch.terminated) * q1.minimum(q2) * &self.gamma
+        let q_next = self.twins.target_min(&passes.twins, &batch.next_obs, &next_action);
+        &batch.reward + (1.0 - &batch.terminated) * q_next * &self.gamma
     }
 
     /// One update of every run of the pack (`runs`, in its order; `rngs[k]` run k's generator):
@@ -127,19 +117,9 @@ impl Td3Pack {
                 passes.batch.fill(&step_batches, false);
                 let noise: Vec<Tensor> = rngs.iter_mut().map(|rng| standard_normal(&mut **rng, rows as i64, act_dim, self.gamma.device())).collect();
                 let y = self.targets(passes, &Tensor::stack(&noise, 0));
-                let x = passes.critics[0].assemble_input(&[&passes.batch.obs, &passes.batch.action]);
-                for i in 0..2 {
-                    let q = passes.critics[i].forward(&self.critics[i], CriticNet::ACTIVATIONS, x);
-                    let error = q - &y;
-                    passes.critics[i].backward(&self.critics[i], CriticNet::ACTIVATIONS, x, &(&error * (2.0 / rows as f64)), Wanted::ParameterGradients);
-                    for run in runs.iter_mut() {
-                        run.twins.descend(i);
-                    }
-                    if i == 0 {
-                        let dims = [1i64, 2];
-                        first_critic = Some((error.square().mean_dim(dims.as_slice(), false, Kind::Float), q.mean_dim(dims.as_slice(), false, Kind::Float)));
-                    }
-                }
+                let mut twins: Vec<&mut TwinCritics> = runs.iter_mut().map(|r| &mut r.twins).collect();
+                let figures = self.twins.step(&passes.twins, &passes.batch.obs, &passes.batch.action, &y, &mut twins);
+                first_critic = Some(figures);
                 for run in runs.iter_mut() {
                     run.critic_steps += 1;
                 }
@@ -149,7 +129,7 @@ impl Td3Pack {
             let last: Vec<&Batch> = batches.iter().map(|b| &b[steps - 1]).collect();
             if delayed_step_due {
                 passes.actor_step.forward_actor(&self.actor, &passes.batch.obs);
-                let losses = passes.actor_step.actor_gradients(&self.actor, &self.critics[0], &passes.batch.obs);
+                let losses = passes.actor_step.actor_gradients(&self.actor, self.twins.first_critic(), &passes.batch.obs);
                 for (k, run) in runs.iter_mut().enumerate() {
                     run.actor_opt.step(&mut run.actor.mlp.flat);
                     run.actor_target.mlp.soft_update_from(&run.actor.mlp, run.tau);
