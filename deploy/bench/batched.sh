@@ -13,9 +13,12 @@
 # (the kernel's VmHWM) twice a second. Prints one JSON line a round, {"round", "runs", "env", "algo",
 # "steps_per_run", "together_s", "separate_s", "together_env_steps_per_s",
 # "separate_env_steps_per_s", "ratio", "together_learner_rss_mb", "single_learner_rss_mb",
-# "rss_ratio", "pack_threads"}: the env steps/s are all runs' steps over the wall time from the first launch to the
-# last run's end; ratio = together / separate; the learner memory is the peak of the pack's one
-# learner and the largest peak of a learner apart. Run dirs go to a temporary folder, removed after.
+# "rss_ratio", "pack_threads", "together_updates_per_env_step", "separate_updates_per_env_step"}:
+# the env steps/s are all runs' steps over the wall time from the first launch to the last run's
+# end; ratio = together / separate; the learner memory is the peak of the pack's one learner and
+# the largest peak of a learner apart; the updates per env step are all runs' updates (their
+# summary.json) over all their env steps, so that both sides are seen to do the same work. Run
+# dirs go to a temporary folder, removed after.
 set -eo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/../setup.sh"
 cd "$COCRIT_ROOT"
@@ -29,7 +32,7 @@ while [[ $# -gt 0 ]]; do
         --algo) algo="$2"; shift 2 ;;
         --rounds) rounds="$2"; shift 2 ;;
         --threads) threads="$2"; shift 2 ;;
-        -h|--help) sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        -h|--help) sed -n '2,21p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
         *) echo "batched.sh: unknown argument '$1' (allowed: --runs K, --steps N, --env NAME, --algo A, --rounds R, --threads T)" >&2; exit 2 ;;
     esac
 done
@@ -53,15 +56,27 @@ if [[ "$threads" != auto ]]; then
     pack_flags=(--config "$work/pack.toml")
 fi
 
-# Every cocrit-learner's peak resident memory so far (VmHWM, kB) by pid, into $1, until killed.
+# The peak resident memory so far (VmHWM, kB) of every learner of this benchmark's runs (their run
+# dirs under $work: not another run's on the machine) by pid, into $1, until killed.
 sample_learners() {
     local out="$1" pid rss
     while true; do
         for pid in $(pgrep -x cocrit-learner); do
+            grep -qaF -- "$work/" "/proc/$pid/cmdline" 2>/dev/null || continue
             rss=$(awk '/^VmHWM:/ {print $2}' "/proc/$pid/status" 2>/dev/null) && [[ -n "$rss" ]] && echo "$pid $rss" >> "$out"
         done
         sleep 0.5
     done
+}
+
+# All runs' updates over all their env steps, from the summary.json files under $1.
+updates_per_env_step() {
+    python3 - "$1" <<'EOF'
+import json, pathlib, sys
+summaries = [json.loads(p.read_text()) for p in pathlib.Path(sys.argv[1]).rglob("summary.json")]
+steps = sum(s["env_steps"] for s in summaries)
+print(round(sum(s["updates"] for s in summaries) / steps, 4) if steps else "null")
+EOF
 }
 
 # The largest peak of one learner process in a sample file, in MB.
@@ -86,12 +101,14 @@ for ((round = 1; round <= rounds; round++)); do
     t3=$(date +%s.%N)
     kill "$sampler"; wait "$sampler" 2>/dev/null || true; sampler=
 
-    python3 - "$round" "$runs" "$env" "$algo" "$steps" "$t0" "$t1" "$t2" "$t3" "$(peak_mb "$r/together.rss")" "$(peak_mb "$r/apart.rss")" "$threads" <<'EOF'
+    python3 - "$round" "$runs" "$env" "$algo" "$steps" "$t0" "$t1" "$t2" "$t3" "$(peak_mb "$r/together.rss")" "$(peak_mb "$r/apart.rss")" "$threads" \
+        "$(updates_per_env_step "$r/together")" "$(updates_per_env_step "$r/apart-runs")" <<'EOF'
 import json, sys
 round_, runs, env, algo, steps = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sys.argv[4], int(sys.argv[5])
 t0, t1, t2, t3 = map(float, sys.argv[6:10])
 together_rss, single_rss = float(sys.argv[10]), float(sys.argv[11])
 pack_threads = sys.argv[12] if sys.argv[12] == "auto" else int(sys.argv[12])
+together_updates, separate_updates = json.loads(sys.argv[13]), json.loads(sys.argv[14])
 together, separate = runs * steps / (t1 - t0), runs * steps / (t3 - t2)
 print(json.dumps({"round": round_, "runs": runs, "env": env, "algo": algo, "steps_per_run": steps,
                   "together_s": round(t1 - t0, 1), "separate_s": round(t3 - t2, 1),
@@ -99,6 +116,7 @@ print(json.dumps({"round": round_, "runs": runs, "env": env, "algo": algo, "step
                   "ratio": round(together / separate, 3),
                   "together_learner_rss_mb": together_rss, "single_learner_rss_mb": single_rss,
                   "rss_ratio": round(together_rss / single_rss, 3) if single_rss > 0 else None,
-                  "pack_threads": pack_threads}))
+                  "pack_threads": pack_threads, "together_updates_per_env_step": together_updates,
+                  "separate_updates_per_env_step": separate_updates}))
 EOF
 done

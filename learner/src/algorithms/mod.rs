@@ -63,7 +63,7 @@ pub trait Checkpointed {
 }
 
 /// What the learner loop needs of an off-policy training algorithm.
-pub trait Algorithm: Checkpointed + Send {
+pub trait Algorithm: Checkpointed {
     /// One update: a critic step per batch of `critic_batches` (all of one size) and whatever
     /// the algorithm does after them (actor step, temperature, target updates). Random draws
     /// (TD3's smoothing noise, SAC's samples) come from `rng`, the learner's checkpointed
@@ -149,10 +149,37 @@ pub fn descend(net: &mut Mlp, opt: &mut Adam, loss: &Tensor) {
 
 #[cfg(test)]
 pub(crate) mod testing {
-    //! Hand-made replay buffers for the algorithms' tests.
+    //! Hand-made replay buffers for the algorithms' tests, and the checks of their packs'.
+    use super::Checkpointed;
+    use crate::figures::UpdateFigures;
     use crate::replay::ReplayBuffer;
     use cocrit_protocol::messages::TransitionRow;
     use tch::{Device, Kind, Tensor};
+
+    /// Gives `copy` the values of every network of `original` (tch's generator is shared with
+    /// the tests running beside, so seeding it twice need not give the same draws).
+    pub fn copy_networks(copy: &mut impl Checkpointed, original: &impl Checkpointed) {
+        for (mine, theirs) in copy.networks_mut().into_iter().zip(original.networks()) {
+            tch::no_grad(|| mine.1.flat.copy_from(&theirs.1.flat));
+        }
+    }
+
+    /// A packed run's losses and mean Q against the run's own update's, to 1e-5 of their scale.
+    pub fn assert_figures_close(case: &str, packed: &UpdateFigures, alone: &UpdateFigures) {
+        for (what, a, b) in [("critic loss", &packed.critic_loss, &alone.critic_loss), ("actor loss", &packed.actor_loss, &alone.actor_loss), ("mean Q", &packed.mean_q, &alone.mean_q)] {
+            let (a, b) = (a.double_value(&[]), b.double_value(&[]));
+            assert!((a - b).abs() <= 1e-5 * b.abs().max(1e-3), "{case}: {what} {a} against {b}");
+        }
+    }
+
+    /// Every network of a packed run against the run alone's, to 1e-5 of its largest value.
+    pub fn assert_networks_close(case: &str, packed: &impl Checkpointed, alone: &impl Checkpointed) {
+        for ((name, a), (_, b)) in packed.networks().into_iter().zip(alone.networks()) {
+            let scale = b.flat.values().abs().max().double_value(&[]);
+            let diff = (a.flat.values() - b.flat.values()).abs().max().double_value(&[]);
+            assert!(diff <= 1e-5 * scale, "{case}: {name} differs by {diff} against a scale of {scale}");
+        }
+    }
 
     /// `n` rows of uniform observations, actions in [-1, 1], rewards in [0, 10], every seventh
     /// terminated, every third from the warm-up.

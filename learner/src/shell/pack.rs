@@ -1,13 +1,14 @@
 //! One learner process for a pack of runs: the seeds of a cell, or the values of a sweep over
 //! settings that change no tensor's shape. Each run is a run of its own, as if alone: its run
 //! dir and files, its ports (so its own actors and evaluator), replay buffer, Q_max, generators,
-//! checkpoints and summary. What they share is the process and the update: whenever every run
-//! still training owes one, one update of all of them runs in batched kernels
-//! (`algorithms::ddpg::pack`, `algorithms::td3::pack`, `algorithms::sac::pack`); otherwise the runs that owe one update
-//! alone (in lockstep they wait for each other instead, so that a pack's runs always update
-//! together and a rerun repeats them). A run whose losses go non-finite is stopped there, its
-//! summary saying why, while the others go on; a run whose steps are in finishes while the
-//! others go on.
+//! checkpoints and summary. What they share is the process and the update: the runs are split
+//! into `learner.threads` shares, each trained on a thread of its own by a [`PackLearner`];
+//! within a share, whenever every run still training owes an update, one update of all of them
+//! runs in batched kernels (`algorithms::ddpg::pack`, `algorithms::td3::pack`,
+//! `algorithms::sac::pack`); otherwise the runs that owe one update alone (in lockstep they wait
+//! for each other instead, so that a share's runs always update together and a rerun repeats
+//! them). A run whose losses go non-finite is stopped there, its summary saying why, while the
+//! others go on; a run whose steps are in finishes while the others go on.
 
 use super::{Ending, IDLE_WAIT, Learner, Served, ServicePorts};
 use crate::algorithms::Algorithm;
@@ -26,6 +27,7 @@ use cocrit_protocol::messages::TransitionHeader;
 use cocrit_protocol::services::RunServices;
 use cocrit_protocol::{Algo, PackUpdate, RunConfig};
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 /// A run of a pack: its name (its run dir's), its learner until it has finished, and how its
@@ -53,7 +55,7 @@ impl<X: Ports<Input = TransitionHeader>> Member<X> {
 }
 
 /// The batched update of some of the runs still training (a group): their algorithm's pack.
-trait JointUpdate: Send {
+trait JointUpdate {
     /// Runs in the group.
     fn runs(&self) -> usize;
     /// One update of the group's runs, from what `work` holds of them (in the pack's order).
@@ -138,18 +140,54 @@ pub fn check(configs: &[(PathBuf, RunConfig)]) -> Result<()> {
     Ok(())
 }
 
+/// Serializes the building of runs' networks, which draw from tch's one generator.
+static GENERATOR: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// Runs the pack of the runs in `configs` (run dirs with their configs, in pack order) to the
 /// end of every run. With `resume`, each run that has checkpoints continues from its newest
 /// valid one (a run of the pack cut off before its first starts afresh).
+///
+/// `learner.threads` splits the runs into as many shares of as equal sizes as can be, in pack
+/// order, each trained by a pack of its own on a thread of its own (its runs' ports, updates and
+/// files all on that thread, libtorch's own pool at one thread): the threads never wait for
+/// each other. A stop (Ctrl-C, SIGTERM: one thread sees it) or a thread that fails stops every
+/// thread where it is, each run checkpointed.
 pub fn run(configs: &[(PathBuf, RunConfig)], epoch: u32, resume: bool) -> Result<()> {
     check(configs).context(CannotStart)?;
     let first = &configs[0].1;
     let lc = &first.learner;
     crate::denormals::flush_to_zero();
-    // A pack's `learner.threads` are its update's threads, a group of runs each, each group's
-    // operations on its own thread (libtorch's own pool would make them wait for each other).
     tch::set_num_threads(1);
     let device = crate::device::resolve(lc.device).context(CannotStart)?;
+    let (lockstep, batched) = (first.run.lockstep, lc.pack_update == PackUpdate::Batched);
+    let shares = lc.threads.clamp(1, configs.len());
+    let progress = indicatif::MultiProgress::new();
+    let stop = AtomicBool::new(false);
+    let train_share = |share: &[(PathBuf, RunConfig)]| -> Result<()> {
+        // The flush is a per-thread setting of the FPU (see `denormals`).
+        crate::denormals::flush_to_zero();
+        let result = members(share, epoch, resume, device).and_then(|members| {
+            let mut pack = PackLearner::new(members, lockstep, batched);
+            pack.show_progress(&progress);
+            pack.train(&stop)
+        });
+        if result.is_err() {
+            stop.store(true, Ordering::Relaxed);
+        }
+        result
+    };
+    let results: Vec<Result<()>> = std::thread::scope(|scope| {
+        let train_share = &train_share;
+        let threads: Vec<_> = (1..shares).map(|i| &configs[i * configs.len() / shares..(i + 1) * configs.len() / shares]).map(|share| scope.spawn(move || train_share(share))).collect();
+        let mut results = vec![train_share(&configs[..configs.len() / shares])];
+        results.extend(threads.into_iter().map(|t| t.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a thread of the pack's learner panicked")))));
+        results
+    });
+    results.into_iter().collect()
+}
+
+/// The members of a pack for `configs`, each run's learner started as it would start alone.
+fn members(configs: &[(PathBuf, RunConfig)], epoch: u32, resume: bool, device: tch::Device) -> Result<Vec<Member<ServicePorts<TransitionHeader>>>> {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let mut members = Vec::with_capacity(configs.len());
     for (run_dir, config) in configs {
@@ -157,28 +195,24 @@ pub fn run(configs: &[(PathBuf, RunConfig)], epoch: u32, resume: bool) -> Result
         let layout = config.actor_layout(env.obs_dim, env.act_dim);
         let name = run_dir.file_name().and_then(|n| n.to_str()).unwrap_or("run").to_string();
         let learner = tracing::info_span!("run", name = %name).in_scope(|| -> Result<_> {
-            // Each run's networks start as they would alone: from tch's generator, seeded with its seed.
-            tch::manual_seed(config.run.seed as i64);
             let ports = ServicePorts::open(run_dir, layout.param_count(), RunServices::transitions)?;
-            let path = ReplayPath::new(device, layout, config, &env)?;
+            let path = {
+                // Each run's networks start as they would alone: from tch's generator, seeded
+                // with its seed.
+                let _generator = GENERATOR.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+                tch::manual_seed(config.run.seed as i64);
+                ReplayPath::new(device, layout, config, &env)?
+            };
             let resume = resume && !checkpoint::list(run_dir)?.is_empty();
             let actors = config.run.actors.resolve(cores);
             Learner::start(run_dir, config, epoch, resume, env, actors, path, ports)
         })?;
         members.push(Member::new(name, learner));
     }
-    let mut pack = PackLearner::new(members, first.run.lockstep, lc.pack_update == PackUpdate::Batched, lc.threads);
-    pack.show_progress();
-    pack.train()
+    Ok(members)
 }
 
-/// Runs of the pack (indices into its members) updated together on one thread.
-struct Group {
-    runs: Vec<usize>,
-    joint: Box<dyn JointUpdate>,
-}
-
-/// What a group's update takes of its runs, for the thread it runs on.
+/// What a joint update takes of its runs.
 struct GroupWork<'a> {
     algos: Vec<&'a mut dyn Algorithm>,
     batches: Vec<Vec<Batch>>,
@@ -187,10 +221,6 @@ struct GroupWork<'a> {
 }
 
 impl<'a> GroupWork<'a> {
-    fn new() -> Self {
-        Self { algos: Vec::new(), batches: Vec::new(), q_max: Vec::new(), rngs: Vec::new() }
-    }
-
     /// The runs' algorithms as the pack's `A`, their batches, Q_max and generators.
     #[allow(clippy::type_complexity)]
     fn parts<A: 'static>(self) -> (Vec<&'a mut A>, Vec<Vec<Batch>>, Vec<QMax>, Vec<&'a mut dyn rand::RngCore>) {
@@ -200,14 +230,12 @@ impl<'a> GroupWork<'a> {
     }
 }
 
-/// The loop of a pack's learner.
+/// The loop of a pack's learner (of one thread's share of its runs).
 pub struct PackLearner<X: Ports<Input = TransitionHeader>> {
     pub members: Vec<Member<X>>,
-    /// The batched updates of the members still training, a group of them each (built again
-    /// when one finishes); empty where they update one at a time.
-    groups: Vec<Group>,
-    /// Threads the batched update runs on, a group of runs each (`learner.threads`).
-    threads: usize,
+    /// The batched update of the members still training (made again when one finishes); None
+    /// where they update one at a time.
+    joint: Option<Box<dyn JointUpdate>>,
     /// Members that owe an update wait for the others to owe one too (lockstep runs).
     wait_for_each_other: bool,
     /// Whether the runs update together (`learner.pack_update = "batched"`), or each alone.
@@ -220,55 +248,46 @@ pub struct PackLearner<X: Ports<Input = TransitionHeader>> {
 }
 
 impl<X: Ports<Input = TransitionHeader>> PackLearner<X> {
-    /// The pack of `members`; `batched`: whether they update together where they can, in
-    /// `threads` groups on as many threads.
-    pub fn new(members: Vec<Member<X>>, lockstep: bool, batched: bool, threads: usize) -> Self {
-        let mut pack = Self { members, groups: Vec::new(), threads: threads.max(1), wait_for_each_other: lockstep, batched, round: 0, joint_updates: 0, single_updates: 0 };
+    /// The pack of `members`; `batched`: whether they update together where they can.
+    pub fn new(members: Vec<Member<X>>, lockstep: bool, batched: bool) -> Self {
+        let mut pack = Self { members, joint: None, wait_for_each_other: lockstep, batched, round: 0, joint_updates: 0, single_updates: 0 };
         pack.repack();
         pack
     }
 
-    /// One progress bar a run, each with its latest test return, where stderr is a terminal.
-    fn show_progress(&mut self) {
-        let group = indicatif::MultiProgress::new();
+    /// One progress bar a run in `group`, each with its latest test return, where stderr is a
+    /// terminal.
+    fn show_progress(&mut self, group: &indicatif::MultiProgress) {
         for member in &mut self.members {
             let name = member.name.clone();
-            member.learner().shell.log.show_in(&group, &name);
+            member.learner().shell.log.show_in(group, &name);
         }
     }
 
     /// How many runs still training update together, where they do.
     pub fn packed(&self) -> Option<usize> {
-        (!self.groups.is_empty()).then(|| self.groups.iter().map(|g| g.joint.runs()).sum())
+        self.joint.as_ref().map(|joint| joint.runs())
     }
 
-    /// Packs the members still training: into `threads` groups of as equal sizes as can be, in
-    /// pack order.
+    /// Packs the members still training, in pack order.
     fn repack(&mut self) {
-        self.groups.clear();
+        self.joint = None;
         let training: Vec<usize> = (0..self.members.len()).filter(|&i| self.members[i].training()).collect();
         if !self.batched || training.len() < 2 {
             return;
         }
-        let count = self.threads.min(training.len());
-        for g in 0..count {
-            let runs: Vec<usize> = training[g * training.len() / count..(g + 1) * training.len() / count].to_vec();
-            let algos = self.members.iter_mut().enumerate().filter(|(i, _)| runs.contains(i)).map(|(_, m)| m.learner().path.update_parts().0).collect();
-            match joint_update_of(algos) {
-                Some(joint) => self.groups.push(Group { runs, joint }),
-                None => {
-                    self.groups.clear();
-                    break;
-                }
-            }
-        }
-        tracing::info!(training = training.len(), packed = self.packed().unwrap_or(0), groups = self.groups.len(), "the pack's runs");
+        let algos = self.members.iter_mut().filter(|m| m.training()).map(|m| m.learner().path.update_parts().0).collect();
+        self.joint = joint_update_of(algos);
+        tracing::info!(training = training.len(), packed = self.packed().unwrap_or(0), "the pack's runs");
     }
 
-    /// Trains every run to its end and finishes it.
-    pub fn train(&mut self) -> Result<()> {
+    /// Trains every run to its end and finishes it; stops each where it is (checkpointed) when a
+    /// stop is requested of this pack's runs or `stop` is set (by the other threads' packs of
+    /// the process), and then sets `stop` for them.
+    pub fn train(&mut self, stop: &AtomicBool) -> Result<()> {
         while self.members.iter().any(Member::training) {
-            if self.members.iter_mut().any(|m| m.training() && m.learner().shell.ports.stop_requested()) {
+            if stop.load(Ordering::Relaxed) || self.members.iter_mut().any(|m| m.training() && m.learner().shell.ports.stop_requested()) {
+                stop.store(true, Ordering::Relaxed);
                 for member in self.members.iter_mut().filter(|m| m.training()) {
                     member.ending = Some(Ending::Interrupted);
                 }
@@ -305,12 +324,12 @@ impl<X: Ports<Input = TransitionHeader>> PackLearner<X> {
         }
         let owing: Vec<bool> = self.members.iter().map(|m| m.training() && m.learner.as_ref().is_some_and(|l| l.path.owes_update(&l.shell))).collect();
         let training = self.members.iter().filter(|m| m.training()).count();
-        if !self.groups.is_empty() && owing.iter().filter(|&&o| o).count() == training {
+        if self.joint.is_some() && owing.iter().filter(|&&o| o).count() == training {
             self.joint_update()?;
             return Ok(Vec::new());
         }
         let (mut busy, mut ended) = (false, Vec::new());
-        let wait = self.wait_for_each_other && !self.groups.is_empty();
+        let wait = self.wait_for_each_other && self.joint.is_some();
         for (i, member) in self.members.iter_mut().enumerate().filter(|(_, m)| m.training()) {
             let _span = member.span.clone().entered();
             let learner = member.learner();
@@ -343,59 +362,33 @@ impl<X: Ports<Input = TransitionHeader>> PackLearner<X> {
         Ok(ended)
     }
 
-    /// One update of every run still training: each group's batched update on a thread of its
-    /// own (the first on this one).
+    /// One batched update of every run still training.
     fn joint_update(&mut self) -> Result<()> {
-        for member in self.members.iter_mut().filter(|m| m.training()) {
-            let learner = member.learner();
-            learner.path.prepare_update(&mut learner.shell);
+        let Self { members, joint, .. } = self;
+        let joint = joint.as_mut().expect("a pack that updates together");
+        let mut work = GroupWork { algos: Vec::new(), batches: Vec::new(), q_max: Vec::new(), rngs: Vec::new() };
+        let mut indices = Vec::new();
+        for (index, member) in members.iter_mut().enumerate().filter(|(_, m)| m.training()) {
+            let Learner { shell, path } = member.learner.as_mut().expect("training");
+            path.prepare_update(shell);
+            let (algo, batches, q_max) = path.update_parts();
+            work.algos.push(algo);
+            work.batches.push(batches.iter().map(Batch::shallow_clone).collect());
+            work.q_max.push(q_max);
+            work.rngs.push(&mut shell.rng);
+            indices.push(index);
         }
         let t0 = Instant::now();
-        let figures = self.run_groups();
+        let figures = joint.update(work);
         self.joint_updates += 1;
         let share = t0.elapsed() / figures.len() as u32;
-        for (index, figures) in figures {
+        for (index, figures) in indices.into_iter().zip(figures) {
             let member = &mut self.members[index];
             let _span = member.span.enter();
             let learner = member.learner.as_mut().expect("training");
             learner.path.record_update(&mut learner.shell, &figures, t0, share)?;
         }
         Ok(())
-    }
-
-    /// Each group's update, on a thread of its own but the first's, over its runs' algorithms,
-    /// minibatches, Q_max and generators; returns each run's figures by member index.
-    fn run_groups(&mut self) -> Vec<(usize, UpdateFigures)> {
-        let Self { members, groups, .. } = self;
-        let mut work: Vec<GroupWork> = groups.iter().map(|_| GroupWork::new()).collect();
-        for (index, member) in members.iter_mut().enumerate() {
-            let Some(g) = groups.iter().position(|g| g.runs.contains(&index)) else { continue };
-            let Learner { shell, path } = member.learner.as_mut().expect("training");
-            let (algo, batches, q_max) = path.update_parts();
-            work[g].algos.push(algo);
-            work[g].batches.push(batches.iter().map(Batch::shallow_clone).collect());
-            work[g].q_max.push(q_max);
-            work[g].rngs.push(&mut shell.rng);
-        }
-        let per_group: Vec<Vec<UpdateFigures>> = std::thread::scope(|scope| {
-            let mut work = work.into_iter();
-            let mut joints = groups.iter_mut().map(|g| &mut g.joint);
-            let (first_joint, first_work) = (joints.next().expect("a group"), work.next().expect("a group"));
-            let others: Vec<_> = joints
-                .zip(work)
-                .map(|(joint, work)| {
-                    scope.spawn(move || {
-                        // The flush is a per-thread setting of the FPU (see `denormals`).
-                        crate::denormals::flush_to_zero();
-                        joint.update(work)
-                    })
-                })
-                .collect();
-            let mut all = vec![first_joint.update(first_work)];
-            all.extend(others.into_iter().map(|h| h.join().expect("a group's update thread panicked")));
-            all
-        });
-        groups.iter().zip(per_group).flat_map(|(g, figures)| g.runs.iter().copied().zip(figures).collect::<Vec<_>>()).collect()
     }
 }
 
@@ -454,9 +447,9 @@ mod tests {
             queue_batches(&mut learner.shell.ports, &env, 10);
             members.push(Member::new(format!("s{k}"), learner));
         }
-        let mut pack = PackLearner::new(members, true, true, 2);
+        let mut pack = PackLearner::new(members, true, true);
         assert_eq!(pack.packed(), Some(3));
-        pack.train().unwrap();
+        pack.train(&AtomicBool::new(false)).unwrap();
         // Lockstep: every update of the runs training was made together, 80 of each run.
         assert_eq!((pack.joint_updates, pack.single_updates), (80, 0));
         assert_eq!(pack.packed(), None, "none trains any more");
@@ -516,9 +509,9 @@ mod tests {
             queue_batches(&mut learner.shell.ports, &env, 10);
             members.push(Member::new(format!("s{k}"), learner));
         }
-        let mut pack = PackLearner::new(members, true, true, 1);
+        let mut pack = PackLearner::new(members, true, true);
         assert_eq!(pack.packed(), Some(2));
-        pack.train().unwrap();
+        pack.train(&AtomicBool::new(false)).unwrap();
         assert_eq!((pack.joint_updates, pack.single_updates), (80, 0));
         for k in 0..2 {
             let (packed, alone) = (root.join(format!("s{k}")), root.join(format!("alone-s{k}")));

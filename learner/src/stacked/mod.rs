@@ -19,6 +19,12 @@ pub struct LayerViews {
     pub bias: Tensor,
 }
 
+/// Each run's value of one setting as a [K, 1, 1] tensor on `device`, to broadcast over the
+/// runs' stacked [K, rows, cols] batches.
+pub fn per_run<R>(runs: &[&mut R], device: Device, value: impl Fn(&R) -> f64) -> Tensor {
+    Tensor::from_slice(&runs.iter().map(|r| value(r) as f32).collect::<Vec<_>>()).view([-1, 1, 1]).to_device(device)
+}
+
 /// K networks of one shape in one buffer of values and one of gradients.
 #[derive(Debug)]
 pub struct Stack {

@@ -18,7 +18,7 @@ use crate::figures::UpdateFigures;
 use crate::networks::{ActorNet, CriticNet};
 use crate::q_max::QMax;
 use crate::replay::Batch;
-use crate::stacked::{Stack, StackedBatch};
+use crate::stacked::{Stack, StackedBatch, per_run};
 use anyhow::Result;
 use cocrit_protocol::Algo;
 use tch::{Kind, Tensor};
@@ -68,7 +68,7 @@ impl DdpgPack {
                 run.actor.mlp.sizes()
             );
         }
-        let gamma = Tensor::from_slice(&runs.iter().map(|r| r.gamma as f32).collect::<Vec<_>>()).view([-1, 1, 1]).to_device(device);
+        let gamma = per_run(runs, device, |r| r.gamma);
         let mut stack = |pick: fn(&mut Ddpg) -> &mut crate::networks::Mlp| Stack::adopt(&mut runs.iter_mut().map(|r| pick(r)).collect::<Vec<_>>());
         let (actor, actor_target) = (stack(|r| &mut r.actor.mlp), stack(|r| &mut r.actor_target.mlp));
         let (critic, critic_target) = (stack(|r| &mut r.critic.mlp), stack(|r| &mut r.critic_target.mlp));
@@ -209,7 +209,7 @@ impl DdpgPack {
 mod tests {
     use super::*;
     use crate::algorithms::ddpg::config::DdpgConfig;
-    use crate::algorithms::testing::random_buffer;
+    use crate::algorithms::testing::{assert_networks_close, copy_networks, random_buffer};
     use crate::algorithms::Checkpointed;
     use crate::figures::{FigureLog, PeriodFigures};
     use cocrit_protocol::config::LearnerSection;
@@ -244,9 +244,7 @@ mod tests {
     /// the tests running beside this one, so seeding it twice need not give the same draws).
     fn copy_of(k: usize, original: &Ddpg, layout: ActorLayout, buffer: &crate::replay::ReplayBuffer) -> Ddpg {
         let mut copy = run(k, original.algo, layout, buffer);
-        for (mine, theirs) in copy.networks_mut().into_iter().zip(original.networks()) {
-            tch::no_grad(|| mine.1.flat.copy_from(&theirs.1.flat));
-        }
+        copy_networks(&mut copy, original);
         copy.baseline = original.baseline;
         copy
     }
@@ -283,11 +281,7 @@ mod tests {
                     if let (Some(a), Some(b)) = (ours.rates, theirs.rates) {
                         assert!((a.mean - b.mean).abs() <= 1e-5 && a.clipped_high == b.clipped_high, "{case}: rates {a:?} against {b:?}");
                     }
-                    for ((name, a), (_, b)) in runs[k].networks().into_iter().zip(single.networks()) {
-                        let scale = b.flat.values().abs().max().double_value(&[]);
-                        let diff = (a.flat.values() - b.flat.values()).abs().max().double_value(&[]);
-                        assert!(diff <= 1e-5 * scale, "{case}: {name} differs by {diff} against a scale of {scale}");
-                    }
+                    assert_networks_close(&case, &*runs[k], single);
                 }
             }
         }

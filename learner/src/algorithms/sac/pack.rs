@@ -12,14 +12,9 @@ use crate::backprop::Layers;
 use crate::figures::UpdateFigures;
 use crate::networks::Mlp;
 use crate::replay::Batch;
-use crate::stacked::{Stack, StackedBatch};
+use crate::stacked::{Stack, StackedBatch, per_run};
 use anyhow::Result;
 use tch::Tensor;
-
-/// Each run's value of one setting, [K, 1, 1].
-fn per_run(runs: &[&mut Sac], value: impl Fn(&Sac) -> f64) -> Tensor {
-    Tensor::from_slice(&runs.iter().map(|r| value(r) as f32).collect::<Vec<_>>()).view([-1, 1, 1])
-}
 
 /// The stacked networks of K SAC runs of one network shape.
 pub struct SacPack {
@@ -40,7 +35,7 @@ impl SacPack {
         for (k, run) in runs.iter().enumerate() {
             anyhow::ensure!(run.actor.mlp.sizes() == sizes, "the runs of a pack share one network shape (run.env, learner.hidden): run 0's actor is {sizes:?}, run {k}'s {:?}", run.actor.mlp.sizes());
         }
-        let values = |value: fn(&Sac) -> f64| per_run(runs, value).to_device(device);
+        let values = |value: fn(&Sac) -> f64| per_run(runs, device, value);
         let (gamma, lo, hi) = (values(|r| r.gamma), values(|r| r.settings.log_std_min), values(|r| r.settings.log_std_max));
         let actor = Stack::adopt(&mut runs.iter_mut().map(|r| &mut r.actor.mlp).collect::<Vec<&mut Mlp>>());
         let twins = TwinStacks::adopt(&mut runs.iter_mut().map(|r| &mut r.twins).collect::<Vec<_>>());
@@ -131,9 +126,8 @@ impl SacPack {
 mod tests {
     use super::*;
     use crate::algorithms::Algorithm;
-    use crate::algorithms::Checkpointed;
     use crate::algorithms::sac::config::SacConfig;
-    use crate::algorithms::testing::random_buffer;
+    use crate::algorithms::testing::{assert_figures_close, assert_networks_close, copy_networks, random_buffer};
     use crate::q_max::QMax;
     use cocrit_protocol::config::LearnerSection;
     use cocrit_protocol::{ActorLayout, PolicyHead};
@@ -165,9 +159,7 @@ mod tests {
         // running beside this one) and generators.
         let mut alone: Vec<Sac> = (0..3).map(run).collect();
         for (single, packed) in alone.iter_mut().zip(&runs) {
-            for (mine, theirs) in single.networks_mut().into_iter().zip(packed.networks()) {
-                tch::no_grad(|| mine.1.flat.copy_from(&theirs.1.flat));
-            }
+            copy_networks(single, packed);
         }
         let mut rngs: Vec<ChaCha8Rng> = (0..3).map(|k| ChaCha8Rng::seed_from_u64(200 + k)).collect();
         let mut alone_rngs = rngs.clone();
@@ -180,17 +172,10 @@ mod tests {
             for (k, (single, figures)) in alone.iter_mut().zip(packed).enumerate() {
                 let case = format!("run {k}, update {update}");
                 let theirs = single.update(&batches[k], &QMax::default(), &mut alone_rngs[k]);
-                for (what, a, b) in [("critic loss", &figures.critic_loss, &theirs.critic_loss), ("actor loss", &figures.actor_loss, &theirs.actor_loss), ("mean Q", &figures.mean_q, &theirs.mean_q)] {
-                    let (a, b) = (a.double_value(&[]), b.double_value(&[]));
-                    assert!((a - b).abs() <= 1e-5 * b.abs().max(1e-3), "{case}: {what} {a} against {b}");
-                }
+                assert_figures_close(&case, &figures, &theirs);
                 let (a, b) = (runs[k].alpha(), single.alpha());
                 assert!((a - b).abs() <= 1e-6 * b, "{case}: alpha {a} against {b}");
-                for ((name, a), (_, b)) in runs[k].networks().into_iter().zip(single.networks()) {
-                    let scale = b.flat.values().abs().max().double_value(&[]);
-                    let diff = (a.flat.values() - b.flat.values()).abs().max().double_value(&[]);
-                    assert!(diff <= 1e-5 * scale, "{case}: {name} differs by {diff} against a scale of {scale}");
-                }
+                assert_networks_close(&case, &*runs[k], single);
             }
         }
         assert_eq!(runs[2].alpha(), fixed_alpha, "a temperature held fixed stays");

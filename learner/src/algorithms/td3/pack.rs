@@ -12,7 +12,7 @@ use crate::backprop::{ActorStepPasses, Layers, Pass};
 use crate::figures::UpdateFigures;
 use crate::networks::{ActorNet, Mlp};
 use crate::replay::Batch;
-use crate::stacked::{Stack, StackedBatch};
+use crate::stacked::{Stack, StackedBatch, per_run};
 use anyhow::Result;
 use tch::Tensor;
 
@@ -24,11 +24,6 @@ struct Passes {
     twins: TwinPasses,
     /// mu(s) and Q1(s, mu(s)).
     actor_step: ActorStepPasses,
-}
-
-/// Each run's value of one setting, [K, 1, 1].
-fn per_run(runs: &[&mut Td3], value: impl Fn(&Td3) -> f64) -> Tensor {
-    Tensor::from_slice(&runs.iter().map(|r| value(r) as f32).collect::<Vec<_>>()).view([-1, 1, 1])
 }
 
 /// The stacked networks of K TD3 runs of one network shape and policy delay.
@@ -54,7 +49,7 @@ impl Td3Pack {
             anyhow::ensure!(run.settings.policy_delay == delay, "the runs of a pack share td3.policy_delay: run 0 has {delay}, run {k} {}", run.settings.policy_delay);
             anyhow::ensure!(run.critic_steps == steps, "the runs of a pack have taken as many critic steps: run 0 {steps}, run {k} {}", run.critic_steps);
         }
-        let values = |value: fn(&Td3) -> f64| per_run(runs, value).to_device(device);
+        let values = |value: fn(&Td3) -> f64| per_run(runs, device, value);
         let (gamma, policy_noise, noise_clip) = (values(|r| r.gamma), values(|r| r.settings.policy_noise), values(|r| r.settings.noise_clip));
         let mut stack = |pick: fn(&mut Td3) -> &mut Mlp| Stack::adopt(&mut runs.iter_mut().map(|r| pick(r)).collect::<Vec<_>>());
         let (actor, actor_target) = (stack(|r| &mut r.actor.mlp), stack(|r| &mut r.actor_target.mlp));
@@ -159,9 +154,9 @@ impl Td3Pack {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::algorithms::testing::random_buffer;
+    use crate::algorithms::testing::{assert_figures_close, assert_networks_close, copy_networks, random_buffer};
     use crate::algorithms::td3::config::Td3Config;
-    use crate::algorithms::{Algorithm, Checkpointed};
+    use crate::algorithms::Algorithm;
     use crate::q_max::QMax;
     use cocrit_protocol::config::LearnerSection;
     use cocrit_protocol::ActorLayout;
@@ -189,9 +184,7 @@ mod tests {
         // running beside this one) and generators.
         let mut alone: Vec<Td3> = (0..3).map(|k| run(k, layout)).collect();
         for (single, packed) in alone.iter_mut().zip(&runs) {
-            for (mine, theirs) in single.networks_mut().into_iter().zip(packed.networks()) {
-                tch::no_grad(|| mine.1.flat.copy_from(&theirs.1.flat));
-            }
+            copy_networks(single, packed);
         }
         let mut rngs: Vec<ChaCha8Rng> = (0..3).map(|k| ChaCha8Rng::seed_from_u64(100 + k)).collect();
         let mut alone_rngs = rngs.clone();
@@ -204,16 +197,9 @@ mod tests {
             for (k, (single, figures)) in alone.iter_mut().zip(packed).enumerate() {
                 let case = format!("run {k}, update {update}");
                 let theirs = single.update(&batches[k], &QMax::default(), &mut alone_rngs[k]);
-                for (what, a, b) in [("critic loss", &figures.critic_loss, &theirs.critic_loss), ("actor loss", &figures.actor_loss, &theirs.actor_loss), ("mean Q", &figures.mean_q, &theirs.mean_q)] {
-                    let (a, b) = (a.double_value(&[]), b.double_value(&[]));
-                    assert!((a - b).abs() <= 1e-5 * b.abs().max(1e-3), "{case}: {what} {a} against {b}");
-                }
+                assert_figures_close(&case, &figures, &theirs);
                 assert_eq!(runs[k].critic_steps, single.critic_steps);
-                for ((name, a), (_, b)) in runs[k].networks().into_iter().zip(single.networks()) {
-                    let scale = b.flat.values().abs().max().double_value(&[]);
-                    let diff = (a.flat.values() - b.flat.values()).abs().max().double_value(&[]);
-                    assert!(diff <= 1e-5 * scale, "{case}: {name} differs by {diff} against a scale of {scale}");
-                }
+                assert_networks_close(&case, &*runs[k], single);
             }
         }
     }
