@@ -300,12 +300,8 @@ impl Args {
             ActorCount::Auto => (cores.saturating_sub(1) / k).max(1),
             ActorCount::Fixed(n) => n,
         };
-        // The learner's intra-op threads: one learner does the K runs' updates, so unless the
-        // config sets `learner.threads` it spreads them over the cores (measured on 2 cores, 4
-        // half_cheetah runs: 2 threads 1.79x the pack's env steps/s of 1; deploy/reports/packed_updates.md).
-        // Not for `pack_update = "each"`, whose runs are to match runs alone (one thread).
         let batched = base.learner.pack_update == cocrit_protocol::PackUpdate::Batched;
-        let threads = if !batched || self.config.as_deref().is_some_and(sets_learner_threads) { None } else { Some(cores.min(k).max(1)) };
+        let threads = pack_threads(&base, batched, self.config.as_deref().is_some_and(sets_learner_threads), cores, k);
         let mut members = members;
         if let Some(threads) = threads {
             for (_, config) in &mut members {
@@ -353,6 +349,19 @@ impl Args {
         }
         Ok(Some(Listen { endpoint: endpoint.clone(), certs: self.certs.clone() }))
     }
+}
+
+/// The shares of a pack's learner (`learner.threads`: each a thread training its share of the K
+/// runs), unless the config sets them (None: leave them be). On a CPU as many as there are
+/// cores or runs (measured on 2 cores: 0.99-1.12x the runs apart for K = 2..8, one thread 0.50x;
+/// deploy/reports/packed_updates.md); on a GPU one, so that every run is in the one batched
+/// update. Not for `pack_update = "each"`, whose runs are to match runs alone (one thread).
+fn pack_threads(base: &RunConfig, batched: bool, config_sets_them: bool, cores: usize, k: usize) -> Option<usize> {
+    if !batched || config_sets_them {
+        return None;
+    }
+    let on_gpu = base.learner.device != LearnerDevice::Cpu && cocrit_learner::device::resolve(base.learner.device).is_ok_and(|d| d.is_cuda());
+    Some(if on_gpu { 1 } else { cores.min(k).max(1) })
 }
 
 /// Whether the config file at `path` sets `learner.threads` itself.
@@ -544,6 +553,21 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("cocrit-cli-{}-{name}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         dir
+    }
+
+    #[test]
+    fn a_packs_learner_gets_a_share_of_its_runs_per_core_on_a_cpu_unless_the_config_says() {
+        let base = RunConfig::default();
+        assert_eq!(pack_threads(&base, true, false, 2, 4), Some(2));
+        assert_eq!(pack_threads(&base, true, false, 16, 3), Some(3), "no more shares than runs");
+        assert_eq!(pack_threads(&base, true, true, 2, 4), None, "the config's own");
+        assert_eq!(pack_threads(&base, false, false, 2, 4), None, "each run updated as alone");
+        // `auto` on a machine without a GPU is the CPU's.
+        let mut auto = base.clone();
+        auto.learner.device = LearnerDevice::Auto;
+        if cocrit_learner::device::resolve(LearnerDevice::Auto).is_ok_and(|d| !d.is_cuda()) {
+            assert_eq!(pack_threads(&auto, true, false, 2, 4), Some(2));
+        }
     }
 
     #[test]

@@ -332,8 +332,8 @@ pub struct LearnerSection {
     /// the actors (threads + actors <= cores): measured on 2 cores with an actor running, a
     /// second thread made updates 14-18x slower (`deploy/reports/learner_throughput.md`). In a
     /// pack (`--seeds`, `--sweep`): the threads its runs are split over, a share of the runs each
-    /// with one libtorch thread (the launcher sets as many as cores or runs, unless the config
-    /// sets it).
+    /// with one libtorch thread (the launcher sets as many as cores or runs on a CPU, one on a
+    /// GPU, unless the config sets it).
     pub threads: usize,
     /// Where the networks, optimizer state and minibatches live: `cpu` (default), `cuda` (an
     /// error without a GPU) or `auto` (CUDA when there is a GPU, else the CPU).
