@@ -54,12 +54,12 @@ impl<X: Ports<Input = TransitionHeader>> Member<X> {
     }
 }
 
-/// The batched update of some of the runs still training (a group): their algorithm's pack.
+/// The batched update of the runs of a pack still training: their algorithm's pack.
 trait JointUpdate {
-    /// Runs in the group.
+    /// Runs it updates together.
     fn runs(&self) -> usize;
-    /// One update of the group's runs, from what `work` holds of them (in the pack's order).
-    fn update(&mut self, work: GroupWork<'_>) -> Vec<UpdateFigures>;
+    /// One update of its runs, from what `work` holds of them (in the pack's order).
+    fn update(&mut self, work: JointWork<'_>) -> Vec<UpdateFigures>;
 }
 
 impl JointUpdate for DdpgPack {
@@ -67,7 +67,7 @@ impl JointUpdate for DdpgPack {
         DdpgPack::runs(self)
     }
 
-    fn update(&mut self, work: GroupWork<'_>) -> Vec<UpdateFigures> {
+    fn update(&mut self, work: JointWork<'_>) -> Vec<UpdateFigures> {
         let (mut runs, batches, q_max, _) = work.parts::<Ddpg>();
         DdpgPack::update(self, &mut runs, &batches.iter().map(Vec::as_slice).collect::<Vec<_>>(), &q_max)
     }
@@ -78,7 +78,7 @@ impl JointUpdate for Td3Pack {
         Td3Pack::runs(self)
     }
 
-    fn update(&mut self, work: GroupWork<'_>) -> Vec<UpdateFigures> {
+    fn update(&mut self, work: JointWork<'_>) -> Vec<UpdateFigures> {
         let (mut runs, batches, _, mut rngs) = work.parts::<Td3>();
         Td3Pack::update(self, &mut runs, &batches.iter().map(Vec::as_slice).collect::<Vec<_>>(), &mut rngs)
     }
@@ -89,7 +89,7 @@ impl JointUpdate for SacPack {
         SacPack::runs(self)
     }
 
-    fn update(&mut self, work: GroupWork<'_>) -> Vec<UpdateFigures> {
+    fn update(&mut self, work: JointWork<'_>) -> Vec<UpdateFigures> {
         let (mut runs, batches, _, mut rngs) = work.parts::<Sac>();
         SacPack::update(self, &mut runs, &batches.iter().map(Vec::as_slice).collect::<Vec<_>>(), &mut rngs)
     }
@@ -213,14 +213,14 @@ fn members(configs: &[(PathBuf, RunConfig)], epoch: u32, resume: bool, device: t
 }
 
 /// What a joint update takes of its runs.
-struct GroupWork<'a> {
+struct JointWork<'a> {
     algos: Vec<&'a mut dyn Algorithm>,
     batches: Vec<Vec<Batch>>,
     q_max: Vec<QMax>,
     rngs: Vec<&'a mut ChaCha8Rng>,
 }
 
-impl<'a> GroupWork<'a> {
+impl<'a> JointWork<'a> {
     /// The runs' algorithms as the pack's `A`, their batches, Q_max and generators.
     #[allow(clippy::type_complexity)]
     fn parts<A: 'static>(self) -> (Vec<&'a mut A>, Vec<Vec<Batch>>, Vec<QMax>, Vec<&'a mut dyn rand::RngCore>) {
@@ -366,7 +366,7 @@ impl<X: Ports<Input = TransitionHeader>> PackLearner<X> {
     fn joint_update(&mut self) -> Result<()> {
         let Self { members, joint, .. } = self;
         let joint = joint.as_mut().expect("a pack that updates together");
-        let mut work = GroupWork { algos: Vec::new(), batches: Vec::new(), q_max: Vec::new(), rngs: Vec::new() };
+        let mut work = JointWork { algos: Vec::new(), batches: Vec::new(), q_max: Vec::new(), rngs: Vec::new() };
         let mut indices = Vec::new();
         for (index, member) in members.iter_mut().enumerate().filter(|(_, m)| m.training()) {
             let Learner { shell, path } = member.learner.as_mut().expect("training");
